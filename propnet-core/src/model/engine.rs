@@ -151,6 +151,11 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         &self.model
     }
 
+    /// The model and the whole arena, borrowed apart.
+    pub(super) fn parts(&mut self) -> (&Model<'b>, &mut [f32]) {
+        (&self.model, &mut self.ws.arena)
+    }
+
     fn check_dims(&self, g: &Graph<N, R>) -> Result<()> {
         let d = self.model.spec().graph_dims();
         let gd = g.dims();
@@ -173,7 +178,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
     }
 
     /// Normalises the graph's raw inputs into region 0; refuses non-finite inputs.
-    fn load_inputs(&mut self, g: &Graph<N, R>) -> Result<()> {
+    pub(super) fn load_inputs(&mut self, g: &Graph<N, R>) -> Result<()> {
         self.check_dims(g)?;
         let spec = self.model.spec();
         let norm = &spec.norm;

@@ -1,11 +1,13 @@
 //! The models: a validated blob bound to its layers, and the forward passes of every kind.
 
 pub mod engine;
+pub mod grad;
 mod partial;
 mod propnet;
 mod vanilla;
 
 pub use engine::{Engine, Workspace};
+pub use grad::GraphGrad;
 
 use crate::blob::spec::{ModelSpec, MAX_LAYERS, MAX_MLPS};
 use crate::blob::{parse, ModelKind};

@@ -9,7 +9,9 @@
 use super::{carve, max_out, mlp_tail, relation_tail_scatter, Model};
 use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
-    fill_rows, gather_add, linear_forward, matmul_acc, mlp_forward, project, relu_inplace, Linear,
+    fill_rows, gather_add, linear_forward, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
+    mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project, relu_backward,
+    relu_inplace, scatter_add, Linear,
 };
 
 /// Number of object-level buffers: `a, b, c_o, h, agg, p1, p2, oc`.
@@ -227,4 +229,287 @@ pub(crate) fn forward(
     } else {
         mlp_forward(out, a, b, h, e, pr, n);
     }
+}
+
+// ---------------------------------------------------------------------------------------
+// Backward pass (gradients with respect to the object inputs and relation attributes).
+//
+// The forward pass is run again, keeping only object-level values per step (`h^l`,
+// `agg^l`) and the step-invariant `crel`; relation activations are recomputed block by
+// block when the backward pass needs them, so memory grows with relations times one
+// width, never times layers or steps.
+// ---------------------------------------------------------------------------------------
+
+/// Buffers of the backward pass, in carve order.
+const GRAD_BUFS: usize = 24;
+
+/// Floats of each backward buffer for the module at MLP `m`.
+fn grad_sizes(model: &Model<'_>, m: usize, steps: usize, n: usize, r: usize) -> [usize; GRAD_BUFS] {
+    let [oe, re, rp, op, pr] = mlps(model, m);
+    let last = |x: &[Linear<'_>]| x[x.len() - 1].n_out;
+    let sum = |x: &[Linear<'_>]| x.iter().map(|l| l.n_out).sum::<usize>();
+    let (wco, wcr, e, ee) = (last(oe), last(re), last(op), last(rp));
+    let (w1, wr, wo) = (re[0].n_out, rp[0].n_out, op[0].n_out);
+    let proj = w1.max(wr);
+    let maxw = max_out(model, &[m, m + 1, m + 2, m + 3, m + 4]);
+    let rb = r.min(REL_BLOCK);
+    let rows = n.max(rb);
+    [
+        n * sum(oe),               // co_acts
+        n * w1,                    // pe1
+        n * w1,                    // pe2
+        n * wr,                    // q1
+        n * wr,                    // q2
+        n * wo,                    // oc
+        n * e * (steps + 1),       // hs
+        n * ee * steps,            // aggs
+        n * sum(op),               // oacts
+        n * sum(pr),               // pacts
+        n * e,                     // dh
+        n * wo,                    // doc
+        n * ee,                    // dagg
+        n * proj,                  // dq1
+        n * proj,                  // dq2
+        n * wco,                   // dco
+        n * maxw,                  // dpre
+        r * wr,                    // crel
+        r * wr,                    // dcrel
+        rb * sum(re).max(sum(rp)), // racts
+        rb * proj,                 // dpb
+        rb * ee.max(wcr),          // dyb
+        rows * maxw,               // ga
+        rows * maxw,               // gb
+    ]
+}
+
+/// Arena floats of [`backward`] for the module at MLP `m`.
+pub(crate) fn grad_floats(model: &Model<'_>, m: usize, steps: usize, n: usize, r: usize) -> usize {
+    grad_sizes(model, m, steps, n, r).iter().sum()
+}
+
+/// The relation encoder on relations `k0..k1`, every activation kept in `acts`; returns
+/// the offset of `c_r` `(mb, wcr)` in `acts`. Same order of sums as [`forward`].
+fn rel_encoder_save(
+    acts: &mut [f32],
+    re: &[Linear<'_>],
+    pe: (&[f32], &[f32]),
+    g: &GraphIn<'_>,
+    d: usize,
+    (k0, k1): (usize, usize),
+) -> usize {
+    let mb = k1 - k0;
+    let l0 = &re[0];
+    let w1 = l0.n_out;
+    fill_rows(acts, l0.b, mb); // (mb, w1)
+    gather_add(acts, pe.0, &g.recv[k0..k1], w1);
+    gather_add(acts, pe.1, &g.send[k0..k1], w1);
+    let attrs = &g.rel_attr[k0 * MAX_REL_ATTR..];
+    let wa = l0.rows(2 * d, 2 * d + g.rad);
+    matmul_acc(acts, attrs, MAX_REL_ATTR, wa, mb, g.rad, w1);
+    mlp_finish_save(acts, re, mb, false);
+    mlp_act_floats(re, mb) - mb * re[re.len() - 1].n_out
+}
+
+/// The relation propagator on relations `k0..k1`: `crel + q1[recv] + q2[send]` (the last two
+/// only after the first step), every activation kept; returns the offset of the effects
+/// `(mb, ee)`. Same order of sums as [`forward`].
+fn rel_prop_save(
+    acts: &mut [f32],
+    rp: &[Linear<'_>],
+    crel: &[f32],
+    q: Option<(&[f32], &[f32])>,
+    g: &GraphIn<'_>,
+    (k0, k1): (usize, usize),
+) -> usize {
+    let mb = k1 - k0;
+    let wr = rp[0].n_out;
+    acts[..mb * wr].copy_from_slice(&crel[k0 * wr..k1 * wr]); // (mb, wr)
+    if let Some((q1, q2)) = q {
+        gather_add(acts, q1, &g.recv[k0..k1], wr);
+        gather_add(acts, q2, &g.send[k0..k1], wr);
+    }
+    mlp_finish_save(acts, rp, mb, false);
+    mlp_act_floats(rp, mb) - mb * rp[rp.len() - 1].n_out
+}
+
+/// The object propagator `oc + agg · W_agg` then its layers, the last activation left for
+/// the residual; every activation kept; returns the offset of `y` `(n, e)`.
+fn obj_prop_save(
+    acts: &mut [f32],
+    op: &[Linear<'_>],
+    oc: &[f32],
+    agg: &[f32],
+    (wco, ee): (usize, usize),
+    n: usize,
+) -> usize {
+    let op0 = &op[0];
+    let wo = op0.n_out;
+    acts[..n * wo].copy_from_slice(&oc[..n * wo]); // (n, wo)
+    matmul_acc(acts, agg, ee, op0.rows(wco, wco + ee), n, ee, wo);
+    mlp_finish_save(acts, op, n, true);
+    mlp_act_floats(op, n) - n * op[op.len() - 1].n_out
+}
+
+/// Backward of [`forward`]: given `dout(n, out_width)`, the gradient of a scalar loss with
+/// respect to the module's output, adds its gradient with respect to the object inputs
+/// into `dx(n, d)` and with respect to the relation attributes into `drel` (rows of stride
+/// [`MAX_REL_ATTR`]). `arena` holds at least [`grad_floats`] floats (checked by the engine).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn backward(
+    model: &Model<'_>,
+    m: usize,
+    steps: usize,
+    g: &GraphIn<'_>,
+    arena: &mut [f32],
+    dout: &[f32],
+    dx: &mut [f32],
+    drel: &mut [f32],
+) {
+    let n = g.n;
+    let r = g.recv.len();
+    let Some(
+        [co_acts, pe1, pe2, q1, q2, oc, hs, aggs, oacts, pacts, dh, doc, dagg, dq1, dq2, dco, dpre, crel, dcrel, racts, dpb, dyb, ga, gb],
+    ) = carve(arena, grad_sizes(model, m, steps, n, r))
+    else {
+        debug_assert!(false, "arena checked at bind time");
+        return;
+    };
+    let [oe, re, rp, op, pr] = mlps(model, m);
+    let last = |x: &[Linear<'_>]| x[x.len() - 1].n_out;
+    let d = oe[0].n_in;
+    let (wco, wcr, e, ee) = (last(oe), last(re), last(op), last(rp));
+    let (l0, rp0, op0) = (&re[0], &rp[0], &op[0]);
+    let (w1, wr, wo) = (l0.n_out, rp0.n_out, op0.n_out);
+    let op_last_relu = op[op.len() - 1].relu;
+    let ne = n * e;
+
+    // ---- forward again, keeping h^l, agg^l and crel ----
+    mlp_forward_save(co_acts, g.x, d, oe, n); // c_o = last (n, wco)
+    let co = mlp_act_floats(oe, n) - n * wco;
+    project(pe1, g.x, d, l0.rows(0, d), n, d, w1); // (n, w1)
+    project(pe2, g.x, d, l0.rows(d, 2 * d), n, d, w1); // (n, w1)
+    for blk in blocks(r) {
+        let mb = blk.1 - blk.0;
+        let off = rel_encoder_save(racts, re, (pe1, pe2), g, d, blk); // c_r (mb, wcr)
+        let cb = &mut crel[blk.0 * wr..blk.1 * wr]; // (mb, wr)
+        fill_rows(cb, rp0.b, mb);
+        matmul_acc(cb, &racts[off..], wcr, rp0.rows(0, wcr), mb, wcr, wr);
+    }
+    fill_rows(oc, op0.b, n); // (n, wo)
+    matmul_acc(oc, &co_acts[co..], wco, op0.rows(0, wco), n, wco, wo);
+    hs[..ne].fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
+    for step in 0..steps {
+        let (done, next) = hs.split_at_mut((step + 1) * ne);
+        let hprev = &done[step * ne..];
+        if step > 0 {
+            project(q1, hprev, e, rp0.rows(wcr, wcr + e), n, e, wr); // (n, wr)
+            project(q2, hprev, e, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr); // (n, wr)
+        }
+        let agg = &mut aggs[step * n * ee..(step + 1) * n * ee]; // (n, ee)
+        agg.fill(0.0);
+        for blk in blocks(r) {
+            let mb = blk.1 - blk.0;
+            let q = (step > 0).then_some((&*q1, &*q2));
+            let off = rel_prop_save(racts, rp, crel, q, g, blk);
+            scatter_add(agg, &racts[off..off + mb * ee], &g.recv[blk.0..blk.1], ee);
+        }
+        let yo = obj_prop_save(oacts, op, oc, agg, (wco, ee), n);
+        for ((hn, hp), y) in next[..ne].iter_mut().zip(hprev).zip(&oacts[yo..]) {
+            *hn = *hp + *y;
+        }
+        if op_last_relu {
+            relu_inplace(&mut next[..ne]);
+        }
+    }
+    mlp_forward_save(pacts, &hs[steps * ne..], e, pr, n); // out (n, out)
+
+    // ---- backward ----
+    dh[..ne].fill(0.0); // d h^L                                     (n, e)
+    mlp_backward(dh, e, dout, pacts, pr, n, dpre, ga, gb);
+    doc[..n * wo].fill(0.0);
+    dcrel[..r * wr].fill(0.0);
+    for step in (0..steps).rev() {
+        let hprev = &hs[step * ne..(step + 1) * ne];
+        let hnext = &hs[(step + 1) * ne..(step + 2) * ne];
+        // h^{l+1} = act(h^l + y): dh becomes d(h^l + y), which is also d h^l's residual part.
+        if op_last_relu {
+            relu_backward(&mut dh[..ne], hnext);
+        }
+        let agg = &aggs[step * n * ee..(step + 1) * n * ee];
+        obj_prop_save(oacts, op, oc, agg, (wco, ee), n);
+        mlp_finish_backward(dpre, dh, oacts, op, n, true, ga, gb); // (n, wo)
+        for (a, b) in doc[..n * wo].iter_mut().zip(&dpre[..n * wo]) {
+            *a += *b;
+        }
+        dagg[..n * ee].fill(0.0); // (n, ee)
+        matmul_t_acc(dagg, ee, dpre, op0.rows(wco, wco + ee), n, ee, wo);
+        let with_h = step > 0;
+        if with_h {
+            project(q1, hprev, e, rp0.rows(wcr, wcr + e), n, e, wr);
+            project(q2, hprev, e, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr);
+            dq1[..n * wr].fill(0.0);
+            dq2[..n * wr].fill(0.0);
+        }
+        for blk in blocks(r) {
+            let mb = blk.1 - blk.0;
+            let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
+            let q = with_h.then_some((&*q1, &*q2));
+            rel_prop_save(racts, rp, crel, q, g, blk);
+            dyb[..mb * ee].fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
+            gather_add(dyb, dagg, recv, ee);
+            mlp_finish_backward(dpb, dyb, racts, rp, mb, false, ga, gb); // (mb, wr)
+            for (a, b) in dcrel[blk.0 * wr..blk.1 * wr]
+                .iter_mut()
+                .zip(&dpb[..mb * wr])
+            {
+                *a += *b;
+            }
+            if with_h {
+                scatter_add(dq1, dpb, recv, wr);
+                scatter_add(dq2, dpb, send, wr);
+            }
+        }
+        if with_h {
+            // d h^l = d(h^l + y) + dq1 · W_h1^T + dq2 · W_h2^T          (n, e)
+            matmul_t_acc(dh, e, dq1, rp0.rows(wcr, wcr + e), n, e, wr);
+            matmul_t_acc(dh, e, dq2, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr);
+        }
+    }
+    // c_o: d c_o = d oc · W_c^T, then through the object encoder   (n, wco)
+    dco[..n * wco].fill(0.0);
+    matmul_t_acc(dco, wco, doc, op0.rows(0, wco), n, wco, wo);
+    mlp_backward(dx, d, dco, co_acts, oe, n, dpre, ga, gb);
+    // c_r: d c_r = d crel · W_c^T, then through the relation encoder, block by block.
+    dq1[..n * w1].fill(0.0);
+    dq2[..n * w1].fill(0.0);
+    for blk in blocks(r) {
+        let mb = blk.1 - blk.0;
+        let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
+        rel_encoder_save(racts, re, (pe1, pe2), g, d, blk);
+        dyb[..mb * wcr].fill(0.0); // (mb, wcr)
+        matmul_t_acc(
+            dyb,
+            wcr,
+            &dcrel[blk.0 * wr..],
+            rp0.rows(0, wcr),
+            mb,
+            wcr,
+            wr,
+        );
+        mlp_finish_backward(dpb, dyb, racts, re, mb, false, ga, gb); // (mb, w1)
+        scatter_add(dq1, dpb, recv, w1);
+        scatter_add(dq2, dpb, send, w1);
+        let wa = l0.rows(2 * d, 2 * d + g.rad);
+        matmul_t_acc(
+            &mut drel[blk.0 * MAX_REL_ATTR..],
+            MAX_REL_ATTR,
+            dpb,
+            wa,
+            mb,
+            g.rad,
+            w1,
+        );
+    }
+    matmul_t_acc(dx, d, dq1, l0.rows(0, d), n, d, w1);
+    matmul_t_acc(dx, d, dq2, l0.rows(d, 2 * d), n, d, w1);
 }

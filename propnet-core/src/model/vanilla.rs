@@ -9,7 +9,11 @@ use super::propnet::{blocks, GraphIn, REL_BLOCK};
 use super::{carve, max_out, mlp_tail, relation_tail_scatter, Model};
 use crate::blob::ModelKind;
 use crate::graph::MAX_REL_ATTR;
-use crate::nn::{fill_rows, gather_add, matmul_acc, mlp_forward, project, relu_inplace, Linear};
+use crate::nn::{
+    fill_rows, gather_add, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
+    mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project, relu_inplace,
+    scatter_add, Linear,
+};
 
 /// Object-level buffers: `a, b, h, agg, p1, p2, p3, p4`.
 const OBJ_BUFS: usize = 8;
@@ -163,5 +167,293 @@ pub(crate) fn forward(model: &Model<'_>, g: &GraphIn<'_>, arena: &mut [f32], out
     if has_h {
         // out = f_out(h^L)                                         (n, out)
         mlp_forward(out, a, b, h, e, model.mlp(2 * steps), n);
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Backward pass (gradients with respect to the object inputs and relation attributes).
+//
+// The forward pass is run again keeping `h^l` and `agg^l` per step; every step's relation
+// and object activations are recomputed when its backward runs, relations block by block.
+// ---------------------------------------------------------------------------------------
+
+/// Buffers of the backward pass, in carve order.
+const GRAD_BUFS: usize = 21;
+
+/// The widest relation effect over the steps.
+fn max_effect(model: &Model<'_>) -> usize {
+    (0..n_steps(model))
+        .map(|s| model.mlp(2 * s).last().map_or(0, |l| l.n_out))
+        .max()
+        .unwrap_or(0)
+}
+
+/// Floats of each backward buffer.
+fn grad_sizes(model: &Model<'_>, n: usize, r: usize) -> [usize; GRAD_BUFS] {
+    let steps = n_steps(model);
+    let sum = |x: &[Linear<'_>]| x.iter().map(|l| l.n_out).sum::<usize>();
+    let rels = (0..steps).map(|s| model.mlp(2 * s));
+    let objs = (0..steps).map(|s| model.mlp(2 * s + 1));
+    let proj = rels.clone().map(|x| x[0].n_out).max().unwrap_or(0);
+    let ee = max_effect(model);
+    let rel_acts = rels.map(sum).max().unwrap_or(0);
+    let obj_acts = objs.map(sum).max().unwrap_or(0);
+    let all: [usize; 23] = core::array::from_fn(|i| i);
+    let maxw = max_out(model, &all[..model.spec().mlps.len().min(23)]);
+    let has_h = !is_in(model);
+    let e = if has_h {
+        model.mlp(1).last().map_or(0, |l| l.n_out)
+    } else {
+        0
+    };
+    let pred = if has_h { sum(model.mlp(2 * steps)) } else { 0 };
+    let rb = r.min(REL_BLOCK);
+    let rows = n.max(rb);
+    [
+        n * proj,            // pe1
+        n * proj,            // pe2
+        n * proj,            // pe3
+        n * proj,            // pe4
+        n * e * (steps + 1), // hs
+        n * ee * steps,      // aggs
+        n * obj_acts,        // oacts
+        n * pred,            // pacts
+        n * e,               // dh
+        n * e,               // dhp
+        n * ee,              // dagg
+        n * proj,            // dq1
+        n * proj,            // dq2
+        n * proj,            // dq3
+        n * proj,            // dq4
+        n * maxw,            // dpre
+        rb * rel_acts,       // racts
+        rb * proj,           // dpb
+        rb * ee,             // dyb
+        rows * maxw,         // ga
+        rows * maxw,         // gb
+    ]
+}
+
+/// Arena floats of [`backward`].
+pub(crate) fn grad_floats(model: &Model<'_>, n: usize, r: usize) -> usize {
+    grad_sizes(model, n, r).iter().sum()
+}
+
+/// Per-object projections of step `step`'s relation first layer: `pe1, pe2` from `x`, and
+/// `pe3, pe4` from `h` when `h` is given.
+fn projections(
+    rel: &[Linear<'_>],
+    x: &[f32],
+    d: usize,
+    rad: usize,
+    h: Option<(&[f32], usize)>,
+    n: usize,
+    pe: [&mut [f32]; 4],
+) {
+    let l0 = &rel[0];
+    let w1 = l0.n_out;
+    let [pe1, pe2, pe3, pe4] = pe;
+    project(pe1, x, d, l0.rows(0, d), n, d, w1);
+    project(pe2, x, d, l0.rows(d, 2 * d), n, d, w1);
+    if let Some((h, e)) = h {
+        let kh = 2 * d + rad;
+        project(pe3, h, e, l0.rows(kh, kh + e), n, e, w1);
+        project(pe4, h, e, l0.rows(kh + e, kh + 2 * e), n, e, w1);
+    }
+}
+
+/// One step's relation MLP on relations `k0..k1`, activations kept; returns the offset of
+/// the effects. Same order of sums as [`forward`].
+fn rel_save(
+    acts: &mut [f32],
+    rel: &[Linear<'_>],
+    pe: [&[f32]; 4],
+    use_h: bool,
+    g: &GraphIn<'_>,
+    d: usize,
+    (k0, k1): (usize, usize),
+) -> usize {
+    let mb = k1 - k0;
+    let l0 = &rel[0];
+    let w1 = l0.n_out;
+    let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
+    fill_rows(acts, l0.b, mb); // (mb, w1)
+    gather_add(acts, pe[0], recv, w1);
+    gather_add(acts, pe[1], send, w1);
+    let attrs = &g.rel_attr[k0 * MAX_REL_ATTR..];
+    matmul_acc(
+        acts,
+        attrs,
+        MAX_REL_ATTR,
+        l0.rows(2 * d, 2 * d + g.rad),
+        mb,
+        g.rad,
+        w1,
+    );
+    if use_h {
+        gather_add(acts, pe[2], recv, w1);
+        gather_add(acts, pe[3], send, w1);
+    }
+    mlp_finish_save(acts, rel, mb, false);
+    mlp_act_floats(rel, mb) - mb * rel[rel.len() - 1].n_out
+}
+
+/// One step's object MLP on `[x, agg, h]`, activations kept; returns the offset of its
+/// output. Same order of sums as [`forward`].
+fn obj_save(
+    acts: &mut [f32],
+    obj: &[Linear<'_>],
+    x: &[f32],
+    agg: &[f32],
+    h: Option<(&[f32], usize)>,
+    (d, ee): (usize, usize),
+    n: usize,
+) -> usize {
+    let o0 = &obj[0];
+    let wo = o0.n_out;
+    fill_rows(acts, o0.b, n); // (n, wo)
+    matmul_acc(acts, x, d, o0.rows(0, d), n, d, wo);
+    matmul_acc(acts, agg, ee, o0.rows(d, d + ee), n, ee, wo);
+    if let Some((h, e)) = h {
+        matmul_acc(acts, h, e, o0.rows(d + ee, d + ee + e), n, e, wo);
+    }
+    mlp_finish_save(acts, obj, n, false);
+    mlp_act_floats(obj, n) - n * obj[obj.len() - 1].n_out
+}
+
+/// Backward of [`forward`]: given `dout(n, out_width)`, adds the gradient with respect to
+/// the object inputs into `dx(n, d)` and to the relation attributes into `drel` (rows of
+/// stride [`MAX_REL_ATTR`]). `arena` holds at least [`grad_floats`] floats.
+pub(crate) fn backward(
+    model: &Model<'_>,
+    g: &GraphIn<'_>,
+    arena: &mut [f32],
+    dout: &[f32],
+    dx: &mut [f32],
+    drel: &mut [f32],
+) {
+    let (n, r) = (g.n, g.recv.len());
+    let Some(
+        [pe1, pe2, pe3, pe4, hs, aggs, oacts, pacts, dh, dhp, dagg, dq1, dq2, dq3, dq4, dpre, racts, dpb, dyb, ga, gb],
+    ) = carve(arena, grad_sizes(model, n, r))
+    else {
+        debug_assert!(false, "arena checked at bind time");
+        return;
+    };
+    let d = model.spec().object_input();
+    let has_h = !is_in(model);
+    let e = if has_h {
+        model.mlp(1).last().map_or(0, |l| l.n_out)
+    } else {
+        0
+    };
+    let steps = n_steps(model);
+    let ne = n * e;
+    let ee_max = max_effect(model);
+
+    // ---- forward again, keeping h^l and agg^l ----
+    hs[..ne].fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
+    for step in 0..steps {
+        let (rel, obj) = (model.mlp(2 * step), model.mlp(2 * step + 1));
+        let ee = rel[rel.len() - 1].n_out;
+        let use_h = has_h && step > 0;
+        let (done, next) = hs.split_at_mut((step + 1) * ne);
+        let hprev = &done[step * ne..];
+        let h = use_h.then_some((hprev, e));
+        projections(
+            rel,
+            g.x,
+            d,
+            g.rad,
+            h,
+            n,
+            [&mut *pe1, &mut *pe2, &mut *pe3, &mut *pe4],
+        );
+        let agg = &mut aggs[step * n * ee_max..step * n * ee_max + n * ee]; // (n, ee)
+        agg.fill(0.0);
+        for blk in blocks(r) {
+            let mb = blk.1 - blk.0;
+            let pe = [&*pe1, &*pe2, &*pe3, &*pe4];
+            let off = rel_save(racts, rel, pe, use_h, g, d, blk);
+            scatter_add(agg, &racts[off..off + mb * ee], &g.recv[blk.0..blk.1], ee);
+        }
+        let off = obj_save(oacts, obj, g.x, agg, h, (d, ee), n);
+        if has_h {
+            next[..ne].copy_from_slice(&oacts[off..off + ne]);
+        }
+    }
+
+    // ---- backward ----
+    if has_h {
+        let pred = model.mlp(2 * steps);
+        mlp_forward_save(pacts, &hs[steps * ne..], e, pred, n); // out (n, out)
+        dh[..ne].fill(0.0); // d h^L                                 (n, e)
+        mlp_backward(dh, e, dout, pacts, pred, n, dpre, ga, gb);
+    }
+    for step in (0..steps).rev() {
+        let (rel, obj) = (model.mlp(2 * step), model.mlp(2 * step + 1));
+        let ee = rel[rel.len() - 1].n_out;
+        let (w1, wo) = (rel[0].n_out, obj[0].n_out);
+        let use_h = has_h && step > 0;
+        let hprev = &hs[step * ne..(step + 1) * ne];
+        let h = use_h.then_some((hprev, e));
+        let agg = &aggs[step * n * ee_max..step * n * ee_max + n * ee];
+        obj_save(oacts, obj, g.x, agg, h, (d, ee), n);
+        let dy: &[f32] = if has_h { dh } else { dout };
+        mlp_finish_backward(dpre, dy, oacts, obj, n, false, ga, gb); // (n, wo)
+        let o0 = &obj[0];
+        matmul_t_acc(dx, d, dpre, o0.rows(0, d), n, d, wo);
+        dagg[..n * ee].fill(0.0); // (n, ee)
+        matmul_t_acc(dagg, ee, dpre, o0.rows(d, d + ee), n, ee, wo);
+        dhp[..ne].fill(0.0); // d h^l                                 (n, e)
+        if use_h {
+            matmul_t_acc(dhp, e, dpre, o0.rows(d + ee, d + ee + e), n, e, wo);
+        }
+        projections(
+            rel,
+            g.x,
+            d,
+            g.rad,
+            h,
+            n,
+            [&mut *pe1, &mut *pe2, &mut *pe3, &mut *pe4],
+        );
+        for q in [&mut *dq1, &mut *dq2, &mut *dq3, &mut *dq4] {
+            q[..n * w1].fill(0.0);
+        }
+        let l0 = &rel[0];
+        for blk in blocks(r) {
+            let mb = blk.1 - blk.0;
+            let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
+            let pe = [&*pe1, &*pe2, &*pe3, &*pe4];
+            rel_save(racts, rel, pe, use_h, g, d, blk);
+            dyb[..mb * ee].fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
+            gather_add(dyb, dagg, recv, ee);
+            mlp_finish_backward(dpb, dyb, racts, rel, mb, false, ga, gb); // (mb, w1)
+            scatter_add(dq1, dpb, recv, w1);
+            scatter_add(dq2, dpb, send, w1);
+            if use_h {
+                scatter_add(dq3, dpb, recv, w1);
+                scatter_add(dq4, dpb, send, w1);
+            }
+            let wa = l0.rows(2 * d, 2 * d + g.rad);
+            matmul_t_acc(
+                &mut drel[blk.0 * MAX_REL_ATTR..],
+                MAX_REL_ATTR,
+                dpb,
+                wa,
+                mb,
+                g.rad,
+                w1,
+            );
+        }
+        matmul_t_acc(dx, d, dq1, l0.rows(0, d), n, d, w1);
+        matmul_t_acc(dx, d, dq2, l0.rows(d, 2 * d), n, d, w1);
+        if use_h {
+            let kh = 2 * d + g.rad;
+            matmul_t_acc(dhp, e, dq3, l0.rows(kh, kh + e), n, e, w1);
+            matmul_t_acc(dhp, e, dq4, l0.rows(kh + e, kh + 2 * e), n, e, w1);
+        }
+        dh[..ne].copy_from_slice(&dhp[..ne]);
     }
 }

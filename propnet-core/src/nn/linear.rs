@@ -274,6 +274,115 @@ pub fn mlp_forward(
     }
 }
 
+/// Whether layer `i` of a `k`-layer MLP applies its ReLU (`defer_last` drops the last one,
+/// for a residual added before the activation).
+#[inline]
+fn applies_relu(l: &Linear<'_>, i: usize, k: usize, defer_last: bool) -> bool {
+    l.relu && !(defer_last && i + 1 == k)
+}
+
+/// Floats [`mlp_finish_save`] keeps for `n` rows: `n` times the sum of the output widths.
+pub fn mlp_act_floats(mlp: &[Linear<'_>], n: usize) -> usize {
+    n * mlp.iter().map(|l| l.n_out).sum::<usize>()
+}
+
+/// Completes an MLP whose first layer's pre-activation `(n, mlp[0].n_out)` the caller has
+/// written to `acts[..n * mlp[0].n_out]` (a factored or concatenated first layer): applies
+/// its activation and the remaining layers, keeping every layer's output one after the
+/// other in `acts` `(n, sum of widths)`. The last `n * last.n_out` floats are the output.
+pub fn mlp_finish_save(acts: &mut [f32], mlp: &[Linear<'_>], n: usize, defer_last: bool) {
+    let k = mlp.len();
+    let mut off = 0;
+    for (i, l) in mlp.iter().enumerate() {
+        let o = l.n_out;
+        if i > 0 {
+            let (done, rest) = acts.split_at_mut(off);
+            let x = &done[off - n * l.n_in..];
+            let mut l = *l;
+            l.relu = false;
+            linear_forward(rest, x, l.n_in, &l, n);
+        }
+        if applies_relu(l, i, k, defer_last) {
+            relu_inplace(&mut acts[off..off + n * o]);
+        }
+        off += n * o;
+    }
+}
+
+/// Backward of [`mlp_finish_save`]: from the gradient `dy` `(n, last.n_out)` of the output and
+/// the kept `acts`, writes the gradient of the first layer's pre-activation to `dpre`
+/// `(n, mlp[0].n_out)`. `ga`, `gb` are scratch of `n` times the largest width each.
+#[allow(clippy::too_many_arguments)]
+pub fn mlp_finish_backward(
+    dpre: &mut [f32],
+    dy: &[f32],
+    acts: &[f32],
+    mlp: &[Linear<'_>],
+    n: usize,
+    defer_last: bool,
+    ga: &mut [f32],
+    gb: &mut [f32],
+) {
+    let k = mlp.len();
+    if k == 0 {
+        return;
+    }
+    let mut off = mlp_act_floats(mlp, n);
+    let last = mlp[k - 1].n_out;
+    ga[..n * last].copy_from_slice(&dy[..n * last]);
+    let (mut g, mut h) = (ga, gb);
+    for i in (0..k).rev() {
+        let l = &mlp[i];
+        let o = l.n_out;
+        off -= n * o;
+        if applies_relu(l, i, k, defer_last) {
+            relu_backward(&mut g[..n * o], &acts[off..off + n * o]);
+        }
+        if i == 0 {
+            dpre[..n * o].copy_from_slice(&g[..n * o]);
+            return;
+        }
+        // d input of layer i = g · W_i^T                          (n, n_in)
+        h[..n * l.n_in].fill(0.0);
+        matmul_t_acc(h, l.n_in, g, l.w, n, l.n_in, o);
+        core::mem::swap(&mut g, &mut h);
+    }
+}
+
+/// An MLP on `x(n, mlp[0].n_in)` (rows `xs` apart), keeping every layer's output in `acts`
+/// (see [`mlp_finish_save`]).
+pub fn mlp_forward_save(acts: &mut [f32], x: &[f32], xs: usize, mlp: &[Linear<'_>], n: usize) {
+    let Some(l0) = mlp.first() else {
+        return;
+    };
+    let mut l = *l0;
+    l.relu = false;
+    linear_forward(acts, x, xs, &l, n);
+    mlp_finish_save(acts, mlp, n, false);
+}
+
+/// Backward of [`mlp_forward_save`] with respect to its input: adds `dy · J` into
+/// `dx(n, n_in)` (rows `dxs` apart). `dpre` holds `n * mlp[0].n_out`; `ga`, `gb` as in
+/// [`mlp_finish_backward`].
+#[allow(clippy::too_many_arguments)]
+pub fn mlp_backward(
+    dx: &mut [f32],
+    dxs: usize,
+    dy: &[f32],
+    acts: &[f32],
+    mlp: &[Linear<'_>],
+    n: usize,
+    dpre: &mut [f32],
+    ga: &mut [f32],
+    gb: &mut [f32],
+) {
+    let Some(l0) = mlp.first() else {
+        return;
+    };
+    mlp_finish_backward(dpre, dy, acts, mlp, n, false, ga, gb);
+    matmul_t_acc(dx, dxs, dpre, l0.w, n, l0.n_in, l0.n_out);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,370 @@
+//! The core's backward pass (`Engine::predict_vjp` / `step_vjp` / `roll_vjp`) against
+//! burn's autodiff on the same weights and against central finite differences, for every
+//! model kind: gradients of a scalar loss with respect to states, actions, object
+//! attributes and relation attributes agree to <= 1e-3 relative.
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use propnet_core::graph::MAX_STATE;
+use propnet_core::{Engine, Graph, GraphDims, GraphGrad, ModelKind, ModelSpec, Workspace};
+use propnet_train::blobio::{encode, AlignedBlob};
+use propnet_train::scene::Scene;
+use propnet_train::synth::{random_weights, small_spec, Rng};
+use propnet_train::train::model::{forward, Batch, Net};
+
+const N: usize = 8;
+const R: usize = 40;
+const F: usize = 60_000;
+
+/// A random case: a small model with non-trivial normalisation and a random graph.
+struct Case {
+    spec: ModelSpec,
+    weights: Vec<f32>,
+    blob: AlignedBlob,
+    g: Graph<N, R>,
+}
+
+fn case(kind: ModelKind, scene: Scene, steps: u8, seed: u64) -> Case {
+    let mut spec = small_spec(kind, scene, steps).unwrap();
+    for (k, s) in spec.norm.state.iter_mut().enumerate() {
+        s.mean = 0.3 * k as f32;
+        s.std = 1.5 + k as f32;
+    }
+    for (k, s) in spec.norm.action.iter_mut().enumerate() {
+        s.mean = -0.2;
+        s.std = 0.7 + k as f32;
+    }
+    for s in spec.norm.attr.iter_mut() {
+        s.std = 2.0;
+    }
+    let weights = random_weights(&spec, seed);
+    let blob = encode(&spec, &weights).unwrap();
+    let d = spec.dims;
+    let dims = GraphDims {
+        attr: d.attr as usize,
+        state: d.state as usize,
+        action: d.action as usize,
+        rel_attr: d.rel_attr as usize,
+    };
+    let mut rng = Rng::new(seed ^ 0xabc);
+    let n = 3 + rng.below(N - 3);
+    let mut g: Graph<N, R> = Graph::new(dims).unwrap();
+    for _ in 0..n {
+        let a: Vec<f32> = (0..dims.attr).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+        let s: Vec<f32> = (0..dims.state)
+            .map(|_| rng.uniform_f32(-3.0, 3.0))
+            .collect();
+        let ac: Vec<f32> = (0..dims.action)
+            .map(|_| rng.uniform_f32(-1.0, 1.0))
+            .collect();
+        g.add_object(&s, &a, &ac).unwrap();
+    }
+    for _ in 0..(n + rng.below(R - n)) {
+        let (a, b) = (rng.below(n), rng.below(n));
+        let at: Vec<f32> = (0..dims.rel_attr)
+            .map(|_| rng.uniform_f32(0.0, 1.0))
+            .collect();
+        g.add_relation(a, b, &at).unwrap();
+    }
+    Case {
+        spec,
+        weights,
+        blob,
+        g,
+    }
+}
+
+/// `sum_i c_i * out_i` and the core's gradient of it with respect to every input.
+fn core_grad(c: &Case, coef: &[f32]) -> GraphGrad<N, R> {
+    let model = c.blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let mut grad = Box::new(GraphGrad::new());
+    e.predict_vjp(&c.g, coef, &mut grad).unwrap();
+    *grad
+}
+
+/// The relative error of `a` against `b`, with a floor of 1e-3 of the largest |b| (entries
+/// that are zero up to rounding).
+fn rel_err(a: f32, b: f32, scale: f32) -> f32 {
+    (a - b).abs() / b.abs().max(1e-3 * scale).max(1e-12)
+}
+
+#[test]
+fn backward_matches_burn_autodiff_for_every_kind() {
+    let device = Device::flex().autodiff();
+    let mut worst = 0f32;
+    for (kind, scene, steps) in [
+        (ModelKind::PropNet, Scene::Rope, 3u8),
+        (ModelKind::PropNet, Scene::Cradle, 2),
+        (ModelKind::PropNet, Scene::Rope, 1),
+        (ModelKind::VanillaPropNet, Scene::Rope, 2),
+        (ModelKind::VanillaPropNet, Scene::Cradle, 3),
+        (ModelKind::Interaction, Scene::Cradle, 1),
+        (ModelKind::Interaction, Scene::Rope, 1),
+    ] {
+        for seed in 0..4u64 {
+            let c = case(kind, scene, steps, seed);
+            let d = c.spec.dims;
+            let (na, ns, nact, rad) = (
+                d.attr as usize,
+                d.state as usize,
+                d.action as usize,
+                d.rel_attr as usize,
+            );
+            let width = na + ns + nact;
+            let n = c.g.n_objects();
+            let r = c.g.n_relations();
+            let mut x = Vec::new();
+            for i in 0..n {
+                let norm = &c.spec.norm;
+                let rows = [
+                    (c.g.attr(i).unwrap(), &norm.attr[..]),
+                    (c.g.state(i).unwrap(), &norm.state[..]),
+                    (c.g.action(i).unwrap(), &norm.action[..]),
+                ];
+                for (vals, st) in rows {
+                    x.extend(
+                        vals.iter()
+                            .zip(st.iter())
+                            .map(|(v, s)| (v - s.mean) / s.std),
+                    );
+                }
+            }
+            let (mut recv, mut send, mut ra) = (Vec::new(), Vec::new(), Vec::new());
+            for k in 0..r {
+                let (a, b) = c.g.relation(k).unwrap();
+                recv.push(a as i64);
+                send.push(b as i64);
+                ra.extend_from_slice(&c.g.relation_attr(k).unwrap()[..rad]);
+            }
+            let xt = Tensor::<2>::from_data(TensorData::new(x, [n, width]), &device).require_grad();
+            let rt = Tensor::<2>::from_data(TensorData::new(ra, [r, rad]), &device).require_grad();
+            let batch = Batch {
+                x: xt.clone(),
+                rel_attr: rt.clone(),
+                recv: Tensor::<1, Int>::from_data(TensorData::new(recv, [r]), &device),
+                send: Tensor::<1, Int>::from_data(TensorData::new(send, [r]), &device),
+                n,
+            };
+            let net = Net::from_weights(&c.spec, &c.weights, &device);
+            let out = forward(&net, &c.spec, &batch).unwrap();
+            let pos = out.dims()[1];
+            let mut rng = Rng::new(seed + 77);
+            let coef: Vec<f32> = (0..n * pos).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+            let ct = Tensor::<2>::from_data(TensorData::new(coef.clone(), [n, pos]), &device);
+            let grads = (out * ct).sum().backward();
+            let gx: Vec<f32> = xt
+                .grad(&grads)
+                .unwrap()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let gr: Vec<f32> = match rt.grad(&grads) {
+                Some(t) => t.into_data().try_to_vec::<f32>().unwrap(),
+                None => vec![0.0; r * rad],
+            };
+            let core = core_grad(&c, &coef);
+            // burn's gradients are with respect to normalised inputs: raw = norm / std.
+            let mut pairs = Vec::new();
+            let norm = &c.spec.norm;
+            for i in 0..n {
+                let row = &gx[i * width..(i + 1) * width];
+                let parts = [
+                    ("attr", &core.attr[i][..na], &row[..na], &norm.attr[..]),
+                    (
+                        "state",
+                        &core.state[i][..ns],
+                        &row[na..na + ns],
+                        &norm.state[..],
+                    ),
+                    (
+                        "action",
+                        &core.action[i][..nact],
+                        &row[na + ns..],
+                        &norm.action[..],
+                    ),
+                ];
+                for (what, ours, theirs, st) in parts {
+                    for (k, ((a, b), s)) in ours.iter().zip(theirs).zip(st).enumerate() {
+                        pairs.push((what, i, k, *a, *b / s.std));
+                    }
+                }
+            }
+            for k in 0..r {
+                for j in 0..rad {
+                    pairs.push(("rel_attr", k, j, core.rel_attr[k][j], gr[k * rad + j]));
+                }
+            }
+            let scale = pairs.iter().map(|p| p.4.abs()).fold(0f32, f32::max);
+            assert!(scale > 0.0, "{kind:?} seed {seed}: all gradients are zero");
+            for (what, i, k, a, b) in &pairs {
+                let err = rel_err(*a, *b, scale);
+                worst = worst.max(err);
+                assert!(
+                    err <= 1e-3,
+                    "{kind:?} L={steps} seed {seed} d/d {what}[{i}][{k}]: core {a} burn {b} (rel {err:e})"
+                );
+            }
+        }
+    }
+    eprintln!("core vs burn gradients: worst relative error {worst:e}");
+}
+
+/// Makes every ReLU of the case's model active on its inputs: weights |w| / sqrt(n_in)
+/// (each output's weights sum to at most 1) and biases 4, so every pre-activation is
+/// positive for inputs in [-3, 3] (first layers) or positive inputs (later layers). The
+/// model is then affine near the inputs.
+fn make_all_active(c: &mut Case) {
+    let mut off = 0;
+    for l in &c.spec.layers {
+        let (i, o) = (l.n_in as usize, l.n_out as usize);
+        for w in &mut c.weights[off..off + i * o] {
+            *w = w.abs() / (i as f32).sqrt();
+        }
+        for b in &mut c.weights[off + i * o..off + i * o + o] {
+            *b = 4.0;
+        }
+        off += i * o + o;
+    }
+    c.blob = encode(&c.spec, &c.weights).unwrap();
+}
+
+/// `sum_i c_i . next_state_i` after one `Engine::step`, in f64.
+fn step_loss(c: &Case, g: &Graph<N, R>, coef: &[[f32; MAX_STATE]]) -> f64 {
+    let model = c.blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let mut g = g.clone();
+    e.step(&mut g).unwrap();
+    let s = c.spec.dims.state as usize;
+    (0..g.n_objects())
+        .map(|i| {
+            let st = g.state(i).unwrap();
+            (0..s)
+                .map(|k| st[k] as f64 * coef[i][k] as f64)
+                .sum::<f64>()
+        })
+        .sum()
+}
+
+#[test]
+fn step_gradient_matches_finite_differences() {
+    let mut worst = 0f64;
+    let mut checked = 0;
+    let mut all_kinks = 0;
+    for (kind, scene, steps) in [
+        (ModelKind::PropNet, Scene::Rope, 3u8),
+        (ModelKind::PropNet, Scene::Cradle, 2),
+        (ModelKind::VanillaPropNet, Scene::Rope, 2),
+        (ModelKind::Interaction, Scene::Cradle, 1),
+    ] {
+        for (seed, active) in [(0u64, true), (1, true), (0, false), (1, false), (2, false)] {
+            let mut c = case(kind, scene, steps, seed);
+            if active {
+                make_all_active(&mut c);
+            }
+            let n = c.g.n_objects();
+            let s = c.spec.dims.state as usize;
+            let mut rng = Rng::new(seed + 5);
+            let coef: Vec<[f32; MAX_STATE]> = (0..n)
+                .map(|_| {
+                    core::array::from_fn(|k| {
+                        if k < s {
+                            rng.uniform_f32(-1.0, 1.0)
+                        } else {
+                            0.0
+                        }
+                    })
+                })
+                .collect();
+            let model = c.blob.model().unwrap();
+            let mut ws = Box::new(Workspace::<N, R, F>::new());
+            let mut e = Engine::new(model, &mut ws).unwrap();
+            let mut grad = Box::new(GraphGrad::new());
+            e.step_vjp(&c.g, &coef, &mut grad).unwrap();
+            // Each input of each object, one at a time, central differences at d = 0.1, 0.025
+            // and 0.00625 in raw units; the best of the three counts. The models are
+            // piecewise linear, so a difference is exact (up to f32 rounding of the loss)
+            // unless it crosses a ReLU kink. With every ReLU active (`make_all_active`) the
+            // model is affine there and every input must agree to 1e-3; with random weights,
+            // kinks lie within the smallest step at some inputs, and at least two thirds
+            // must agree to 1e-3.
+            let d = c.spec.dims;
+            let mut kinks = 0;
+            let mut total = 0;
+            // Errors are relative to the largest gradient of the case (the infinity norm of
+            // the gradient vector): f32 rounding of the loss makes differences noisy at
+            // about 1e-5 of it, so element-wise ratios of tiny entries would measure noise.
+            let largest = (0..n)
+                .flat_map(|i| {
+                    grad.state[i]
+                        .iter()
+                        .chain(&grad.action[i])
+                        .chain(&grad.attr[i])
+                })
+                .fold(0f32, |m, v| m.max(v.abs()));
+            let floor = largest as f64;
+            for i in 0..n {
+                for (what, len) in [("state", d.state), ("action", d.action), ("attr", d.attr)] {
+                    for k in 0..len as usize {
+                        let fd_at = |h: f32| {
+                            let (mut gp, mut gm) = (c.g.clone(), c.g.clone());
+                            let bump = |g: &mut Graph<N, R>, v: f32| match what {
+                                "state" => {
+                                    let mut st = g.state(i).unwrap()[..s].to_vec();
+                                    st[k] += v;
+                                    g.set_state(i, &st).unwrap();
+                                }
+                                "action" => {
+                                    let mut a = g.action(i).unwrap()[..len as usize].to_vec();
+                                    a[k] += v;
+                                    g.set_action(i, &a).unwrap();
+                                }
+                                _ => {
+                                    let mut a = g.attr(i).unwrap()[..len as usize].to_vec();
+                                    a[k] += v;
+                                    g.set_attr(i, &a).unwrap();
+                                }
+                            };
+                            bump(&mut gp, h);
+                            bump(&mut gm, -h);
+                            (step_loss(&c, &gp, &coef) - step_loss(&c, &gm, &coef))
+                                / (2.0 * h as f64)
+                        };
+                        let an = match what {
+                            "state" => grad.state[i][k],
+                            "action" => grad.action[i][k],
+                            _ => grad.attr[i][k],
+                        } as f64;
+                        let fds = [fd_at(0.1), fd_at(0.025), fd_at(0.00625)];
+                        let scale = floor.max(1e-12);
+                        let err = fds
+                            .iter()
+                            .map(|f| (an - f).abs() / scale)
+                            .fold(f64::INFINITY, f64::min);
+                        total += 1;
+                        if err > 1e-3 {
+                            kinks += 1;
+                        }
+                        worst = worst.max(err);
+                        checked += 1;
+                        if active {
+                            assert!(
+                                err <= 1e-3,
+                                "{kind:?} seed {seed} (all ReLUs active) d/d {what}[{i}][{k}]: analytic {an} fd {fds:?} (rel {err:e})"
+                            );
+                        }
+                    }
+                }
+            }
+            assert!(
+                kinks * 3 <= total,
+                "{kind:?} seed {seed}: {kinks}/{total} inputs differ by more than 1e-3"
+            );
+            all_kinks += kinks;
+        }
+    }
+    eprintln!(
+        "step gradient vs finite differences: {checked} inputs, {all_kinks} above 1e-3, worst {worst:e}"
+    );
+}

@@ -252,6 +252,14 @@ impl<const N: usize, const R: usize> Graph<N, R> {
         &self.attr[..self.n_obj]
     }
 
+    pub(crate) fn action_rows_mut(&mut self) -> &mut [[f32; MAX_ACTION]] {
+        &mut self.action[..self.n_obj]
+    }
+
+    pub(crate) fn attr_rows_mut(&mut self) -> &mut [[f32; MAX_ATTR]] {
+        &mut self.attr[..self.n_obj]
+    }
+
     pub(crate) fn action_rows(&self) -> &[[f32; MAX_ACTION]] {
         &self.action[..self.n_obj]
     }

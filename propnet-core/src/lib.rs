@@ -55,6 +55,7 @@
 #![forbid(unsafe_code)]
 
 pub mod blob;
+pub mod control;
 pub mod error;
 pub mod graph;
 pub mod model;

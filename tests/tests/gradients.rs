@@ -368,3 +368,100 @@ fn step_gradient_matches_finite_differences() {
         "step gradient vs finite differences: {checked} inputs, {all_kinks} above 1e-3, worst {worst:e}"
     );
 }
+
+/// Back-propagation through a rollout (`Planner::cost_and_grad`: per-step states kept,
+/// activations recomputed) against central finite differences of the rollout cost, with
+/// respect to the plan and the initial states, on models with every ReLU active.
+#[test]
+fn rollout_gradient_matches_finite_differences() {
+    use propnet_core::control::{GoalL2, Planner};
+    const T: usize = 6;
+    let mut worst = 0f64;
+    for (kind, scene, steps) in [
+        (ModelKind::PropNet, Scene::Rope, 2u8),
+        (ModelKind::VanillaPropNet, Scene::Rope, 2),
+        (ModelKind::Interaction, Scene::Rope, 1),
+    ] {
+        let mut c = case(kind, scene, steps, 3);
+        make_all_active(&mut c);
+        let n = c.g.n_objects();
+        let model = c.blob.model().unwrap();
+        let mut ws = Box::new(Workspace::<N, R, F>::new());
+        let mut e = Engine::new(model, &mut ws).unwrap();
+        let mut rng = Rng::new(11);
+        let mut goal = GoalL2::<N> {
+            goal: core::array::from_fn(|_| {
+                [rng.uniform_f32(-3.0, 3.0), rng.uniform_f32(-3.0, 3.0)]
+            }),
+            mask: core::array::from_fn(|i| i < n),
+            horizon: T,
+            running: 0.1,
+        };
+        let mut p = Box::new(Planner::<N, R, T>::new(c.g.dims()));
+        let na = c.g.dims().action;
+        for step in p.plan_mut().iter_mut() {
+            for row in step.iter_mut().take(n) {
+                for a in row.iter_mut().take(na) {
+                    *a = rng.uniform_f32(-1.0, 1.0);
+                }
+            }
+        }
+        let base = p.cost_and_grad(&mut e, &mut (), &c.g, &mut goal).unwrap() as f64;
+        let dplan = *p.plan_grad();
+        let dinit = *p.initial_state_grad();
+        let largest = dplan
+            .iter()
+            .flatten()
+            .flatten()
+            .chain(dinit.iter().flatten())
+            .fold(0f32, |m, v| m.max(v.abs())) as f64;
+        assert!(largest > 0.0 && base.is_finite());
+        let h = 0.05f32;
+        // Plan entries: every step, two objects, every action component.
+        for t in 0..T {
+            for i in [0, n - 1] {
+                for k in 0..na {
+                    let mut cost_at = |v: f32| {
+                        let mut q = p.clone();
+                        q.plan_mut()[t][i][k] += v;
+                        q.cost(&mut e, &mut (), &c.g, &mut goal).unwrap() as f64
+                    };
+                    let fd = (cost_at(h) - cost_at(-h)) / (2.0 * h as f64);
+                    let err = (dplan[t][i][k] as f64 - fd).abs() / largest;
+                    worst = worst.max(err);
+                    assert!(
+                        err <= 1e-3,
+                        "{kind:?} d cost / d plan[{t}][{i}][{k}]: bptt {} fd {fd} (rel {err:e})",
+                        dplan[t][i][k]
+                    );
+                }
+            }
+        }
+        // Initial states.
+        let s = c.g.dims().state;
+        for i in 0..n {
+            for k in 0..s {
+                let cost_at = |v: f32| {
+                    let mut g = c.g.clone();
+                    let mut st = g.state(i).unwrap()[..s].to_vec();
+                    st[k] += v;
+                    g.set_state(i, &st).unwrap();
+                    let mut q = p.clone();
+                    let model = c.blob.model().unwrap();
+                    let mut ws = Box::new(Workspace::<N, R, F>::new());
+                    let mut e2 = Engine::new(model, &mut ws).unwrap();
+                    q.cost(&mut e2, &mut (), &g, &mut goal.clone()).unwrap() as f64
+                };
+                let fd = (cost_at(h) - cost_at(-h)) / (2.0 * h as f64);
+                let err = (dinit[i][k] as f64 - fd).abs() / largest;
+                worst = worst.max(err);
+                assert!(
+                    err <= 1e-3,
+                    "{kind:?} d cost / d state0[{i}][{k}]: bptt {} fd {fd} (rel {err:e})",
+                    dinit[i][k]
+                );
+            }
+        }
+    }
+    eprintln!("rollout (T = {T}) gradient vs finite differences: worst relative error {worst:e}");
+}

@@ -264,11 +264,21 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         Ok(out)
     }
 
-    /// Advances the graph one time step: `v' = predict * std_v + mean_v`, `p' = p + v' dt`,
-    /// for every object. On error (including a non-finite prediction) the graph is unchanged.
-    pub fn step(&mut self, g: &mut Graph<N, R>) -> Result<()> {
+    /// The next raw states of one time step, written to `next` `(n_objects)` rows:
+    /// `v' = predict * std_v + mean_v`, `p' = p + v' dt`; components past `2 * pos` are
+    /// copied. Errors as [`Engine::predict`], or on a non-finite prediction (naming the
+    /// first object); `next` is then unspecified.
+    pub fn predict_next(&mut self, g: &Graph<N, R>, next: &mut [[f32; MAX_STATE]]) -> Result<()> {
         if self.model.kind() == ModelKind::PartialObs {
             return Err(Error::CallWrongKind);
+        }
+        let n = g.n_objects();
+        if next.len() != n {
+            return Err(Error::CallShape {
+                what: "next",
+                expected: n,
+                found: next.len(),
+            });
         }
         let spec = self.model.spec();
         // validate() guarantees state == 2 * pos <= MAX_STATE for the dynamics kinds.
@@ -286,7 +296,13 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         }
         let out = self.predict(g)?;
         let mut bad = None;
-        for (i, (row, st)) in out.chunks_exact(pos).zip(g.state_rows()).enumerate() {
+        for (i, ((row, st), nx)) in out
+            .chunks_exact(pos)
+            .zip(g.state_rows())
+            .zip(next.iter_mut())
+            .enumerate()
+        {
+            *nx = *st;
             for k in 0..pos {
                 let s = &vel[k];
                 let v = row[k] * s.std + s.mean;
@@ -294,19 +310,23 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
                 if !(v.is_finite() && p.is_finite()) && bad.is_none() {
                     bad = Some(i);
                 }
+                nx[k] = p;
+                nx[pos + k] = v;
             }
         }
-        if let Some(index) = bad {
-            return Err(Error::OutputNotFinite { index });
+        match bad {
+            Some(index) => Err(Error::OutputNotFinite { index }),
+            None => Ok(()),
         }
-        for (row, st) in out.chunks_exact(pos).zip(g.state_rows_mut()) {
-            for k in 0..pos {
-                let s = &vel[k];
-                let v = row[k] * s.std + s.mean;
-                st[k] += v * dt;
-                st[pos + k] = v;
-            }
-        }
+    }
+
+    /// Advances the graph one time step (see [`Engine::predict_next`]). On error (including
+    /// a non-finite prediction) the graph is unchanged.
+    pub fn step(&mut self, g: &mut Graph<N, R>) -> Result<()> {
+        let mut next = [[0f32; MAX_STATE]; N];
+        let n = g.n_objects();
+        self.predict_next(g, &mut next[..n])?;
+        g.state_rows_mut().copy_from_slice(&next[..n]);
         Ok(())
     }
 

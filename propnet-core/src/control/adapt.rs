@@ -1,0 +1,86 @@
+//! Online estimation of attributes (mass, stiffness, size, ...): gradient descent on the
+//! error between the model's prediction from the previous observation and what was
+//! observed next.
+
+use crate::error::{Error, Result};
+use crate::graph::{Graph, MAX_ATTR, MAX_STATE};
+use crate::model::{Engine, GraphGrad};
+
+/// What one [`adapt_attributes`] step measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdaptReport {
+    /// Prediction error before the update: the mean over objects and velocity components
+    /// of `((v_pred - v_obs) / std_v)^2`.
+    pub error: f32,
+    /// Largest absolute change of an attribute.
+    pub max_change: f32,
+}
+
+/// One SGD step on the attributes of `g` selected by `mask` (per object and component):
+/// `attr -= lr * d error / d attr`, where `error` is the normalised squared error between
+/// the velocities predicted from `g` (the previous observation, with the current attribute
+/// estimates) and the observed next velocities `observed` `(n_objects)` rows. Changes are
+/// limited to `max_step` per call. `grad` is scratch. On error nothing changes.
+#[allow(clippy::too_many_arguments)]
+pub fn adapt_attributes<const N: usize, const R: usize, const F: usize>(
+    engine: &mut Engine<'_, '_, N, R, F>,
+    g: &mut Graph<N, R>,
+    observed: &[[f32; MAX_STATE]],
+    mask: &[[bool; MAX_ATTR]; N],
+    lr: f32,
+    max_step: f32,
+    grad: &mut GraphGrad<N, R>,
+) -> Result<AdaptReport> {
+    let n = g.n_objects();
+    if observed.len() != n {
+        return Err(Error::CallShape {
+            what: "observed",
+            expected: n,
+            found: observed.len(),
+        });
+    }
+    if let Some(i) = observed
+        .iter()
+        .position(|r| r.iter().any(|v| !v.is_finite()))
+    {
+        return Err(Error::InputNotFinite { index: i });
+    }
+    let spec = engine.model().spec();
+    let pos = spec.dims.pos as usize;
+    let mut vstd = [1f32; MAX_STATE];
+    for (v, s) in vstd
+        .iter_mut()
+        .zip(spec.norm.state.iter().skip(pos).take(pos))
+    {
+        *v = s.std;
+    }
+    let mut next = [[0f32; MAX_STATE]; N];
+    engine.predict_next(g, &mut next[..n])?;
+    let count = (n * pos).max(1) as f32;
+    let mut dnext = [[0f32; MAX_STATE]; N];
+    let mut err = 0.0;
+    for ((d, p), o) in dnext.iter_mut().zip(&next[..n]).zip(observed) {
+        for k in 0..pos {
+            let e = (p[pos + k] - o[pos + k]) / vstd[k];
+            err += e * e / count;
+            d[pos + k] = 2.0 * e / (vstd[k] * count);
+        }
+    }
+    grad.clear();
+    engine.step_vjp(g, &dnext[..n], grad)?;
+    let mut max_change = 0f32;
+    let dims = g.dims();
+    for ((row, grow), m) in g.attr_rows_mut().iter_mut().zip(&grad.attr).zip(mask) {
+        for k in 0..dims.attr {
+            if m[k] {
+                let d = (lr * grow[k]).clamp(-max_step, max_step);
+                row[k] -= d;
+                max_change = max_change.max(d.abs());
+            }
+        }
+    }
+    Ok(AdaptReport {
+        error: err,
+        max_change,
+    })
+}

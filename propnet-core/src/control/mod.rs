@@ -1,0 +1,17 @@
+//! Model-based control with a learned model (Algorithm 1 of the paper), in static memory:
+//! shooting over a horizon with Adam on the controls ([`Planner`]), receding-horizon MPC
+//! with a warm start, and online estimation of attributes ([`adapt_attributes`]).
+//!
+//! Gradients come from the engine's vector-Jacobian products, which recompute each step's
+//! activations: a plan of horizon `T` keeps only the `T` predicted states, so the memory is
+//! fixed at compile time by `N`, `R` and `T` and never grows as `T` times activations.
+
+mod adam;
+mod adapt;
+mod objective;
+mod shooting;
+
+pub use adam::Adam;
+pub use adapt::{adapt_attributes, AdaptReport};
+pub use objective::{GoalL2, Objective, Relations, TargetHeight};
+pub use shooting::{PlanConfig, PlanReport, Planner};

@@ -1,0 +1,288 @@
+//! Shooting over a horizon with Adam on the action sequence, box constraints, a fixed
+//! iteration budget and a warm start by shifting the previous plan (receding-horizon MPC).
+
+use super::adam::adam_update;
+use super::objective::{Objective, Relations};
+use crate::error::{Error, Result};
+use crate::graph::{Graph, GraphDims, MAX_ACTION, MAX_ATTR, MAX_STATE};
+use crate::model::{Engine, GraphGrad};
+
+/// How to plan: iterations, step size, which objects' actions are controls, and bounds.
+#[derive(Clone, Debug)]
+pub struct PlanConfig<const N: usize> {
+    /// Adam iterations per call (the fixed budget).
+    pub iters: usize,
+    /// Adam's learning rate, in action units.
+    pub lr: f32,
+    /// Objects whose actions are optimised; the others keep the plan's values.
+    pub controlled: [bool; N],
+    /// Lower bound of each action component.
+    pub lo: [f32; MAX_ACTION],
+    /// Upper bound of each action component.
+    pub hi: [f32; MAX_ACTION],
+}
+
+/// What one call of [`Planner::optimize`] did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlanReport {
+    /// Cost of the plan it started from.
+    pub initial_cost: f32,
+    /// Cost of the plan it kept (the best it evaluated).
+    pub best_cost: f32,
+    /// Iterations run.
+    pub iters: usize,
+}
+
+/// Memory of planning over `T` steps for graphs of `N` objects and `R` relations: the `T`
+/// predicted states, the plan, its gradient, Adam's moments and the best plan, plus one
+/// working graph and its gradient. Its size is fixed at compile time ([`Planner::BYTES`]);
+/// activations live in the engine's workspace, which needs
+/// [`crate::Model::grad_arena_floats`].
+#[derive(Clone)]
+pub struct Planner<const N: usize, const R: usize, const T: usize> {
+    traj: [[[f32; MAX_STATE]; N]; T],
+    plan: [[[f32; MAX_ACTION]; N]; T],
+    best: [[[f32; MAX_ACTION]; N]; T],
+    dplan: [[[f32; MAX_ACTION]; N]; T],
+    m: [[[f32; MAX_ACTION]; N]; T],
+    v: [[[f32; MAX_ACTION]; N]; T],
+    graph: Graph<N, R>,
+    grad: GraphGrad<N, R>,
+    dinit: [[f32; MAX_STATE]; N],
+    dattr: [[f32; MAX_ATTR]; N],
+}
+
+impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
+    /// Size in bytes.
+    pub const BYTES: usize = core::mem::size_of::<Self>();
+
+    /// A zero plan for graphs of `dims` (usable in a `static`).
+    pub const fn new(dims: GraphDims) -> Self {
+        Self {
+            traj: [[[0.0; MAX_STATE]; N]; T],
+            plan: [[[0.0; MAX_ACTION]; N]; T],
+            best: [[[0.0; MAX_ACTION]; N]; T],
+            dplan: [[[0.0; MAX_ACTION]; N]; T],
+            m: [[[0.0; MAX_ACTION]; N]; T],
+            v: [[[0.0; MAX_ACTION]; N]; T],
+            graph: Graph::empty(dims),
+            grad: GraphGrad::new(),
+            dinit: [[0.0; MAX_STATE]; N],
+            dattr: [[0.0; MAX_ATTR]; N],
+        }
+    }
+
+    /// The horizon.
+    pub const fn horizon(&self) -> usize {
+        T
+    }
+
+    /// The plan: `plan[t][i]` is object `i`'s action at step `t`.
+    pub fn plan(&self) -> &[[[f32; MAX_ACTION]; N]; T] {
+        &self.plan
+    }
+
+    /// The plan, to set a first guess.
+    pub fn plan_mut(&mut self) -> &mut [[[f32; MAX_ACTION]; N]; T] {
+        &mut self.plan
+    }
+
+    /// The action to apply now (the plan's first step).
+    pub fn first_action(&self) -> &[[f32; MAX_ACTION]; N] {
+        &self.plan[0]
+    }
+
+    /// The states predicted by the last rollout: `trajectory()[t - 1]` after step `t`.
+    pub fn trajectory(&self) -> &[[[f32; MAX_STATE]; N]; T] {
+        &self.traj
+    }
+
+    /// Gradient of the last [`Planner::cost_and_grad`] with respect to the initial states.
+    pub fn initial_state_grad(&self) -> &[[f32; MAX_STATE]; N] {
+        &self.dinit
+    }
+
+    /// Gradient of the last [`Planner::cost_and_grad`] with respect to the object
+    /// attributes (summed over the steps).
+    pub fn attr_grad(&self) -> &[[f32; MAX_ATTR]; N] {
+        &self.dattr
+    }
+
+    /// Gradient of the last [`Planner::cost_and_grad`] with respect to the plan.
+    pub fn plan_grad(&self) -> &[[[f32; MAX_ACTION]; N]; T] {
+        &self.dplan
+    }
+
+    /// Warm start for the next control period: the plan moves one step earlier and the last
+    /// step repeats its action.
+    pub fn shift(&mut self) {
+        if T > 1 {
+            self.plan.copy_within(1.., 0);
+        }
+    }
+
+    /// Loads step `t`'s input graph into the working graph: `g0`'s objects and relations with
+    /// the state before step `t` and the plan's actions, relations updated.
+    fn load_step(
+        &mut self,
+        g0: &Graph<N, R>,
+        t: usize,
+        rel: &mut impl Relations<N, R>,
+    ) -> Result<()> {
+        self.graph.clone_from(g0);
+        if t > 0 {
+            let n = self.graph.n_objects();
+            self.graph
+                .state_rows_mut()
+                .copy_from_slice(&self.traj[t - 1][..n]);
+        }
+        let n = self.graph.n_objects();
+        self.graph
+            .action_rows_mut()
+            .copy_from_slice(&self.plan[t][..n]);
+        rel.update(&mut self.graph)
+    }
+
+    /// Rolls the model out over the horizon from `g0` with the current plan, keeping the
+    /// predicted states.
+    pub fn rollout<const F: usize>(
+        &mut self,
+        engine: &mut Engine<'_, '_, N, R, F>,
+        rel: &mut impl Relations<N, R>,
+        g0: &Graph<N, R>,
+    ) -> Result<()> {
+        let n = g0.n_objects();
+        for t in 0..T {
+            self.load_step(g0, t, rel)?;
+            let mut next = [[0f32; MAX_STATE]; N];
+            engine.predict_next(&self.graph, &mut next[..n])?;
+            self.traj[t] = next;
+        }
+        Ok(())
+    }
+
+    /// The cost of the current plan from `g0` (a rollout, no gradient).
+    pub fn cost<const F: usize>(
+        &mut self,
+        engine: &mut Engine<'_, '_, N, R, F>,
+        rel: &mut impl Relations<N, R>,
+        g0: &Graph<N, R>,
+        obj: &mut impl Objective<N>,
+    ) -> Result<f32> {
+        self.rollout(engine, rel, g0)?;
+        obj.prepare(&self.traj);
+        let mut scratch = [[0f32; MAX_STATE]; N];
+        let mut c = 0.0;
+        for t in (0..T).rev() {
+            c += obj.stage(t + 1, &self.traj[t], &mut scratch);
+        }
+        Ok(c)
+    }
+
+    /// The cost of the current plan from `g0` and its gradient with respect to the plan,
+    /// the initial states and the attributes (back-propagation through time: each step's
+    /// activations are recomputed from its stored state).
+    pub fn cost_and_grad<const F: usize>(
+        &mut self,
+        engine: &mut Engine<'_, '_, N, R, F>,
+        rel: &mut impl Relations<N, R>,
+        g0: &Graph<N, R>,
+        obj: &mut impl Objective<N>,
+    ) -> Result<f32> {
+        self.rollout(engine, rel, g0)?;
+        obj.prepare(&self.traj);
+        let n = g0.n_objects();
+        let mut dstate = [[0f32; MAX_STATE]; N];
+        self.dattr = [[0.0; MAX_ATTR]; N];
+        let mut c = 0.0;
+        for t in (0..T).rev() {
+            c += obj.stage(t + 1, &self.traj[t], &mut dstate);
+            self.load_step(g0, t, rel)?;
+            self.grad.clear();
+            engine.step_vjp(&self.graph, &dstate[..n], &mut self.grad)?;
+            self.dplan[t] = self.grad.action;
+            dstate = self.grad.state;
+            for (a, g) in self.dattr.iter_mut().zip(&self.grad.attr) {
+                for (x, y) in a.iter_mut().zip(g) {
+                    *x += *y;
+                }
+            }
+        }
+        self.dinit = dstate;
+        if !c.is_finite() {
+            return Err(Error::OutputNotFinite { index: 0 });
+        }
+        Ok(c)
+    }
+
+    /// Shooting: `cfg.iters` Adam steps on the controlled actions from the current plan
+    /// (fresh moments), each clamped to the bounds; keeps the best plan evaluated. The
+    /// number of model evaluations is fixed: `iters` rollouts with their backward passes,
+    /// and one final rollout.
+    pub fn optimize<const F: usize>(
+        &mut self,
+        engine: &mut Engine<'_, '_, N, R, F>,
+        rel: &mut impl Relations<N, R>,
+        g0: &Graph<N, R>,
+        obj: &mut impl Objective<N>,
+        cfg: &PlanConfig<N>,
+    ) -> Result<PlanReport> {
+        self.clamp(cfg);
+        self.m = [[[0.0; MAX_ACTION]; N]; T];
+        self.v = [[[0.0; MAX_ACTION]; N]; T];
+        let mut initial = f32::NAN;
+        let mut best = f32::INFINITY;
+        for it in 0..cfg.iters {
+            let c = self.cost_and_grad(engine, rel, g0, obj)?;
+            if it == 0 {
+                initial = c;
+            }
+            if c < best {
+                best = c;
+                self.best = self.plan;
+            }
+            for step in self.dplan.iter_mut() {
+                for (row, on) in step.iter_mut().zip(&cfg.controlled) {
+                    if !*on {
+                        *row = [0.0; MAX_ACTION];
+                    }
+                }
+            }
+            adam_update(
+                self.plan.as_flattened_mut().as_flattened_mut(),
+                self.dplan.as_flattened().as_flattened(),
+                self.m.as_flattened_mut().as_flattened_mut(),
+                self.v.as_flattened_mut().as_flattened_mut(),
+                (it + 1) as f32,
+                cfg.lr,
+            );
+            self.clamp(cfg);
+        }
+        let c = self.cost(engine, rel, g0, obj)?;
+        if cfg.iters == 0 {
+            initial = c;
+        }
+        if c < best {
+            best = c;
+        } else {
+            self.plan = self.best;
+        }
+        Ok(PlanReport {
+            initial_cost: initial,
+            best_cost: best,
+            iters: cfg.iters,
+        })
+    }
+
+    fn clamp(&mut self, cfg: &PlanConfig<N>) {
+        for step in self.plan.iter_mut() {
+            for (row, on) in step.iter_mut().zip(&cfg.controlled) {
+                if *on {
+                    for (k, a) in row.iter_mut().enumerate() {
+                        *a = a.clamp(cfg.lo[k], cfg.hi[k]);
+                    }
+                }
+            }
+        }
+    }
+}

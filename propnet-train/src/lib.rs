@@ -7,6 +7,7 @@
 #![deny(missing_docs)]
 
 pub mod blobio;
+pub mod control;
 pub mod dataset;
 pub mod demo;
 pub mod error;

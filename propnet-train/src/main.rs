@@ -214,6 +214,45 @@ enum Cmd {
         #[arg(long, default_value_t = 45.0)]
         theta: f64,
     },
+    /// A control task of the paper with the core's gradient planner, against the
+    /// ground-truth scene: prints a table (and with --json a last line of JSON).
+    Control {
+        /// Task.
+        #[arg(long, value_enum)]
+        task: TaskArg,
+        /// Models as LABEL=PATH (repeatable); default: the shipped PropNet and IN models.
+        #[arg(long = "model")]
+        models: Vec<String>,
+        /// Number of targets (cradle).
+        #[arg(long, default_value_t = 20)]
+        targets: usize,
+        /// Adam iterations per plan.
+        #[arg(long, default_value_t = 50)]
+        iters: usize,
+        /// Adam learning rate (cradle: on the angle in radians).
+        #[arg(long, default_value_t = 0.1)]
+        lr: f32,
+        /// Seed of the targets.
+        #[arg(long, default_value_t = 2019)]
+        seed: u64,
+        /// Animation to write.
+        #[arg(long, default_value = "target/control.gif")]
+        gif: PathBuf,
+        /// Print one JSON object of the table's numbers as the last line.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Control tasks.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum TaskArg {
+    /// Newton's cradle: the left ball's angle for a target height of the right ball.
+    Cradle,
+    /// Rope: move the free end to a goal configuration.
+    Rope,
+    /// Box pushing under partial observation.
+    Box,
 }
 
 /// Model kinds on the command line.
@@ -464,8 +503,73 @@ fn run(cli: Cli) -> Result<(), HostError> {
             );
         }
         Cmd::Demo { model, theta } => print!("{}", demo::demo(&model, theta)?),
+        Cmd::Control {
+            task,
+            models,
+            targets,
+            iters,
+            lr,
+            seed,
+            gif,
+            json,
+        } => {
+            let models = parse_models(&models, task)?;
+            match task {
+                TaskArg::Cradle => {
+                    let t = propnet_train::control::CradleTask {
+                        targets,
+                        iters,
+                        lr,
+                        seed,
+                        ..Default::default()
+                    };
+                    if let Some(dir) = gif.parent() {
+                        std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+                            path: dir.display().to_string(),
+                            source,
+                        })?;
+                    }
+                    print!(
+                        "{}",
+                        propnet_train::control::cradle_report(&t, &models, json, Some(&gif))?
+                    );
+                }
+                TaskArg::Rope | TaskArg::Box => {
+                    return Err(HostError::Input(
+                        "this task is not implemented yet (see issue 4); only --task cradle runs"
+                            .into(),
+                    ))
+                }
+            }
+        }
     }
     Ok(())
+}
+
+/// `LABEL=PATH` model arguments, or the task's shipped models.
+fn parse_models(args: &[String], task: TaskArg) -> Result<Vec<(String, PathBuf)>, HostError> {
+    if args.is_empty() {
+        let scene = match task {
+            TaskArg::Cradle => "cradle",
+            TaskArg::Rope => "rope",
+            TaskArg::Box => "box",
+        };
+        return Ok(vec![
+            (
+                "PropNet".into(),
+                PathBuf::from(format!("models/{scene}-propnet.pnb")),
+            ),
+            ("IN".into(), PathBuf::from(format!("models/{scene}-in.pnb"))),
+        ]);
+    }
+    args.iter()
+        .map(|a| match a.split_once('=') {
+            Some((l, p)) if !l.is_empty() && !p.is_empty() => Ok((l.to_string(), PathBuf::from(p))),
+            _ => Err(HostError::Input(format!(
+                "--model {a}: expected LABEL=PATH"
+            ))),
+        })
+        .collect()
 }
 
 fn main() -> ExitCode {

@@ -157,3 +157,68 @@ pub fn xy_plot(
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }
+
+/// Ball positions of the ground-truth cradle over `steps` steps from each angle, one
+/// colour per angle, as an animated GIF (every 20th step).
+pub fn cradle_gif(path: &Path, angles: &[(&str, f64)], steps: usize) -> Result<()> {
+    use propnet_scenes::{Cradle, CradleParams};
+    let text = font();
+    let p = CradleParams::default();
+    let frames: Vec<Vec<Vec<[f64; 2]>>> = angles
+        .iter()
+        .map(|(_, deg)| {
+            let mut c = Cradle::new(p, *deg);
+            (0..steps)
+                .map(|_| {
+                    c.step();
+                    c.positions()
+                })
+                .collect()
+        })
+        .collect();
+    let root = BitMapBackend::gif(path, (480, 320), 40)
+        .map_err(|e| HostError::Input(format!("{}: {e}", path.display())))?
+        .into_drawing_area();
+    let colors = [BLUE, RED, GREEN, BLACK];
+    let err = |e: DrawingAreaErrorKind<_>| HostError::Input(format!("{}: {e}", path.display()));
+    for t in (0..steps).step_by(20) {
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(10)
+            .build_cartesian_2d(-420f64..320f64, -420f64..160f64)
+            .map_err(err)?;
+        for (k, frames) in frames.iter().enumerate() {
+            let col = colors[k % colors.len()];
+            for (b, q) in frames[t].iter().enumerate() {
+                let a = [p.anchor_x0 + p.spacing * b as f64, p.anchor_y];
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(a[0], a[1]), (q[0], q[1])],
+                        col.mix(0.4),
+                    )))
+                    .map_err(err)?;
+                chart
+                    .draw_series(std::iter::once(Circle::new(
+                        (q[0], q[1]),
+                        12,
+                        col.mix(0.6).filled(),
+                    )))
+                    .map_err(err)?;
+            }
+        }
+        if text {
+            let label: Vec<String> = angles
+                .iter()
+                .map(|(l, d)| format!("{l}: {d:.1} deg"))
+                .collect();
+            root.draw(&Text::new(
+                format!("step {t}   {}", label.join("   ")),
+                (10, 10),
+                ("sans-serif", 14).into_font(),
+            ))
+            .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(())
+}

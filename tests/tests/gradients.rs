@@ -3,6 +3,9 @@
 //! model kind: gradients of a scalar loss with respect to states, actions, object
 //! attributes and relation attributes agree to <= 1e-3 relative.
 
+// Finite differences perturb one indexed entry at a time; index loops say so plainly.
+#![allow(clippy::needless_range_loop)]
+
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use propnet_core::graph::MAX_STATE;
 use propnet_core::{Engine, Graph, GraphDims, GraphGrad, ModelKind, ModelSpec, Workspace};

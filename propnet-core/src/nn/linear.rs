@@ -119,9 +119,15 @@ fn tile<const RR: usize, const CC: usize>(
     }
 }
 
+/// Lanes of the transposed product's dot products: the same on every target (8 partial
+/// sums per dot product, reduced in one fixed tree), so results are the same bits everywhere.
+const LANES: usize = 8;
+
 /// Backward of [`matmul_acc`] with respect to its input:
 /// `dx(n, ni) += dy(n, no) · w(ni, no)^T`; rows of `dx` are `dxs` apart, rows of `dy` packed.
-/// Each `dx[r][k]` accumulates `dy[r][j] * w[k][j]` for `j = 0..no` in order.
+///
+/// Each `dx[r][k]` adds the dot product of `dy[r]` and `w[k]`, computed as 8 partial
+/// sums over `j = l, l + LANES, ...` (in order), reduced pairwise, then the tail `j` in order.
 pub fn matmul_t_acc(
     dx: &mut [f32],
     dxs: usize,
@@ -136,14 +142,47 @@ pub fn matmul_t_acc(
     if no == 0 {
         return;
     }
-    for (r, dyr) in dy.chunks_exact(no).take(n).enumerate() {
-        let dxr = &mut dx[r * dxs..r * dxs + ni];
-        for (d, wk) in dxr.iter_mut().zip(w.chunks_exact(no)) {
-            let mut acc = *d;
-            for (g, wv) in dyr.iter().zip(wk) {
-                acc += g * wv;
+    let mut r = 0;
+    while r + TR <= n {
+        t_rows::<TR>(dx, dxs, dy, w, r, ni, no);
+        r += TR;
+    }
+    while r < n {
+        t_rows::<1>(dx, dxs, dy, w, r, ni, no);
+        r += 1;
+    }
+}
+
+/// Rows `r0..r0 + RR` of [`matmul_t_acc`]: each weight row is loaded once for `RR` rows.
+#[inline(always)]
+fn t_rows<const RR: usize>(
+    dx: &mut [f32],
+    dxs: usize,
+    dy: &[f32],
+    w: &[f32],
+    r0: usize,
+    ni: usize,
+    no: usize,
+) {
+    let dyr: [&[f32]; RR] = core::array::from_fn(|rr| &dy[(r0 + rr) * no..(r0 + rr + 1) * no]);
+    let full = no - no % LANES;
+    for (k, wk) in w.chunks_exact(no).take(ni).enumerate() {
+        let mut acc = [[0f32; LANES]; RR];
+        for (c, wc) in wk[..full].chunks_exact(LANES).enumerate() {
+            for rr in 0..RR {
+                let g = &dyr[rr][c * LANES..c * LANES + LANES];
+                for l in 0..LANES {
+                    acc[rr][l] += g[l] * wc[l];
+                }
             }
-            *d = acc;
+        }
+        for rr in 0..RR {
+            let a = &acc[rr];
+            let mut sum = ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
+            for j in full..no {
+                sum += dyr[rr][j] * wk[j];
+            }
+            dx[(r0 + rr) * dxs + k] += sum;
         }
     }
 }

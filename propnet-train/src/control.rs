@@ -1,0 +1,285 @@
+//! `propnet control`: the paper's control tasks, run on the host against the ground-truth
+//! scenes, with the core's gradient planner ([`propnet_core::control`]).
+//!
+//! **Cradle** (paper §5.2): choose the left ball's initial angle so that the right ball's
+//! highest point reaches a target height. The model is rolled out for `horizon` steps
+//! from the angle, the cost is `(max_t y_right - target)^2`, and its gradient with respect
+//! to the initial states (back-propagated through the whole rollout by the core) is
+//! chained to the angle; Adam (lr 0.1 on the angle in radians) runs 50 iterations from 45°.
+//! Targets are the peak heights the ground-truth simulator gives from angles drawn
+//! uniformly in [15°, 75°]; the metric is the MSE in degrees² between the found and the
+//! true angles.
+
+use crate::error::{HostError, Result};
+use crate::run::boxed_workspace;
+use crate::scene::{self, CRADLE_N, CRADLE_R};
+use propnet_core::control::{Adam, Planner, TargetHeight};
+use propnet_core::{Engine, Graph, Model};
+use propnet_scenes::{Cradle, CradleParams, Rng};
+use std::time::Instant;
+
+/// Steps of a cradle control rollout: the right ball peaks before step 1000 for every
+/// angle up to 90°.
+pub const CRADLE_HORIZON: usize = 1000;
+
+/// Gradient arena floats for the cradle (the published PropNet needs less).
+pub const CRADLE_GRAD_F: usize = 65_536;
+
+/// Settings of the cradle task.
+#[derive(Clone, Debug)]
+pub struct CradleTask {
+    /// Number of targets.
+    pub targets: usize,
+    /// Adam iterations.
+    pub iters: usize,
+    /// Adam learning rate on the angle (radians).
+    pub lr: f32,
+    /// Initial angle (degrees).
+    pub start_deg: f64,
+    /// Seed of the target angles.
+    pub seed: u64,
+}
+
+impl Default for CradleTask {
+    fn default() -> Self {
+        Self {
+            targets: 20,
+            iters: 50,
+            lr: 0.1,
+            start_deg: 45.0,
+            seed: 2019,
+        }
+    }
+}
+
+/// One target's outcome.
+#[derive(Clone, Debug)]
+pub struct CradleOutcome {
+    /// True angle (degrees).
+    pub true_deg: f64,
+    /// Target height of the right ball.
+    pub target: f32,
+    /// Angle found (degrees).
+    pub found_deg: f64,
+    /// Model cost at the found angle.
+    pub model_cost: f32,
+    /// Right ball's peak height in the ground-truth simulator from the found angle.
+    pub achieved: f64,
+}
+
+/// The right ball's highest `y` over `steps` steps of the ground-truth simulator.
+pub fn true_peak(theta_deg: f64, steps: usize) -> f64 {
+    let mut c = Cradle::new(CradleParams::default(), theta_deg);
+    let nb = c.params.balls;
+    let mut peak = f64::NEG_INFINITY;
+    for _ in 0..steps {
+        c.step();
+        peak = peak.max(c.positions()[nb - 1][1]);
+    }
+    peak
+}
+
+/// The cradle graph at rest with the left ball raised by `theta` radians, and the
+/// derivative of the left ball's position with respect to `theta`.
+fn cradle_start(theta: f64) -> Result<(Graph<CRADLE_N, CRADLE_R>, [f64; 2])> {
+    let p = CradleParams::default();
+    let c = Cradle::new(p, theta.to_degrees());
+    let mut g = scene::cradle_graph()?;
+    let pos = c.positions();
+    let nb = p.balls;
+    for (k, q) in pos.iter().enumerate().take(nb) {
+        g.set_state(k, &[q[0] as f32, q[1] as f32, 0.0, 0.0])?;
+        g.set_attr(k, &[1.0, 0.0])?;
+        let a = c.anchor(k);
+        g.set_state(nb + k, &[a[0] as f32, a[1] as f32, 0.0, 0.0])?;
+        g.set_attr(nb + k, &[0.0, 1.0])?;
+    }
+    // Ball 0 at (ax - l sin theta, ay - l cos theta).
+    let dpos = [-p.length * theta.cos(), p.length * theta.sin()];
+    Ok((g, dpos))
+}
+
+/// Runs the cradle task with one model; returns the outcomes and the mean time per
+/// planning iteration (seconds).
+pub fn run_cradle(
+    model: &Model<'_>,
+    task: &CradleTask,
+    targets: &[(f64, f32)],
+    progress: &indicatif::ProgressBar,
+) -> Result<(Vec<CradleOutcome>, f64)> {
+    let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>();
+    let need = model.grad_arena_floats(CRADLE_N, CRADLE_R);
+    if need > CRADLE_GRAD_F {
+        return Err(HostError::Input(format!(
+            "model needs {need} gradient arena floats, the cradle task has {CRADLE_GRAD_F}"
+        )));
+    }
+    let mut engine = Engine::new(model.clone(), &mut ws)?;
+    let (g0, _) = cradle_start(0.0)?;
+    let mut planner = Box::new(Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::new(
+        g0.dims(),
+    ));
+    let nb = CradleParams::default().balls;
+    let mut out = Vec::new();
+    let t0 = Instant::now();
+    let mut iters = 0usize;
+    for &(true_deg, target) in targets {
+        let mut theta = [task.start_deg.to_radians() as f32];
+        let mut adam = Adam::<1>::new(task.lr);
+        let mut best = (f32::INFINITY, theta[0]);
+        let mut obj = TargetHeight::new(nb - 1, 1, target);
+        for _ in 0..task.iters {
+            let (g, dpos) = cradle_start(theta[0] as f64)?;
+            let c = planner.cost_and_grad(&mut engine, &mut (), &g, &mut obj)?;
+            iters += 1;
+            if c < best.0 {
+                best = (c, theta[0]);
+            }
+            let d0 = planner.initial_state_grad()[0];
+            let dtheta = (d0[0] as f64 * dpos[0] + d0[1] as f64 * dpos[1]) as f32;
+            adam.step(&mut theta, &[dtheta])?;
+            theta[0] = theta[0].clamp(0.0, std::f32::consts::FRAC_PI_2);
+        }
+        let (g, _) = cradle_start(theta[0] as f64)?;
+        let c = planner.cost(&mut engine, &mut (), &g, &mut obj)?;
+        if c < best.0 {
+            best = (c, theta[0]);
+        }
+        let found_deg = (best.1 as f64).to_degrees();
+        out.push(CradleOutcome {
+            true_deg,
+            target,
+            found_deg,
+            model_cost: best.0,
+            achieved: true_peak(found_deg, CRADLE_HORIZON),
+        });
+        progress.inc(1);
+    }
+    Ok((out, t0.elapsed().as_secs_f64() / iters.max(1) as f64))
+}
+
+/// The targets: true angles U(15°, 75°) (seeded per target) and the peak heights the
+/// ground-truth simulator gives from them.
+pub fn cradle_targets(task: &CradleTask) -> Vec<(f64, f32)> {
+    (0..task.targets)
+        .map(|j| {
+            let deg = Rng::for_rollout(task.seed, j as u64).uniform(15.0, 75.0);
+            (deg, true_peak(deg, CRADLE_HORIZON) as f32)
+        })
+        .collect()
+}
+
+/// MSE in degrees² between found and true angles.
+pub fn angle_mse(out: &[CradleOutcome]) -> f64 {
+    out.iter()
+        .map(|o| (o.found_deg - o.true_deg).powi(2))
+        .sum::<f64>()
+        / out.len().max(1) as f64
+}
+
+/// Runs the cradle task for each `(label, blob path)` (in parallel, one thread per model)
+/// and returns the printed table; with `json`, the last line is one JSON object of the
+/// table's numbers. Writes an animation of the first target to `gif` if given.
+pub fn cradle_report(
+    task: &CradleTask,
+    models: &[(String, std::path::PathBuf)],
+    json: bool,
+    gif: Option<&std::path::Path>,
+) -> Result<String> {
+    let targets = cradle_targets(task);
+    let blobs = models
+        .iter()
+        .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let multi = indicatif::MultiProgress::new();
+    if json {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let results: Vec<Result<(Vec<CradleOutcome>, f64)>> = std::thread::scope(|s| {
+        let handles: Vec<_> = blobs
+            .iter()
+            .map(|(label, blob)| {
+                let bar = multi.add(crate::progress::bar(targets.len() as u64, label, !json));
+                let targets = &targets;
+                std::thread::Builder::new()
+                    .stack_size(64 << 20)
+                    .spawn_scoped(s, move || {
+                        let model = blob.model()?;
+                        let r = run_cradle(&model, task, targets, &bar);
+                        bar.finish_and_clear();
+                        r
+                    })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| match h {
+                Ok(h) => h
+                    .join()
+                    .unwrap_or_else(|_| Err(HostError::Input("planner thread panicked".into()))),
+                Err(e) => Err(HostError::Input(format!("cannot start a thread: {e}"))),
+            })
+            .collect()
+    });
+    let mut s = String::new();
+    s.push_str(&format!(
+        "cradle: choose the initial angle so the right ball peaks at a target height\n\
+         {} targets (true angles U(15, 75) deg, seed {}), {} Adam iterations (lr {} rad) from {} deg, horizon {} steps\n\n",
+        task.targets, task.seed, task.iters, task.lr, task.start_deg, CRADLE_HORIZON
+    ));
+    s.push_str("| model | angle MSE (deg^2) | median |error| (deg) | peak-height RMSE (truth) | ms / planning iteration |\n|---|---|---|---|---|\n");
+    let mut js = serde_json::Map::new();
+    js.insert("task".into(), "cradle".into());
+    js.insert("targets".into(), task.targets.into());
+    let mut found_first = Vec::new();
+    for ((label, _), r) in blobs.iter().zip(results) {
+        let (out, per_iter) = r?;
+        if let Some(o) = out.first() {
+            found_first.push((label.clone(), o.found_deg));
+        }
+        let mse = angle_mse(&out);
+        let mut errs: Vec<f64> = out
+            .iter()
+            .map(|o| (o.found_deg - o.true_deg).abs())
+            .collect();
+        errs.sort_by(f64::total_cmp);
+        let med = errs.get(errs.len() / 2).copied().unwrap_or(f64::NAN);
+        let h_rmse = (out
+            .iter()
+            .map(|o| (o.achieved - o.target as f64).powi(2))
+            .sum::<f64>()
+            / out.len().max(1) as f64)
+            .sqrt();
+        s.push_str(&format!(
+            "| {label} | {mse:.2} | {med:.2} | {h_rmse:.2} | {:.1} |\n",
+            per_iter * 1e3
+        ));
+        js.insert(
+            label.clone(),
+            serde_json::json!({
+                "angle_mse_deg2": mse,
+                "median_abs_error_deg": med,
+                "peak_height_rmse": h_rmse,
+                "ms_per_iteration": per_iter * 1e3,
+                "found_deg": out.iter().map(|o| o.found_deg).collect::<Vec<_>>(),
+                "true_deg": out.iter().map(|o| o.true_deg).collect::<Vec<_>>(),
+            }),
+        );
+    }
+    s.push_str("\nThe paper: PropNet 3.08, IN 296.66 (deg^2).\n");
+    if let Some(path) = gif {
+        let mut angles = vec![("true".to_string(), targets.first().map_or(45.0, |t| t.0))];
+        angles.extend(found_first);
+        let named: Vec<(&str, f64)> = angles.iter().map(|(l, d)| (l.as_str(), *d)).collect();
+        crate::plot::cradle_gif(path, &named, CRADLE_HORIZON)?;
+        s.push_str(&format!(
+            "{}: the ground truth from the first target's true angle and from each model's found angle\n",
+            path.display()
+        ));
+    }
+    if json {
+        s.push_str(&serde_json::Value::Object(js).to_string());
+        s.push('\n');
+    }
+    Ok(s)
+}

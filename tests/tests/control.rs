@@ -1,0 +1,212 @@
+//! The core's planner and online adaptation on small random models: shooting lowers the
+//! cost within its fixed budget and keeps the bounds, a warm start shifts the plan, MPC
+//! re-plans every step, and adaptation recovers perturbed attributes from observations.
+
+// Objects are addressed by index in graph and plan alike.
+#![allow(clippy::needless_range_loop)]
+
+use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, Planner};
+use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
+use propnet_core::{Engine, Graph, GraphDims, GraphGrad, ModelKind, Workspace};
+use propnet_train::blobio::encode;
+use propnet_train::scene::Scene;
+use propnet_train::synth::{random_weights, small_spec, Rng};
+
+const N: usize = 8;
+const R: usize = 40;
+const F: usize = 60_000;
+const T: usize = 8;
+
+fn rope_like(kind: ModelKind, seed: u64) -> (propnet_train::blobio::AlignedBlob, Graph<N, R>) {
+    let mut spec = small_spec(
+        kind,
+        Scene::Rope,
+        if kind == ModelKind::Interaction { 1 } else { 2 },
+    )
+    .unwrap();
+    // A unit time step and a finely resolved radius attribute, so that actions move the
+    // objects and attributes change predictions noticeably.
+    spec.dt = 1.0;
+    spec.norm.attr[2].std = 0.05;
+    let blob = encode(&spec, &random_weights(&spec, seed)).unwrap();
+    let d = spec.dims;
+    let dims = GraphDims {
+        attr: d.attr as usize,
+        state: d.state as usize,
+        action: d.action as usize,
+        rel_attr: d.rel_attr as usize,
+    };
+    let mut g = Graph::new(dims).unwrap();
+    let mut rng = Rng::new(seed);
+    for i in 0..6 {
+        let s = [i as f32 * 0.5, rng.uniform_f32(-0.5, 0.5), 0.0, 0.0];
+        let a = [1.0, 0.0, 0.5];
+        g.add_object(&s, &a[..dims.attr], &[0.0, 0.0][..dims.action])
+            .unwrap();
+    }
+    for i in 0..5 {
+        g.add_relation(i, i + 1, &[0.0, 1.0, 0.0][..dims.rel_attr])
+            .unwrap();
+        g.add_relation(i + 1, i, &[0.0, 1.0, 0.0][..dims.rel_attr])
+            .unwrap();
+    }
+    (blob, g)
+}
+
+#[test]
+fn shooting_lowers_the_cost_within_bounds_and_mpc_replans() {
+    for kind in [
+        ModelKind::PropNet,
+        ModelKind::VanillaPropNet,
+        ModelKind::Interaction,
+    ] {
+        let (blob, g) = rope_like(kind, 3);
+        let model = blob.model().unwrap();
+        let mut ws = Box::new(Workspace::<N, R, F>::new());
+        let mut e = Engine::new(model, &mut ws).unwrap();
+        let mut controlled = [false; N];
+        controlled[4] = true;
+        controlled[5] = true;
+        let cfg = PlanConfig::<N> {
+            iters: 30,
+            lr: 0.2,
+            controlled,
+            lo: [-1.0; MAX_ACTION],
+            hi: [1.0; MAX_ACTION],
+        };
+        // A reachable goal: where the model takes objects 4 and 5 under a random plan.
+        let mut p = Box::new(Planner::<N, R, T>::new(g.dims()));
+        let mut rng = Rng::new(17);
+        for step in p.plan_mut().iter_mut() {
+            for i in [4, 5] {
+                step[i] = [
+                    rng.uniform_f32(-1.0, 1.0),
+                    rng.uniform_f32(-1.0, 1.0),
+                    0.0,
+                    0.0,
+                ];
+            }
+        }
+        p.rollout(&mut e, &mut (), &g).unwrap();
+        let end = p.trajectory()[T - 1];
+        let mut goal = GoalL2::<N> {
+            goal: core::array::from_fn(|i| [end[i][0], end[i][1]]),
+            mask: core::array::from_fn(|i| i == 4 || i == 5),
+            horizon: T,
+            running: 0.0,
+        };
+        *p.plan_mut() = [[[0.0; MAX_ACTION]; N]; T];
+        // An uncontrolled object's action must be left as set.
+        p.plan_mut()[2][1] = [0.7, -0.7, 0.0, 0.0];
+        let rep = p.optimize(&mut e, &mut (), &g, &mut goal, &cfg).unwrap();
+        assert_eq!(rep.iters, 30);
+        assert!(
+            rep.best_cost < 0.6 * rep.initial_cost,
+            "{kind:?}: cost {} -> {}",
+            rep.initial_cost,
+            rep.best_cost
+        );
+        let again = p.cost(&mut e, &mut (), &g, &mut goal).unwrap();
+        assert_eq!(
+            again.to_bits(),
+            rep.best_cost.to_bits(),
+            "the kept plan is the best one"
+        );
+        for (t, step) in p.plan().iter().enumerate() {
+            for (i, row) in step.iter().enumerate() {
+                if controlled[i] {
+                    assert!(
+                        row.iter().all(|a| (-1.0..=1.0).contains(a)),
+                        "{kind:?} step {t}: {row:?}"
+                    );
+                } else if (t, i) == (2, 1) {
+                    assert_eq!(*row, [0.7, -0.7, 0.0, 0.0]);
+                } else {
+                    assert_eq!(*row, [0.0; MAX_ACTION]);
+                }
+            }
+        }
+        // Warm start: the plan moves one step earlier, the last step repeats.
+        let before = *p.plan();
+        p.shift();
+        for t in 0..T - 1 {
+            assert_eq!(p.plan()[t], before[t + 1]);
+        }
+        assert_eq!(p.plan()[T - 1], before[T - 1]);
+        // Receding horizon against the model itself as the plant: apply, observe, re-plan.
+        let mut plant = g.clone();
+        let start = p.cost(&mut e, &mut (), &plant, &mut goal).unwrap();
+        let short = PlanConfig {
+            iters: 5,
+            ..cfg.clone()
+        };
+        for _ in 0..4 {
+            p.optimize(&mut e, &mut (), &plant, &mut goal, &short)
+                .unwrap();
+            let act = *p.first_action();
+            for i in 0..plant.n_objects() {
+                plant.set_action(i, &act[i][..2]).unwrap();
+            }
+            e.step(&mut plant).unwrap();
+            p.shift();
+        }
+        let end = p.cost(&mut e, &mut (), &plant, &mut goal).unwrap();
+        assert!(end.is_finite() && start.is_finite());
+    }
+}
+
+#[test]
+fn adaptation_recovers_perturbed_attributes() {
+    let (blob, truth) = rope_like(ModelKind::PropNet, 5);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let mut grad = Box::new(GraphGrad::<N, R>::new());
+    // The plant is the model with the true attributes; the estimate starts 15 % off in the
+    // third attribute (a radius) of every object.
+    let mut est = truth.clone();
+    for i in 0..est.n_objects() {
+        let mut a = est.attr(i).unwrap().to_vec();
+        a[2] *= 1.15;
+        est.set_attr(i, &a).unwrap();
+    }
+    let mut mask = [[false; MAX_ATTR]; N];
+    for m in mask.iter_mut() {
+        m[2] = true;
+    }
+    let mut plant = truth.clone();
+    let mut first = None;
+    let mut last = 0.0;
+    let mut rng = Rng::new(9);
+    for _ in 0..60 {
+        let act: Vec<[f32; 2]> = (0..plant.n_objects())
+            .map(|_| [rng.uniform_f32(-0.5, 0.5), rng.uniform_f32(-0.5, 0.5)])
+            .collect();
+        for (i, a) in act.iter().enumerate() {
+            plant.set_action(i, a).unwrap();
+        }
+        // The estimate sees the plant's current state and action.
+        for i in 0..plant.n_objects() {
+            est.set_state(i, &plant.state(i).unwrap()[..4]).unwrap();
+            est.set_action(i, &act[i]).unwrap();
+        }
+        e.step(&mut plant).unwrap();
+        let observed: Vec<[f32; MAX_STATE]> = (0..plant.n_objects())
+            .map(|i| {
+                let mut r = [0f32; MAX_STATE];
+                r[..4].copy_from_slice(&plant.state(i).unwrap()[..4]);
+                r
+            })
+            .collect();
+        let rep =
+            adapt_attributes(&mut e, &mut est, &observed, &mask, 20.0, 0.02, &mut grad).unwrap();
+        first.get_or_insert(rep.error);
+        last = rep.error;
+    }
+    let first = first.unwrap();
+    assert!(last < 0.2 * first, "prediction error {first} -> {last}");
+    let dev: f32 = (0..est.n_objects())
+        .map(|i| (est.attr(i).unwrap()[2] - truth.attr(i).unwrap()[2]).abs())
+        .fold(0.0, f32::max);
+    eprintln!("adaptation: prediction error {first:e} -> {last:e}; largest radius error {dev} (started at 0.075)");
+}

@@ -1,10 +1,13 @@
 //! # propnet-firmware-sim
 //!
-//! Will run `propnet-core` the way firmware does — a fixed-rate loop over `static` memory,
-//! sensors with noise, latency and faults, saturating actuators — against the simulated
-//! plant (issue 5). Not implemented yet: this crate currently only fixes its place in the
-//! workspace and its dependency on the core alone.
-#![no_std]
+//! Runs `propnet-core` the way firmware does, against the ground-truth scenes of
+//! `propnet-scenes` as the plant: controllers called once per tick with sensor readings,
+//! returning actuator commands, in memory sized at compile time.
+//!
+//! - [`rope`]: the rope task — the graph the core sees, goals made by random forces, PD and
+//!   MPC controllers, and episodes against the simulated rope.
 #![deny(missing_docs)]
+
+pub mod rope;
 
 pub use propnet_core;

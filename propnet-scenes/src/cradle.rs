@@ -211,6 +211,21 @@ impl Cradle {
     }
 }
 
+/// The cradle's 18 relations `(receiver, sender)`: ball-anchor both ways, then neighbouring
+/// balls both ways, in the authors' order.
+pub fn relations() -> Vec<(usize, usize)> {
+    let mut r = Vec::new();
+    for k in 0..5 {
+        r.push((k, k + 5));
+        r.push((k + 5, k));
+    }
+    for k in 0..4 {
+        r.push((k, k + 1));
+        r.push((k + 1, k));
+    }
+    r
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

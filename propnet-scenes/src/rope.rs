@@ -339,6 +339,30 @@ impl Rope {
     }
 }
 
+/// The rope's relations `(receiver, sender, type)` for `m` masses and 2 cylinders (objects
+/// `m`, `m + 1`); type 0 collision, 1 one-hop, 2 two-hop, in the authors' order.
+pub fn relations(m: usize) -> Vec<(usize, usize, usize)> {
+    let mut r = Vec::new();
+    for i in 0..m {
+        r.push((i, m, 0));
+        r.push((i, m + 1, 0));
+    }
+    for i in 0..m {
+        for j in 0..m {
+            r.push((i, j, 0));
+        }
+    }
+    for i in 0..m - 1 {
+        r.push((i, i + 1, 1));
+        r.push((i + 1, i, 1));
+    }
+    for i in 0..m - 2 {
+        r.push((i, i + 2, 2));
+        r.push((i + 2, i, 2));
+    }
+    r
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -283,3 +283,237 @@ pub fn cradle_report(
     }
     Ok(s)
 }
+
+// ------------------------------------------------------------------------------------
+// Rope (paper §5.3)
+// ------------------------------------------------------------------------------------
+
+/// Settings of the rope task.
+#[derive(Clone, Debug)]
+pub struct RopeTask {
+    /// Episodes per condition (at 15 masses).
+    pub episodes: usize,
+    /// MPC settings (iterations, learning rate).
+    pub mpc: propnet_firmware_sim::rope::MpcSettings,
+    /// Seed of the evaluation episodes (PD is tuned on `seed + 1`).
+    pub seed: u64,
+    /// Rope lengths of the Generalise condition.
+    pub lengths: Vec<usize>,
+}
+
+impl Default for RopeTask {
+    fn default() -> Self {
+        Self {
+            episodes: 5,
+            mpc: Default::default(),
+            seed: 2019,
+            lengths: vec![10, 12, 14, 16, 18, 20],
+        }
+    }
+}
+
+/// The four conditions: (name, radius scale, adaptation steps, lengths).
+fn rope_conditions(task: &RopeTask) -> Vec<(&'static str, f32, usize, Vec<usize>)> {
+    let fifteen = vec![15; task.episodes];
+    vec![
+        ("Normal", 1.0, 0, fifteen.clone()),
+        ("Bias", 1.15, 0, fifteen.clone()),
+        ("Adapt", 1.15, 20, fifteen),
+        ("Generalise", 1.0, 0, task.lengths.clone()),
+    ]
+}
+
+/// PD gains tuned on episodes of `seed` (grid search on the controlled masses' final
+/// distance to their goals).
+pub fn tune_pd(seed: u64, episodes: usize) -> Result<(f32, f32)> {
+    use propnet_firmware_sim::rope::{episode, run_episode, Pd};
+    let mut best = (f64::INFINITY, 0.0, 0.0);
+    for kp in [1.0f32, 2.0, 4.0, 8.0, 16.0] {
+        for kd in [0.0f32, 0.05, 0.1, 0.2, 0.4] {
+            let mut err = 0.0;
+            for e in 0..episodes {
+                let ep = episode(15, seed, e as u64);
+                let m = ep.goal.len();
+                let goal = [m - 2, m - 1].map(|k| [ep.goal[k][0] as f32, ep.goal[k][1] as f32]);
+                let mut frames = Vec::new();
+                let mut pd = Pd { kp, kd, goal };
+                run_episode(&ep, &mut pd, Some(&mut frames))?;
+                if let Some(last) = frames.last() {
+                    err += propnet_firmware_sim::rope::goal_mse(&last[m - 2..], &ep.goal[m - 2..]);
+                }
+            }
+            if err < best.0 {
+                best = (err, kp, kd);
+            }
+        }
+    }
+    Ok((best.1, best.2))
+}
+
+/// Mean final goal MSE of one controller kind over a condition's episodes, and the mean
+/// controller time per tick (seconds).
+fn rope_condition(
+    blob: Option<&crate::blobio::AlignedBlob>,
+    pd: (f32, f32),
+    task: &RopeTask,
+    cond: &(&'static str, f32, usize, Vec<usize>),
+    frames: Option<&mut Vec<Vec<[f64; 2]>>>,
+    bar: &indicatif::ProgressBar,
+) -> Result<(f64, f64)> {
+    use propnet_firmware_sim::rope::{episode, run_episode, MpcSettings, Pd, RopeMpc, MPC_F, N, R};
+    let mut total = 0.0;
+    let mut time = 0.0;
+    let mut frames = frames;
+    for (e, &m) in cond.3.iter().enumerate() {
+        let ep = episode(m, task.seed, e as u64);
+        let t0 = Instant::now();
+        let mse = match blob {
+            None => {
+                let goal = [m - 2, m - 1].map(|k| [ep.goal[k][0] as f32, ep.goal[k][1] as f32]);
+                let mut c = Pd {
+                    kp: pd.0,
+                    kd: pd.1,
+                    goal,
+                };
+                run_episode(&ep, &mut c, frames.take())?
+            }
+            Some(blob) => {
+                let model = blob.model()?;
+                let mut ws = boxed_workspace::<N, R, MPC_F>();
+                let settings = MpcSettings {
+                    radius_scale: cond.1,
+                    adapt_steps: cond.2,
+                    ..task.mpc.clone()
+                };
+                let mut c = RopeMpc::new(model, &mut ws, &ep, settings)?;
+                run_episode(&ep, &mut c, frames.take())?
+            }
+        };
+        time += t0.elapsed().as_secs_f64() / propnet_firmware_sim::rope::EPISODE as f64;
+        total += mse;
+        bar.inc(1);
+    }
+    let k = cond.3.len().max(1) as f64;
+    Ok((total / k, time / k))
+}
+
+/// One controller's (mean goal MSE, seconds per tick) per condition, and the frames of its
+/// first episode.
+type ControllerRows = (Vec<(f64, f64)>, Vec<Vec<[f64; 2]>>);
+
+/// Runs the rope task: PD and each `(label, blob)` under the four conditions; returns the
+/// printed table (with `json`, a last line of JSON) and writes a GIF of PropNet's first
+/// Normal episode.
+pub fn rope_report(
+    task: &RopeTask,
+    models: &[(String, std::path::PathBuf)],
+    json: bool,
+    gif: Option<&std::path::Path>,
+) -> Result<String> {
+    let pd = tune_pd(task.seed + 1, task.episodes)?;
+    let blobs = models
+        .iter()
+        .map(|(l, p)| Ok((l.clone(), Some(crate::blobio::AlignedBlob::read(p)?))))
+        .collect::<Result<Vec<_>>>()?;
+    let mut ctls: Vec<(String, Option<crate::blobio::AlignedBlob>)> = vec![("PD".into(), None)];
+    ctls.extend(blobs);
+    let conds = rope_conditions(task);
+    let per_ctl: u64 = conds.iter().map(|c| c.3.len() as u64).sum();
+    let multi = indicatif::MultiProgress::new();
+    if json {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let results: Vec<Result<ControllerRows>> = std::thread::scope(|s| {
+        let handles: Vec<_> = ctls
+            .iter()
+            .map(|(label, blob)| {
+                let bar = multi.add(crate::progress::bar(per_ctl, label, !json));
+                let conds = &conds;
+                std::thread::Builder::new()
+                    .stack_size(64 << 20)
+                    .spawn_scoped(s, move || {
+                        let mut frames = Vec::new();
+                        let mut rows = Vec::new();
+                        for (ci, c) in conds.iter().enumerate() {
+                            let f = (ci == 0).then_some(&mut frames);
+                            rows.push(rope_condition(blob.as_ref(), pd, task, c, f, &bar)?);
+                        }
+                        bar.finish_and_clear();
+                        Ok((rows, frames))
+                    })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| match h {
+                Ok(h) => h
+                    .join()
+                    .unwrap_or_else(|_| Err(HostError::Input("controller thread panicked".into()))),
+                Err(e) => Err(HostError::Input(format!("cannot start a thread: {e}"))),
+            })
+            .collect()
+    });
+    let mut s = String::new();
+    s.push_str(&format!(
+        "rope: impulses on the two free-end masses to reach a goal made by {} steps of random forces\n\
+         episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?}\n\
+         MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}; PD gains kp {} kd {} (tuned on seed {})\n\
+         Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
+         MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
+        propnet_firmware_sim::rope::GOAL_STEPS,
+        propnet_firmware_sim::rope::EPISODE,
+        task.episodes,
+        task.seed,
+        task.lengths,
+        propnet_firmware_sim::rope::HORIZON,
+        task.mpc.iters,
+        task.mpc.lr,
+        propnet_firmware_sim::rope::IMPULSE_MAX,
+        pd.0,
+        pd.1,
+        task.seed + 1,
+        propnet_firmware_sim::rope::RopeMpc::memory_bytes(),
+    ));
+    s.push_str("final goal MSE (mean over masses and coordinates of the squared distance)\n\n");
+    s.push_str("| controller | Normal | Bias | Adapt | Generalise | ms / tick |\n|---|---|---|---|---|---|\n");
+    let mut js = serde_json::Map::new();
+    js.insert("task".into(), "rope".into());
+    let mut gif_frames = None;
+    for ((label, _), r) in ctls.iter().zip(results) {
+        let (rows, frames) = r?;
+        let ms = rows.iter().map(|r| r.1).sum::<f64>() / rows.len().max(1) as f64 * 1e3;
+        s.push_str(&format!(
+            "| {label} | {:.2} | {:.2} | {:.2} | {:.2} | {ms:.1} |\n",
+            rows[0].0, rows[1].0, rows[2].0, rows[3].0
+        ));
+        let mut o = serde_json::Map::new();
+        for (c, r) in conds.iter().zip(&rows) {
+            o.insert(c.0.to_lowercase(), r.0.into());
+        }
+        o.insert("ms_per_tick".into(), ms.into());
+        js.insert(label.clone(), serde_json::Value::Object(o));
+        if label == "PropNet" || (gif_frames.is_none() && label != "PD") {
+            gif_frames = Some(frames);
+        }
+    }
+    s.push_str("\nThe paper: PD 2.50, PropNet best.\n");
+    if let (Some(path), Some(frames)) = (gif, gif_frames) {
+        let ep = propnet_firmware_sim::rope::episode(15, task.seed, 0);
+        crate::plot::rope_gif(
+            path,
+            &frames,
+            &ep.goal,
+            &ep.init.cylinders,
+            &ep.init.cyl_radius,
+        )?;
+        s.push_str(&format!(
+            "{}: the first Normal episode under MPC (goal as crosses)\n",
+            path.display()
+        ));
+    }
+    if json {
+        s.push_str(&serde_json::Value::Object(js).to_string());
+        s.push('\n');
+    }
+    Ok(s)
+}

@@ -226,9 +226,15 @@ enum Cmd {
         /// Number of targets (cradle).
         #[arg(long, default_value_t = 20)]
         targets: usize,
-        /// Adam iterations per plan.
-        #[arg(long, default_value_t = 50)]
-        iters: usize,
+        /// Episodes per condition (rope).
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+        /// Adam learning rate of the rope MPC (impulse units).
+        #[arg(long, default_value_t = 5.0)]
+        lr_rope: f32,
+        /// Adam iterations per plan (default: cradle 50, rope 10 per tick).
+        #[arg(long)]
+        iters: Option<usize>,
         /// Adam learning rate (cradle: on the angle in radians).
         #[arg(long, default_value_t = 0.1)]
         lr: f32,
@@ -507,6 +513,8 @@ fn run(cli: Cli) -> Result<(), HostError> {
             task,
             models,
             targets,
+            episodes,
+            lr_rope,
             iters,
             lr,
             seed,
@@ -518,7 +526,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 TaskArg::Cradle => {
                     let t = propnet_train::control::CradleTask {
                         targets,
-                        iters,
+                        iters: iters.unwrap_or(50),
                         lr,
                         seed,
                         ..Default::default()
@@ -534,9 +542,31 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         propnet_train::control::cradle_report(&t, &models, json, Some(&gif))?
                     );
                 }
-                TaskArg::Rope | TaskArg::Box => {
+                TaskArg::Rope => {
+                    let t = propnet_train::control::RopeTask {
+                        episodes,
+                        seed,
+                        mpc: propnet_firmware_sim::rope::MpcSettings {
+                            iters: iters.unwrap_or(10),
+                            lr: lr_rope,
+                            ..Default::default()
+                        },
+                        ..Default::default()
+                    };
+                    if let Some(dir) = gif.parent() {
+                        std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+                            path: dir.display().to_string(),
+                            source,
+                        })?;
+                    }
+                    print!(
+                        "{}",
+                        propnet_train::control::rope_report(&t, &models, json, Some(&gif))?
+                    );
+                }
+                TaskArg::Box => {
                     return Err(HostError::Input(
-                        "this task is not implemented yet (see issue 4); only --task cradle runs"
+                        "--task box is not implemented yet (the box scene and latent model training come first; see issue 3)"
                             .into(),
                     ))
                 }

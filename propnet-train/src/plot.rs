@@ -222,3 +222,62 @@ pub fn cradle_gif(path: &Path, angles: &[(&str, f64)], steps: usize) -> Result<(
     }
     Ok(())
 }
+
+/// An animated GIF of a rope episode: the masses (dots, joined) at every step, the goal
+/// (crosses) and the cylinders.
+pub fn rope_gif(
+    path: &Path,
+    frames: &[Vec<[f64; 2]>],
+    goal: &[[f64; 2]],
+    cylinders: &[[f64; 2]; 2],
+    radii: &[f64; 2],
+) -> Result<()> {
+    let text = font();
+    let root = BitMapBackend::gif(path, (400, 400), 80)
+        .map_err(|e| HostError::Input(format!("{}: {e}", path.display())))?
+        .into_drawing_area();
+    let err = |e: DrawingAreaErrorKind<_>| HostError::Input(format!("{}: {e}", path.display()));
+    for (t, f) in frames.iter().enumerate() {
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(10)
+            .build_cartesian_2d(50f64..550f64, 50f64..550f64)
+            .map_err(err)?;
+        for (c, r) in cylinders.iter().zip(radii) {
+            // 500 units over ~380 pixels.
+            let px = (*r * 380.0 / 500.0) as i32;
+            chart
+                .draw_series(std::iter::once(Circle::new(
+                    (c[0], c[1]),
+                    px,
+                    BLACK.mix(0.3).filled(),
+                )))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(goal.iter().map(|g| Cross::new((g[0], g[1]), 4, RED)))
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                f.iter().map(|q| (q[0], q[1])).collect::<Vec<_>>(),
+                BLUE,
+            )))
+            .map_err(err)?;
+        chart
+            .draw_series(
+                f.iter()
+                    .map(|q| Circle::new((q[0], q[1]), 3, BLUE.filled())),
+            )
+            .map_err(err)?;
+        if text {
+            root.draw(&Text::new(
+                format!("step {}", t + 1),
+                (10, 10),
+                ("sans-serif", 14).into_font(),
+            ))
+            .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(())
+}

@@ -77,44 +77,8 @@ impl Scene {
     }
 }
 
-/// The cradle's 18 relations `(receiver, sender)`: ball-anchor both ways, then neighbouring
-/// balls both ways, in the authors' order.
-pub fn cradle_relations() -> Vec<(usize, usize)> {
-    let mut r = Vec::new();
-    for k in 0..5 {
-        r.push((k, k + 5));
-        r.push((k + 5, k));
-    }
-    for k in 0..4 {
-        r.push((k, k + 1));
-        r.push((k + 1, k));
-    }
-    r
-}
-
-/// The rope's relations `(receiver, sender, type)` for `m` masses and 2 cylinders (objects
-/// `m`, `m + 1`); type 0 collision, 1 one-hop, 2 two-hop, in the authors' order.
-pub fn rope_relations_list(m: usize) -> Vec<(usize, usize, usize)> {
-    let mut r = Vec::new();
-    for i in 0..m {
-        r.push((i, m, 0));
-        r.push((i, m + 1, 0));
-    }
-    for i in 0..m {
-        for j in 0..m {
-            r.push((i, j, 0));
-        }
-    }
-    for i in 0..m - 1 {
-        r.push((i, i + 1, 1));
-        r.push((i + 1, i, 1));
-    }
-    for i in 0..m - 2 {
-        r.push((i, i + 2, 2));
-        r.push((i + 2, i, 2));
-    }
-    r
-}
+pub use propnet_scenes::cradle::relations as cradle_relations;
+pub use propnet_scenes::rope::relations as rope_relations_list;
 
 /// Builds a graph of `n` objects (zero features) with the given relations.
 pub fn graph_with<const N: usize, const R: usize>(

@@ -6,8 +6,25 @@
 //!
 //! - [`rope`]: the rope task — the graph the core sees, goals made by random forces, PD and
 //!   MPC controllers, and episodes against the simulated rope.
+//! - [`firmware`]: the firmware-shaped controller (static memory, boot from a blob, one
+//!   call per tick, a defined outcome for every fault) and the fault-injecting simulator.
 #![deny(missing_docs)]
 
+pub mod firmware;
 pub mod rope;
 
 pub use propnet_core;
+
+/// Copies `bytes` into memory that lives for the rest of the program, 4-byte aligned (the
+/// blob's weights are read in place as f32): the simulated flash.
+pub fn leak_aligned(bytes: &[u8]) -> &'static [u8] {
+    let mut words = vec![0u32; bytes.len().div_ceil(4)];
+    bytemuck::cast_slice_mut::<u32, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+    let words: &'static [u32] = Box::leak(words.into_boxed_slice());
+    &bytemuck::cast_slice::<u32, u8>(words)[..bytes.len()]
+}
+
+/// Reads a blob file into simulated flash (see [`leak_aligned`]).
+pub fn read_flash(path: &std::path::Path) -> std::io::Result<&'static [u8]> {
+    Ok(leak_aligned(&std::fs::read(path)?))
+}

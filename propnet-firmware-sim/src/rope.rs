@@ -188,12 +188,19 @@ impl Default for MpcSettings {
     }
 }
 
+/// The memory of a rope MPC: workspace, planner and gradient scratch.
+pub type MpcMemory<'w> = (
+    &'w mut Workspace<N, R, MPC_F>,
+    &'w mut Planner<N, R, HORIZON>,
+    &'w mut GraphGrad<N, R>,
+);
+
 /// MPC with a learned model: at every tick, shooting over [`HORIZON`] steps towards the goal
 /// (every step of the horizon weighted equally), warm-started from the previous plan.
 pub struct RopeMpc<'b, 'w> {
     engine: Engine<'b, 'w, N, R, MPC_F>,
-    planner: Box<Planner<N, R, HORIZON>>,
-    grad: Box<GraphGrad<N, R>>,
+    planner: &'w mut Planner<N, R, HORIZON>,
+    grad: &'w mut GraphGrad<N, R>,
     g: Graph<N, R>,
     m: usize,
     goal: GoalL2<N>,
@@ -206,13 +213,15 @@ pub struct RopeMpc<'b, 'w> {
 }
 
 impl<'b, 'w> RopeMpc<'b, 'w> {
-    /// An MPC for episode `ep` with `model` in `ws`.
+    /// An MPC for episode `ep` with `model`, in the memory `mem` (workspace, planner,
+    /// gradient scratch; statics in firmware). The plan starts at zero.
     pub fn new(
         model: Model<'b>,
-        ws: &'w mut Workspace<N, R, MPC_F>,
+        mem: MpcMemory<'w>,
         ep: &Episode,
         settings: MpcSettings,
     ) -> Result<Self, Error> {
+        let (ws, planner, grad) = mem;
         let m = ep.init.pos.len();
         let need = model.grad_arena_floats(N, R);
         if need > MPC_F {
@@ -244,10 +253,11 @@ impl<'b, 'w> RopeMpc<'b, 'w> {
             lo: [-IMPULSE_MAX; MAX_ACTION],
             hi: [IMPULSE_MAX; MAX_ACTION],
         };
+        *planner.plan_mut() = [[[0.0; MAX_ACTION]; N]; HORIZON];
         Ok(Self {
             engine,
-            planner: Box::new(Planner::new(DIMS)),
-            grad: Box::new(GraphGrad::new()),
+            planner,
+            grad,
             g,
             m,
             goal,
@@ -333,7 +343,7 @@ impl RopeController for RopeMpc<'_, '_> {
             &mask,
             self.settings.adapt_lr,
             0.5,
-            &mut self.grad,
+            self.grad,
         )?;
         self.adapted = self.adapted.max(rep.max_change);
         for i in 0..n {

@@ -360,7 +360,9 @@ fn rope_condition(
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
     bar: &indicatif::ProgressBar,
 ) -> Result<(f64, f64)> {
-    use propnet_firmware_sim::rope::{episode, run_episode, MpcSettings, Pd, RopeMpc, MPC_F, N, R};
+    use propnet_firmware_sim::rope::{
+        episode, run_episode, MpcSettings, Pd, RopeMpc, DIMS, HORIZON, MPC_F, N, R,
+    };
     let mut total = 0.0;
     let mut time = 0.0;
     let mut frames = frames;
@@ -380,12 +382,15 @@ fn rope_condition(
             Some(blob) => {
                 let model = blob.model()?;
                 let mut ws = boxed_workspace::<N, R, MPC_F>();
+                let mut planner = Box::new(Planner::<N, R, HORIZON>::new(DIMS));
+                let mut grad = Box::new(propnet_core::GraphGrad::<N, R>::new());
                 let settings = MpcSettings {
                     radius_scale: cond.1,
                     adapt_steps: cond.2,
                     ..task.mpc.clone()
                 };
-                let mut c = RopeMpc::new(model, &mut ws, &ep, settings)?;
+                let mem = (&mut *ws, &mut *planner, &mut *grad);
+                let mut c = RopeMpc::new(model, mem, &ep, settings)?;
                 run_episode(&ep, &mut c, frames.take())?
             }
         };

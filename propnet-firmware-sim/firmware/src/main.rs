@@ -11,6 +11,7 @@ use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use panic_semihosting as _;
+use propnet_core::control::{Planner, TargetHeight};
 use propnet_core::{include_blob, Engine, Graph, GraphDims, Model, Workspace};
 
 /// The model, read in place from flash.
@@ -18,6 +19,20 @@ static BLOB: &[u8] = include_blob!("../blob/model.pnb");
 
 /// Activation memory: fixed at compile time (cradle capacity).
 static mut WS: Workspace<10, 18, 16_384> = Workspace::new();
+
+/// Horizon of the MPC tick.
+const MPC_H: usize = 20;
+
+/// The graph's feature lengths (cradle).
+const DIMS: GraphDims = GraphDims {
+    attr: 2,
+    state: 4,
+    action: 0,
+    rel_attr: 1,
+};
+
+/// The planner's memory: per-step states, plan, Adam moments (fixed at compile time).
+static mut PLANNER: Planner<10, 18, MPC_H> = Planner::new(DIMS);
 
 /// Rollout length (override at build time with `PROPNET_FW_STEPS`).
 const STEPS: usize = match option_env!("PROPNET_FW_STEPS") {
@@ -79,21 +94,9 @@ fn stack_high_water() -> usize {
     top - p
 }
 
-#[entry]
-fn main() -> ! {
-    paint_stack();
-    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
-    let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
-    // SAFETY: the only reference to WS, taken once at boot.
-    let ws = unsafe { &mut *core::ptr::addr_of_mut!(WS) };
-    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
-    let dims = GraphDims {
-        attr: 2,
-        state: 4,
-        action: 0,
-        rel_attr: 1,
-    };
-    let mut g: Graph<10, 18> = Graph::new(dims).unwrap_or_else(|_| fail("graph"));
+/// The cradle at rest with the left ball raised (the host test builds the same graph).
+fn cradle() -> Graph<10, 18> {
+    let mut g: Graph<10, 18> = Graph::new(DIMS).unwrap_or_else(|_| fail("graph"));
     for k in 0..10 {
         let x = -100.0 + 50.0 * (k % 5) as f32;
         let (y, attr) = if k < 5 {
@@ -117,6 +120,18 @@ fn main() -> ! {
         let _ = g.add_relation(k, k + 1, &[0.0]);
         let _ = g.add_relation(k + 1, k, &[0.0]);
     }
+    g
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
+    let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
+    // SAFETY: the only reference to WS, taken once at boot.
+    let ws = unsafe { &mut *core::ptr::addr_of_mut!(WS) };
+    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
+    let mut g = cradle();
     cp.SYST.set_clock_source(SystClkSource::Core);
     cp.SYST.set_reload(0x00FF_FFFF);
     cp.SYST.clear_current();
@@ -158,6 +173,34 @@ fn main() -> ! {
         2 * CALIBRATION_ITERS,
         c0.wrapping_sub(c1) & 0x00FF_FFFF
     );
+    // One MPC tick: the cost of the right ball's peak height over MPC_H predicted steps
+    // from the initial state and its gradient with respect to that state (back-propagation
+    // through time, activations recomputed), if the gradient calls fit the workspace.
+    let need = engine.model().grad_arena_floats(10, 18);
+    if need <= 16_384 {
+        // SAFETY: the only reference to PLANNER, taken once.
+        let planner = unsafe { &mut *core::ptr::addr_of_mut!(PLANNER) };
+        let g0 = cradle();
+        let mut obj = TargetHeight::new(4, 1, -100.0);
+        let m0 = cortex_m::peripheral::SYST::get_current();
+        let cost = planner
+            .cost_and_grad(&mut engine, &mut (), &g0, &mut obj)
+            .unwrap_or_else(|_| fail("mpc tick"));
+        let m1 = cortex_m::peripheral::SYST::get_current();
+        let d = planner.initial_state_grad()[0];
+        hprintln!(
+            "mpc {} {:08x} {:08x} {:08x} {:08x} {:08x}",
+            MPC_H,
+            cost.to_bits(),
+            d[0].to_bits(),
+            d[1].to_bits(),
+            d[2].to_bits(),
+            d[3].to_bits()
+        );
+        hprintln!("mpc horizon {} systick {}", MPC_H, m0.wrapping_sub(m1) & 0x00FF_FFFF);
+    } else {
+        hprintln!("mpc skipped: the gradient calls need {} floats of workspace", need);
+    }
     hprintln!("stack high-water {} bytes", stack_high_water());
     debug::exit(debug::EXIT_SUCCESS);
     loop {}

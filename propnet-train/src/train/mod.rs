@@ -40,6 +40,9 @@ pub enum Size {
     Published,
     /// A compact model for real time on a Cortex-M4F (encoders 32/48, effects 32).
     Compact,
+    /// A microcontroller-sized model: one cradle step in about 40 k multiply-adds
+    /// (encoders 16/16, effects 16), for real time at dt = 1 ms on a 168 MHz Cortex-M4F.
+    Mcu,
     /// A tiny model for CI smoke runs.
     Tiny,
 }
@@ -152,6 +155,19 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
                 relation: &[48, 48, 32][..],
                 object: &[32, 32][..],
                 predictor: &[32][..],
+            },
+        ),
+        Size::Mcu => (
+            PropNetShape {
+                obj_enc: &[16, 16],
+                rel_enc: &[16, 16],
+                effect: 16,
+                predictor: &[16],
+            },
+            VanillaShape {
+                relation: &[16, 16][..],
+                object: &[16, 16][..],
+                predictor: &[16][..],
             },
         ),
         Size::Tiny => (

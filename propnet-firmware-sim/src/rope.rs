@@ -24,7 +24,7 @@ pub const WARMUP: usize = 5;
 /// Largest impulse component on a controlled mass (actuator saturation).
 pub const IMPULSE_MAX: f32 = 60.0;
 /// Workspace floats of the rope MPC (gradient calls at 22 objects / 514 relations).
-pub const MPC_F: usize = 393_216;
+pub const MPC_F: usize = 196_608;
 
 /// The rope graph's feature lengths: attributes `[moving, fixed, radius]`, state
 /// `[x, y, vx, vy]`, action `[ix, iy]`, relation one-hot `[collision, one-hop, two-hop]`.

@@ -227,6 +227,19 @@ pub fn cradle_report(
          {} targets (true angles U(15, 75) deg, seed {}), {} Adam iterations (lr {} rad) from {} deg, horizon {} steps\n\n",
         task.targets, task.seed, task.iters, task.lr, task.start_deg, CRADLE_HORIZON
     ));
+    s.push_str(&format!(
+        "memory per planner: workspace {} bytes (Workspace<{CRADLE_N}, {CRADLE_R}, {CRADLE_GRAD_F}>) + planner {} bytes (Planner<{CRADLE_N}, {CRADLE_R}, {CRADLE_HORIZON}>: the {CRADLE_HORIZON} predicted states, plan, Adam moments)\n",
+        propnet_core::Workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>::BYTES,
+        Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::BYTES
+    ));
+    for (label, blob) in &blobs {
+        let m = blob.model()?;
+        s.push_str(&format!(
+            "  {label}: the gradient calls need {} bytes of workspace\n",
+            4 * m.grad_arena_floats(CRADLE_N, CRADLE_R)
+        ));
+    }
+    s.push('\n');
     s.push_str("| model | angle MSE (deg^2) | median |error| (deg) | peak-height RMSE (truth) | ms / planning iteration |\n|---|---|---|---|---|\n");
     let mut js = serde_json::Map::new();
     js.insert("task".into(), "cradle".into());

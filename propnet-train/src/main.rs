@@ -366,6 +366,11 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 m.arena_bytes(objects, relations),
                 m.multiply_adds(objects, relations)
             );
+            println!(
+                "gradient calls (backward, MPC) at {objects} objects / {relations} relations: {} floats ({} bytes)",
+                m.grad_arena_floats(objects, relations),
+                4 * m.grad_arena_floats(objects, relations)
+            );
         }
         Cmd::Synth {
             kind,

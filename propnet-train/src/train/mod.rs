@@ -40,8 +40,8 @@ pub enum Size {
     Published,
     /// A compact model for real time on a Cortex-M4F (encoders 32/48, effects 32).
     Compact,
-    /// A microcontroller-sized model: one cradle step in about 40 k multiply-adds
-    /// (encoders 16/16, effects 16), for real time at dt = 1 ms on a 168 MHz Cortex-M4F.
+    /// A microcontroller-sized model: one cradle step in about 31 k multiply-adds (one-layer
+    /// encoders of 16, effects 16), for real time at dt = 1 ms on a 168 MHz Cortex-M4F.
     Mcu,
     /// A tiny model for CI smoke runs.
     Tiny,
@@ -159,14 +159,14 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
         ),
         Size::Mcu => (
             PropNetShape {
-                obj_enc: &[16, 16],
-                rel_enc: &[16, 16],
+                obj_enc: &[16],
+                rel_enc: &[16],
                 effect: 16,
                 predictor: &[16],
             },
             VanillaShape {
-                relation: &[16, 16][..],
-                object: &[16, 16][..],
+                relation: &[16][..],
+                object: &[16][..],
                 predictor: &[16][..],
             },
         ),

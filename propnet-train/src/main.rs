@@ -191,6 +191,10 @@ enum Cmd {
         /// Loss.
         #[arg(long, value_enum, default_value = "l1")]
         loss: propnet_train::train::Loss,
+        /// Steps of the multi-step loss (the model rolled out on its own predictions from
+        /// each sampled state; 1 = one-step loss).
+        #[arg(long, default_value_t = 1)]
+        unroll: usize,
         /// Held-out fraction when there is no --valid.
         #[arg(long, default_value_t = 0.1)]
         valid_frac: f64,
@@ -478,6 +482,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             focus,
             event_dv,
             loss,
+            unroll,
             valid_frac,
             valid_rollouts,
             seed,
@@ -504,6 +509,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 event_dv,
                 loss,
                 seed,
+                unroll,
             };
             let st = propnet_train::train::train(cfg, &out, resume, true)?;
             println!(

@@ -32,6 +32,7 @@ fn tiny_training_run_learns_and_resumes() {
         event_dv: 50.0,
         loss: Loss::L1,
         seed: 3,
+        unroll: 2,
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);

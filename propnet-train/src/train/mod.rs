@@ -13,9 +13,9 @@ use crate::plot::{xy_plot, Series};
 use crate::run::{self, position_mse, Drive};
 use crate::scene::{self, Scene, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use data::{make_batch, Rollouts, Sample};
-use model::{forward, Net};
+use model::{forward, Batch, Net};
 use plotters::style::RGBColor;
 use propnet_core::blob::{Dims, Norm, PropNetShape, VanillaShape};
 use propnet_core::{Model, ModelKind, ModelSpec};
@@ -92,6 +92,15 @@ pub struct TrainConfig {
     pub loss: Loss,
     /// Seed.
     pub seed: u64,
+    /// Steps of the multi-step loss: from each sampled state the model is rolled out this
+    /// many steps on its own predictions (recorded attributes and actions), and the loss is
+    /// the mean over the steps. 1: the one-step loss.
+    #[serde(default = "one")]
+    pub unroll: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Progress of a run; saved as `state.json` in the checkpoint directory.
@@ -194,6 +203,40 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
             )))
         }
     })
+}
+
+/// The next input of an unrolled step: the previous input `x` `(rows, attr + state +
+/// action)`, normalised, and its prediction `pred` `(rows, 2)` (the normalised next
+/// velocity) give the predicted state `[p + v dt, v]`, normalised; attributes and actions
+/// come from `recorded` (the data's input at that step).
+fn unrolled_input(
+    spec: &ModelSpec,
+    x: Tensor<2>,
+    pred: Tensor<2>,
+    recorded: Tensor<2>,
+    d: propnet_core::GraphDims,
+) -> Tensor<2> {
+    let rows = x.dims()[0];
+    let a = d.attr;
+    let (ps, vs) = (&spec.norm.state[0..2], &spec.norm.state[2..4]);
+    let mut parts = vec![recorded.clone().slice([0..rows, 0..a])];
+    for c in 0..2 {
+        // p' = p + v dt in raw units, renormalised: x_p + (pred std_v + mean_v) dt / std_p.
+        let v = pred
+            .clone()
+            .slice([0..rows, c..c + 1])
+            .mul_scalar(vs[c].std)
+            .add_scalar(vs[c].mean);
+        let p = x.clone().slice([0..rows, a + c..a + c + 1]) + v.mul_scalar(spec.dt / ps[c].std);
+        parts.push(p);
+    }
+    // The normalised velocity is the prediction itself (same statistics).
+    parts.push(pred);
+    let w = x.dims()[1];
+    if w > a + 4 {
+        parts.push(recorded.slice([0..rows, a + 4..w]));
+    }
+    Tensor::cat(parts, 1)
 }
 
 /// Rollout position MSE of `model` on `rollouts` of `data`, `steps` steps each (all cores).
@@ -343,7 +386,16 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     };
 
     let mut rng = Rng::for_rollout(cfg.seed, state.epoch as u64);
-    let t_max = data.t - 1;
+    let unroll = cfg.unroll.max(1);
+    if unroll >= data.t {
+        return Err(HostError::Input(format!(
+            "--unroll {unroll}: rollouts have only {} steps",
+            data.t
+        )));
+    }
+    let dims = scene.dims();
+    // Samples leave room for the unrolled steps.
+    let t_max = data.t - unroll;
     let events: Vec<Sample> = if cfg.focus > 0.0 {
         train_idx
             .iter()
@@ -411,12 +463,23 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
             let (batch, target) = make_batch(
                 &data, &rels, &spec.norm, &samples, cfg.noise, &mut rng, &device,
             );
-            let pred = forward(&net, &spec, &batch)?;
-            let diff = pred - target;
-            let loss = match cfg.loss {
-                Loss::L1 => diff.abs().mean(),
-                Loss::L2 => diff.powi_scalar(2).mean(),
+            let mut pred = forward(&net, &spec, &batch)?;
+            let step_loss = |d: Tensor<2>| match cfg.loss {
+                Loss::L1 => d.abs().mean(),
+                Loss::L2 => d.powi_scalar(2).mean(),
             };
+            let mut loss = step_loss(pred.clone() - target);
+            let mut x = batch.x;
+            for k in 1..unroll {
+                // Step k's input: recorded attributes and actions, the predicted state.
+                let shifted: Vec<Sample> = samples.iter().map(|&(r, t)| (r, t + k)).collect();
+                let (b2, y2) =
+                    make_batch(&data, &rels, &spec.norm, &shifted, 0.0, &mut rng, &device);
+                x = unrolled_input(&spec, x, pred, b2.x.clone(), dims);
+                pred = forward(&net, &spec, &Batch { x: x.clone(), ..b2 })?;
+                loss = loss + step_loss(pred.clone() - y2);
+            }
+            let loss = loss.div_scalar(unroll as f32);
             let lv = loss.clone().into_scalar::<f32>() as f64;
             loss_sum += lv;
             let grads = GradientsParams::from_grads(loss.backward(), &net);
@@ -559,5 +622,66 @@ pub fn kind_named(s: &str) -> Result<ModelKind> {
         "vanilla" => Ok(ModelKind::VanillaPropNet),
         "propnet" => Ok(ModelKind::PropNet),
         _ => Err(HostError::Input(format!("unknown model {s}"))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::generate_cradle;
+
+    /// From the recorded next velocity, the unrolled input is the recorded next input: the
+    /// datasets' velocities are (p_{t+1} - p_t) / dt, so p_t + v_{t+1} dt = p_{t+1}.
+    #[test]
+    fn unrolled_input_with_a_perfect_prediction_is_the_next_input() {
+        let dir = std::env::temp_dir().join(format!("propnet-unroll-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.safetensors");
+        crate::dataset::write_safetensors(&path, &generate_cradle(2, 9, false).unwrap()).unwrap();
+        let data = Rollouts::load(&path, Scene::Cradle).unwrap();
+        let norm = data.norm(&[0, 1]);
+        let cfg = TrainConfig {
+            scene: "cradle".into(),
+            model: "propnet".into(),
+            steps: 1,
+            size: Size::Tiny,
+            data: vec![],
+            valid: None,
+            valid_frac: 0.1,
+            valid_rollouts: 1,
+            epochs: 1,
+            iters: 1,
+            batch: 1,
+            lr: 1e-3,
+            patience: 1,
+            stop_patience: 1,
+            noise: 0.0,
+            focus: 0.0,
+            event_dv: 50.0,
+            loss: Loss::L1,
+            seed: 1,
+            unroll: 2,
+        };
+        let spec = spec_for(&cfg, norm).unwrap();
+        let rels = data.relations().unwrap();
+        let dev = Device::flex();
+        let mut rng = Rng::new(1);
+        let samples = [(0usize, 100usize), (1, 500)];
+        let (b0, y0) = make_batch(&data, &rels, &spec.norm, &samples, 0.0, &mut rng, &dev);
+        let next: Vec<Sample> = samples.iter().map(|&(r, t)| (r, t + 1)).collect();
+        let (b1, _) = make_batch(&data, &rels, &spec.norm, &next, 0.0, &mut rng, &dev);
+        let x1 = unrolled_input(&spec, b0.x, y0, b1.x.clone(), Scene::Cradle.dims());
+        let a: Vec<f32> = x1.into_data().try_to_vec::<f32>().unwrap();
+        let b: Vec<f32> = b1.x.into_data().try_to_vec::<f32>().unwrap();
+        let worst = a
+            .iter()
+            .zip(&b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0f32, f32::max);
+        assert!(
+            worst < 1e-4,
+            "unrolled input differs from the recorded one by {worst}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

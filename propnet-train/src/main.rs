@@ -195,6 +195,9 @@ enum Cmd {
         /// each sampled state; 1 = one-step loss).
         #[arg(long, default_value_t = 1)]
         unroll: usize,
+        /// Start from this blob (fine-tuning): its weights and normalisation.
+        #[arg(long)]
+        init: Option<PathBuf>,
         /// Held-out fraction when there is no --valid.
         #[arg(long, default_value_t = 0.1)]
         valid_frac: f64,
@@ -483,6 +486,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             event_dv,
             loss,
             unroll,
+            init,
             valid_frac,
             valid_rollouts,
             seed,
@@ -510,6 +514,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 loss,
                 seed,
                 unroll,
+                init,
             };
             let st = propnet_train::train::train(cfg, &out, resume, true)?;
             println!(

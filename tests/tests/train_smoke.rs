@@ -33,6 +33,7 @@ fn tiny_training_run_learns_and_resumes() {
         loss: Loss::L1,
         seed: 3,
         unroll: 2,
+        init: None,
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);

@@ -97,6 +97,10 @@ pub struct TrainConfig {
     /// the mean over the steps. 1: the one-step loss.
     #[serde(default = "one")]
     pub unroll: usize,
+    /// Start from this blob's weights and normalisation (fine-tuning) instead of random
+    /// weights; its layers must be those of the config's model.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 fn one() -> usize {
@@ -352,6 +356,26 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     }
     let norm = data.norm(&train_idx);
     let spec = spec_for(&cfg, norm)?;
+    let init = match &cfg.init {
+        None => None,
+        Some(p) => {
+            let blob = AlignedBlob::read(p)?;
+            let m = blob.model()?;
+            let s = m.spec().clone();
+            if s.kind != spec.kind || s.layers != spec.layers || s.dims != spec.dims {
+                return Err(HostError::Input(format!(
+                    "--init {}: its model is not the config's ({:?}, {} layers)",
+                    p.display(),
+                    s.kind,
+                    s.layers.len()
+                )));
+            }
+            let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
+            Some((s, w))
+        }
+    };
+    // Fine-tuning keeps the initial blob's normalisation (its weights were trained for it).
+    let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let rels = data.relations()?;
     let device = Device::flex().autodiff();
     std::fs::create_dir_all(&dir).map_err(|source| HostError::Io {
@@ -377,7 +401,10 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         (Net::from_weights(&spec, &w, &device), st)
     } else {
         (
-            Net::init(&spec, cfg.seed, &device),
+            match &init {
+                Some((_, w)) => Net::from_weights(&spec, w, &device),
+                None => Net::init(&spec, cfg.seed, &device),
+            },
             TrainState {
                 lr: cfg.lr,
                 ..Default::default()
@@ -661,6 +688,7 @@ mod tests {
             loss: Loss::L1,
             seed: 1,
             unroll: 2,
+            init: None,
         };
         let spec = spec_for(&cfg, norm).unwrap();
         let rels = data.relations().unwrap();

@@ -177,6 +177,45 @@ pub fn angle_mse(out: &[CradleOutcome]) -> f64 {
         / out.len().max(1) as f64
 }
 
+/// Runs `work` on every `(label, _)` item, one thread each (64 MiB stacks: planners are
+/// large), with a progress bar of `units` per item (hidden with `json`); results in item order.
+fn on_threads<I: Sync, T: Send>(
+    items: &[(String, I)],
+    units: u64,
+    json: bool,
+    work: impl Fn(&(String, I), &indicatif::ProgressBar) -> Result<T> + Sync,
+) -> Vec<Result<T>> {
+    let multi = indicatif::MultiProgress::new();
+    if json {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let work = &work;
+    std::thread::scope(|s| {
+        let handles: Vec<_> = items
+            .iter()
+            .map(|item| {
+                let bar = multi.add(crate::progress::bar(units, &item.0, !json));
+                std::thread::Builder::new()
+                    .stack_size(64 << 20)
+                    .spawn_scoped(s, move || {
+                        let r = work(item, &bar);
+                        bar.finish_and_clear();
+                        r
+                    })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| match h {
+                Ok(h) => h
+                    .join()
+                    .unwrap_or_else(|_| Err(HostError::Input("worker thread panicked".into()))),
+                Err(e) => Err(HostError::Input(format!("cannot start a thread: {e}"))),
+            })
+            .collect()
+    })
+}
+
 /// Runs the cradle task for each `(label, blob path)` (in parallel, one thread per model)
 /// and returns the printed table; with `json`, the last line is one JSON object of the
 /// table's numbers. Writes an animation of the first target to `gif` if given.
@@ -191,35 +230,9 @@ pub fn cradle_report(
         .iter()
         .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
         .collect::<Result<Vec<_>>>()?;
-    let multi = indicatif::MultiProgress::new();
-    if json {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let results: Vec<Result<(Vec<CradleOutcome>, f64)>> = std::thread::scope(|s| {
-        let handles: Vec<_> = blobs
-            .iter()
-            .map(|(label, blob)| {
-                let bar = multi.add(crate::progress::bar(targets.len() as u64, label, !json));
-                let targets = &targets;
-                std::thread::Builder::new()
-                    .stack_size(64 << 20)
-                    .spawn_scoped(s, move || {
-                        let model = blob.model()?;
-                        let r = run_cradle(&model, task, targets, &bar);
-                        bar.finish_and_clear();
-                        r
-                    })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| match h {
-                Ok(h) => h
-                    .join()
-                    .unwrap_or_else(|_| Err(HostError::Input("planner thread panicked".into()))),
-                Err(e) => Err(HostError::Input(format!("cannot start a thread: {e}"))),
-            })
-            .collect()
+    let results = on_threads(&blobs, targets.len() as u64, json, |(_, blob), bar| {
+        let model = blob.model()?;
+        run_cradle(&model, task, &targets, bar)
     });
     let mut s = String::new();
     s.push_str(&format!(
@@ -415,10 +428,6 @@ fn rope_condition(
     Ok((total / k, time / k))
 }
 
-/// One controller's (mean goal MSE, seconds per tick) per condition, and the frames of its
-/// first episode.
-type ControllerRows = (Vec<(f64, f64)>, Vec<Vec<[f64; 2]>>);
-
 /// Runs the rope task: PD and each `(label, blob)` under the four conditions; returns the
 /// printed table (with `json`, a last line of JSON) and writes a GIF of PropNet's first
 /// Normal episode.
@@ -437,39 +446,14 @@ pub fn rope_report(
     ctls.extend(blobs);
     let conds = rope_conditions(task);
     let per_ctl: u64 = conds.iter().map(|c| c.3.len() as u64).sum();
-    let multi = indicatif::MultiProgress::new();
-    if json {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let results: Vec<Result<ControllerRows>> = std::thread::scope(|s| {
-        let handles: Vec<_> = ctls
-            .iter()
-            .map(|(label, blob)| {
-                let bar = multi.add(crate::progress::bar(per_ctl, label, !json));
-                let conds = &conds;
-                std::thread::Builder::new()
-                    .stack_size(64 << 20)
-                    .spawn_scoped(s, move || {
-                        let mut frames = Vec::new();
-                        let mut rows = Vec::new();
-                        for (ci, c) in conds.iter().enumerate() {
-                            let f = (ci == 0).then_some(&mut frames);
-                            rows.push(rope_condition(blob.as_ref(), pd, task, c, f, &bar)?);
-                        }
-                        bar.finish_and_clear();
-                        Ok((rows, frames))
-                    })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| match h {
-                Ok(h) => h
-                    .join()
-                    .unwrap_or_else(|_| Err(HostError::Input("controller thread panicked".into()))),
-                Err(e) => Err(HostError::Input(format!("cannot start a thread: {e}"))),
-            })
-            .collect()
+    let results = on_threads(&ctls, per_ctl, json, |(_, blob), bar| {
+        let mut frames = Vec::new();
+        let mut rows = Vec::new();
+        for (ci, c) in conds.iter().enumerate() {
+            let f = (ci == 0).then_some(&mut frames);
+            rows.push(rope_condition(blob.as_ref(), pd, task, c, f, bar)?);
+        }
+        Ok((rows, frames))
     });
     let mut s = String::new();
     s.push_str(&format!(

@@ -538,6 +538,12 @@ fn run(cli: Cli) -> Result<(), HostError> {
             json,
         } => {
             let models = parse_models(&models, task)?;
+            if let Some(dir) = gif.parent() {
+                std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+                    path: dir.display().to_string(),
+                    source,
+                })?;
+            }
             match task {
                 TaskArg::Cradle => {
                     let t = propnet_train::control::CradleTask {
@@ -547,12 +553,6 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         seed,
                         ..Default::default()
                     };
-                    if let Some(dir) = gif.parent() {
-                        std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
-                            path: dir.display().to_string(),
-                            source,
-                        })?;
-                    }
                     print!(
                         "{}",
                         propnet_train::control::cradle_report(&t, &models, json, Some(&gif))?
@@ -569,12 +569,6 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         },
                         ..Default::default()
                     };
-                    if let Some(dir) = gif.parent() {
-                        std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
-                            path: dir.display().to_string(),
-                            source,
-                        })?;
-                    }
                     print!(
                         "{}",
                         propnet_train::control::rope_report(&t, &models, json, Some(&gif))?

@@ -214,18 +214,27 @@ fn backward_matches_burn_autodiff_for_every_kind() {
 }
 
 /// Makes every ReLU of the case's model active on its inputs: weights |w| / sqrt(n_in)
-/// (each output's weights sum to at most 1) and biases 4, so every pre-activation is
-/// positive for inputs in [-3, 3] (first layers) or positive inputs (later layers). The
-/// model is then affine near the inputs.
+/// (each output's weights sum to at most 1); biases 4 on the first layer of every MLP, so its
+/// pre-activations are positive for inputs in [-3, 3], and 0.01 elsewhere, where inputs are
+/// outputs of ReLUs (non-negative) times non-negative weights. The model is then affine near
+/// the inputs, and activations stay small (so f32 rounding of a loss stays small too).
 fn make_all_active(c: &mut Case) {
+    let mut first = vec![false; c.spec.layers.len()];
+    let mut k = 0;
+    for &count in c.spec.mlps.iter() {
+        if let Some(f) = first.get_mut(k) {
+            *f = true;
+        }
+        k += count as usize;
+    }
     let mut off = 0;
-    for l in &c.spec.layers {
+    for (l, is_first) in c.spec.layers.iter().zip(&first) {
         let (i, o) = (l.n_in as usize, l.n_out as usize);
         for w in &mut c.weights[off..off + i * o] {
             *w = w.abs() / (i as f32).sqrt();
         }
         for b in &mut c.weights[off + i * o..off + i * o + o] {
-            *b = 4.0;
+            *b = if *is_first { 4.0 } else { 0.01 };
         }
         off += i * o + o;
     }
@@ -467,4 +476,122 @@ fn rollout_gradient_matches_finite_differences() {
         }
     }
     eprintln!("rollout (T = {T}) gradient vs finite differences: worst relative error {worst:e}");
+}
+
+/// The partial-observation model's gradients: `encode_vjp` (latent with respect to the
+/// visible boxes' states) and `roll_vjp` (next latent with respect to the latent and action
+/// history) against central finite differences, every ReLU active (the model is affine
+/// there, so large steps are exact and keep f32 rounding of the loss small: 1.0 on the
+/// states, which stay within [-3, 3], 0.5 elsewhere):
+/// the roller to 1e-3 of the largest gradient, the encoder to 5e-3 (rounding-limited).
+#[test]
+fn partial_observation_gradients_match_finite_differences() {
+    let mut c = {
+        let spec = small_spec(ModelKind::PartialObs, Scene::Box, 2).unwrap();
+        let weights = random_weights(&spec, 8);
+        let blob = encode(&spec, &weights).unwrap();
+        let mut g: Graph<N, R> = Graph::new(spec.graph_dims()).unwrap();
+        let mut rng = Rng::new(21);
+        let s = spec.graph_dims().state;
+        for _ in 0..4 {
+            let st: Vec<f32> = (0..s).map(|_| rng.uniform_f32(-2.0, 2.0)).collect();
+            g.add_object(&st, &[], &[]).unwrap();
+        }
+        for i in 0..4 {
+            for j in 0..4 {
+                g.add_relation(i, j, &[0.0]).unwrap();
+            }
+        }
+        Case {
+            spec,
+            weights,
+            blob,
+            g,
+        }
+    };
+    make_all_active(&mut c);
+    let model = c.blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let z = c.spec.latent_width();
+    let mut rng = Rng::new(5);
+    let coef: Vec<f32> = (0..z).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+    let latent_loss = |e: &mut Engine<'_, '_, N, R, F>, g: &Graph<N, R>| -> f64 {
+        let enc = e.encode(g).unwrap();
+        enc.latent
+            .iter()
+            .zip(&coef)
+            .map(|(a, b)| *a as f64 * *b as f64)
+            .sum()
+    };
+    let mut grad = Box::new(GraphGrad::new());
+    e.encode_vjp(&c.g, &coef, &mut grad).unwrap();
+    let s = c.g.dims().state;
+    let largest = (0..4)
+        .flat_map(|i| grad.state[i][..s].to_vec())
+        .fold(0f32, |m, v| m.max(v.abs())) as f64;
+    assert!(largest > 0.0);
+    let mut worst = 0f64;
+    for i in 0..4 {
+        for k in 0..s {
+            let h = 1.0f32;
+            let mut at = |v: f32| {
+                let mut g = c.g.clone();
+                let mut st = g.state(i).unwrap()[..s].to_vec();
+                st[k] += v;
+                g.set_state(i, &st).unwrap();
+                latent_loss(&mut e, &g)
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h as f64);
+            let err = (grad.state[i][k] as f64 - fd).abs() / largest;
+            worst = worst.max(err);
+            // The latent's components are ~1e4 times this gradient, so f32 rounding of the
+            // loss limits differences to ~2e-3 of it here; the same module backward is
+            // checked against burn to 1e-4 in `backward_matches_burn_autodiff_for_every_kind`.
+            assert!(
+                err <= 5e-3,
+                "encode d/d state[{i}][{k}]: vjp {} fd {fd} (largest {largest})",
+                grad.state[i][k]
+            );
+        }
+    }
+    let worst_enc = worst;
+    worst = 0.0;
+    // Roller: next latent from the history of latents and actions.
+    let hist = c.spec.history as usize;
+    let a = c.spec.dims.action as usize;
+    let lat: Vec<f32> = (0..hist * z).map(|_| rng.uniform_f32(0.0, 2.0)).collect();
+    let act: Vec<f32> = (0..hist * a).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+    let mut dl = vec![0f32; hist * z];
+    let mut da = vec![0f32; hist * a];
+    e.roll_vjp(&lat, &act, &coef, &mut dl, &mut da).unwrap();
+    let roll_loss = |e: &mut Engine<'_, '_, N, R, F>, l: &[f32], ac: &[f32]| -> f64 {
+        let out = e.roll(l, ac).unwrap();
+        out.iter()
+            .zip(&coef)
+            .map(|(x, y)| *x as f64 * *y as f64)
+            .sum()
+    };
+    let largest = dl.iter().chain(&da).fold(0f32, |m, v| m.max(v.abs())) as f64;
+    assert!(largest > 0.0);
+    let h = 0.5f32;
+    for j in 0..hist * z {
+        let (mut p, mut m) = (lat.clone(), lat.clone());
+        p[j] += h;
+        m[j] -= h;
+        let fd = (roll_loss(&mut e, &p, &act) - roll_loss(&mut e, &m, &act)) / (2.0 * h as f64);
+        let err = (dl[j] as f64 - fd).abs() / largest;
+        worst = worst.max(err);
+        assert!(err <= 1e-3, "roll d/d latent[{j}]: vjp {} fd {fd}", dl[j]);
+    }
+    for j in 0..hist * a {
+        let (mut p, mut m) = (act.clone(), act.clone());
+        p[j] += h;
+        m[j] -= h;
+        let fd = (roll_loss(&mut e, &lat, &p) - roll_loss(&mut e, &lat, &m)) / (2.0 * h as f64);
+        let err = (da[j] as f64 - fd).abs() / largest;
+        worst = worst.max(err);
+        assert!(err <= 1e-3, "roll d/d action[{j}]: vjp {} fd {fd}", da[j]);
+    }
+    eprintln!("partial observation: encode worst {worst_enc:e}, roll worst {worst:e}");
 }

@@ -205,6 +205,30 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         if kind == ModelKind::PartialObs {
             return Err(Error::CallWrongKind);
         }
+        self.module_vjp(
+            g,
+            fill,
+            grad,
+            |model, gi, module, dbuf, dx, drel| match kind {
+                ModelKind::PropNet => {
+                    let steps = model.spec().steps as usize;
+                    propnet::backward(model, 0, steps, gi, module, dbuf, dx, drel)
+                }
+                _ => vanilla::backward(model, gi, module, dbuf, dx, drel),
+            },
+        )
+    }
+
+    /// Loads `g`'s inputs, writes the output gradient with `fill`, runs `backward`
+    /// (model, graph inputs, module arena, output gradient, input and relation-attribute
+    /// gradients) and adds the result into `grad` in raw units.
+    fn module_vjp(
+        &mut self,
+        g: &Graph<N, R>,
+        fill: impl FnOnce(&mut [f32]),
+        grad: &mut GraphGrad<N, R>,
+        backward: impl FnOnce(&Model<'_>, &GraphIn<'_>, &mut [f32], &[f32], &mut [f32], &mut [f32]),
+    ) -> Result<()> {
         let (n, r) = (g.n_objects(), g.n_relations());
         let sizes = self.grad_regions(n, r)?;
         self.load_inputs(g)?;
@@ -226,13 +250,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
             recv: g.receivers(),
             send: g.senders(),
         };
-        match kind {
-            ModelKind::PropNet => {
-                let steps = model.spec().steps as usize;
-                propnet::backward(model, 0, steps, &gi, module, dbuf, dx, drel)
-            }
-            _ => vanilla::backward(model, &gi, module, dbuf, dx, drel),
-        }
+        backward(model, &gi, module, dbuf, dx, drel);
         add_input_grads(model, n, dx, drel, r, grad);
         Ok(())
     }
@@ -260,34 +278,16 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         if let Some(i) = dlatent.iter().position(|v| !v.is_finite()) {
             return Err(Error::InputNotFinite { index: i });
         }
-        let (n, r) = (g.n_objects(), g.n_relations());
-        let sizes = self.grad_regions(n, r)?;
-        self.load_inputs(g)?;
-        let (model, arena) = self.parts();
-        let Some([x, dx, drel, dbuf, module]) = carve(arena, sizes) else {
-            return Err(Error::WorkspaceTooSmall {
-                need_bytes: 4 * sizes.iter().sum::<usize>(),
-                have_bytes: 4 * F,
-            });
-        };
-        dx.fill(0.0);
-        drel.fill(0.0);
         // latent = sum of the per-object encodings: each row's gradient is dlatent.
-        for row in dbuf.chunks_exact_mut(z.max(1)) {
-            row.copy_from_slice(dlatent);
-        }
-        let gi = GraphIn {
-            n,
-            x,
-            rel_attr: g.rel_attr_rows(),
-            rad: model.spec().dims.rel_attr as usize,
-            recv: g.receivers(),
-            send: g.senders(),
+        let fill = |dbuf: &mut [f32]| {
+            for row in dbuf.chunks_exact_mut(z.max(1)) {
+                row.copy_from_slice(dlatent);
+            }
         };
-        let steps = model.spec().steps as usize;
-        propnet::backward(model, partial::ENCODER, steps, &gi, module, dbuf, dx, drel);
-        add_input_grads(model, n, dx, drel, r, grad);
-        Ok(())
+        self.module_vjp(g, fill, grad, |model, gi, module, dbuf, dx, drel| {
+            let steps = model.spec().steps as usize;
+            propnet::backward(model, partial::ENCODER, steps, gi, module, dbuf, dx, drel)
+        })
     }
 
     /// Gradient of [`Engine::roll`]: given `dout` `(latent)`, adds the gradient with respect

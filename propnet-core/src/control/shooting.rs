@@ -176,6 +176,9 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         for t in (0..T).rev() {
             c += obj.stage(t + 1, &self.traj[t], &mut scratch);
         }
+        if !c.is_finite() {
+            return Err(Error::OutputNotFinite { index: 0 });
+        }
         Ok(c)
     }
 

@@ -1,7 +1,8 @@
-//! Property tests of the core: determinism, permutation equivariance, blob robustness.
+//! Property tests of the core: determinism (forward and backward), permutation
+//! equivariance, blob robustness.
 
 use propnet_core::blob::{CRC, PREFIX_LEN};
-use propnet_core::{Engine, Graph, Model, ModelKind, Workspace};
+use propnet_core::{Engine, Graph, GraphGrad, Model, ModelKind, Workspace};
 use propnet_train::blobio::{encode, AlignedBlob};
 use propnet_train::scene::Scene;
 use propnet_train::synth::{random_weights, small_spec, Rng};
@@ -76,6 +77,42 @@ fn outputs(model: &Model<'_>, ws: &mut Ws, g: &Graph<N, R>) -> Vec<f32> {
     }
 }
 
+/// Every gradient the backward calls give on `g` for a fixed output gradient, flattened
+/// (dynamics: `predict_vjp`; partial observation: `encode_vjp` and `roll_vjp`).
+fn gradients(model: &Model<'_>, ws: &mut Ws, g: &Graph<N, R>) -> Vec<f32> {
+    let mut e = Engine::new(model.clone(), ws).expect("fits");
+    let mut grad = Box::new(GraphGrad::<N, R>::new());
+    let mut v = Vec::new();
+    if model.kind() == ModelKind::PartialObs {
+        let z = model.spec().latent_width();
+        let dl: Vec<f32> = (0..z).map(|i| (i as f32 * 0.37).sin()).collect();
+        e.encode_vjp(g, &dl, &mut grad).unwrap();
+        let h = model.spec().history as usize;
+        let a = model.spec().dims.action as usize;
+        let lats: Vec<f32> = (0..h * z).map(|i| (i as f32 * 0.11).cos()).collect();
+        let acts: Vec<f32> = (0..h * a).map(|i| i as f32 * 0.1).collect();
+        let (mut gl, mut ga) = (vec![0f32; h * z], vec![0f32; h * a]);
+        e.roll_vjp(&lats, &acts, &dl, &mut gl, &mut ga).unwrap();
+        v.extend(gl);
+        v.extend(ga);
+    } else {
+        let pos = model.spec().output_width();
+        let d: Vec<f32> = (0..g.n_objects() * pos)
+            .map(|i| (i as f32 * 0.37).sin())
+            .collect();
+        e.predict_vjp(g, &d, &mut grad).unwrap();
+    }
+    for i in 0..g.n_objects() {
+        v.extend_from_slice(&grad.state[i]);
+        v.extend_from_slice(&grad.action[i]);
+        v.extend_from_slice(&grad.attr[i]);
+    }
+    for k in 0..g.n_relations() {
+        v.extend_from_slice(&grad.rel_attr[k]);
+    }
+    v
+}
+
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
@@ -96,6 +133,26 @@ proptest! {
         let again = outputs(&model, &mut ws1, &g);
         let mut ws2 = Box::new(Ws::new());
         let fresh = outputs(&model, &mut ws2, &g);
+        prop_assert_eq!(bits(&first), bits(&again));
+        prop_assert_eq!(bits(&first), bits(&fresh));
+        prop_assert!(first.iter().all(|v| v.is_finite()));
+    }
+
+    /// The backward pass is as deterministic as the forward: same bits on repeated calls,
+    /// after other graphs dirtied the workspace, and in a fresh workspace.
+    #[test]
+    fn same_blob_and_graph_give_identical_gradient_bits(kind in 0usize..4, steps in 1u8..4, seed: u64, n in 1usize..=N, r in 0usize..=R) {
+        let blob = blob_for(kind, steps, seed);
+        let model = blob.model().unwrap();
+        let g = random_graph(&model, n, r, seed);
+        let mut ws1 = Box::new(Ws::new());
+        let first = gradients(&model, &mut ws1, &g);
+        let other = random_graph(&model, N, R, seed.wrapping_add(1));
+        gradients(&model, &mut ws1, &other);
+        outputs(&model, &mut ws1, &other);
+        let again = gradients(&model, &mut ws1, &g);
+        let mut ws2 = Box::new(Ws::new());
+        let fresh = gradients(&model, &mut ws2, &g);
         prop_assert_eq!(bits(&first), bits(&again));
         prop_assert_eq!(bits(&first), bits(&fresh));
         prop_assert!(first.iter().all(|v| v.is_finite()));

@@ -7,10 +7,12 @@
 
 #![deny(missing_docs)]
 
+pub mod boxes;
 pub mod cradle;
 pub mod rng;
 pub mod rope;
 
+pub use boxes::{BoxParams, BoxScene};
 pub use cradle::{Cradle, CradleParams};
 pub use rng::Rng;
 pub use rope::{Rope, RopeParams};

@@ -8,7 +8,7 @@ use crate::plot::{xy_plot, Series};
 use crate::scene::Scene;
 use crate::tensors::TensorFile;
 use plotters::style::RGBColor;
-use propnet_scenes::{Cradle, CradleParams, Rng, Rope, RopeParams};
+use propnet_scenes::{BoxParams, BoxScene, Cradle, CradleParams, Rng, Rope, RopeParams};
 use safetensors::{serialize, Dtype, View};
 use std::borrow::Cow;
 use std::path::Path;
@@ -238,6 +238,56 @@ pub fn generate_rope(
     ])
 }
 
+/// Steps of a box rollout, as `box_train`.
+pub const BOX_STEPS: usize = 100;
+
+/// One box rollout: states `(T, boxes, 6)`, actions `(T, 1, 2)` = pusher `[x, xdot]`,
+/// visibility `(T, boxes)`, in the `box_train` layout.
+pub fn box_rollout(
+    params: BoxParams,
+    seed: u64,
+    i: usize,
+    steps: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<u8>) {
+    let mut rng = Rng::for_rollout(seed, i as u64);
+    let mut scene = BoxScene::random(params, &mut rng);
+    let (mut st, mut ac, mut vis) = (Vec::new(), Vec::new(), Vec::new());
+    for t in 0..steps {
+        let xdot = if t == 0 {
+            0.0
+        } else {
+            scene.random_xdot(&mut rng)
+        };
+        let s = scene.step(xdot);
+        for row in &s {
+            st.extend_from_slice(row);
+        }
+        ac.extend_from_slice(&[scene.pusher_x, xdot]);
+        vis.extend(scene.visible(&s).into_iter().map(u8::from));
+    }
+    (st, ac, vis)
+}
+
+/// Generates `rollouts` box-pushing rollouts in the `box_train` layout.
+pub fn generate_box(rollouts: usize, seed: u64, progress: bool) -> Result<Vec<OutTensor>> {
+    let params = BoxParams::default();
+    let bar = crate::progress::bar(rollouts as u64, "box rollouts", progress);
+    let res = parallel_map(rollouts, &bar, |i| box_rollout(params, seed, i, BOX_STEPS));
+    bar.finish_and_clear();
+    let nb = params.boxes;
+    let (mut s, mut a, mut v) = (Vec::new(), Vec::new(), Vec::new());
+    for (x, y, z) in res {
+        s.extend(x);
+        a.extend(y);
+        v.extend(z);
+    }
+    Ok(vec![
+        OutTensor::f32("states", vec![rollouts, BOX_STEPS, nb, 6], &s),
+        OutTensor::f32("actions", vec![rollouts, BOX_STEPS, 1, 2], &a),
+        OutTensor::u8("visible", vec![rollouts, BOX_STEPS, nb], v),
+    ])
+}
+
 /// Generates a dataset of `scene`.
 pub fn generate(
     scene: Scene,
@@ -249,9 +299,7 @@ pub fn generate(
     match scene {
         Scene::Cradle => generate_cradle(rollouts, seed, progress),
         Scene::Rope => generate_rope(rollouts, seed, rope_length, progress),
-        Scene::Box => Err(HostError::Input(
-            "generate: the box scene is not implemented yet".into(),
-        )),
+        Scene::Box => generate_box(rollouts, seed, progress),
     }
 }
 
@@ -498,4 +546,63 @@ pub fn validate_cradle(
         )?;
     }
     Ok(v)
+}
+
+/// Statistics of a box dataset (`states (B, T, n, 6)`, `actions (B, T, 1, 2)`, `visible`), to
+/// compare our generator with the reference data; each is a mean over rollouts unless noted.
+pub fn box_stats(data: &Path, limit: Option<usize>) -> Result<serde_json::Value> {
+    let f = TensorFile::read(data)?;
+    let s = f.get_rank("states", 4)?;
+    let a = f.get_rank("actions", 4)?;
+    let v = f.get_rank("visible", 3)?;
+    let (b, t, n, d) = (s.shape[0], s.shape[1], s.shape[2], s.shape[3]);
+    if d != 6 || t < 2 || a.shape[3] != 2 {
+        return Err(HostError::Input(format!(
+            "{}: not a box dataset (states {:?})",
+            data.display(),
+            s.shape
+        )));
+    }
+    let b = limit.map_or(b, |l| l.min(b));
+    let st = |r: usize, k: usize, i: usize, c: usize| s.data[((r * t + k) * n + i) * 6 + c];
+    let mean = |f: &dyn Fn(usize) -> f64| (0..b).map(f).sum::<f64>() / b.max(1) as f64;
+    let ext =
+        |r: usize, k: usize, c: usize, max: bool| {
+            (0..n).map(|i| st(r, k, i, c) as f64).fold(
+                if max { f64::MIN } else { f64::MAX },
+                |m, x| if max { m.max(x) } else { m.min(x) },
+            )
+        };
+    let last = t - 1;
+    let vis: Vec<f64> = (0..b * t)
+        .map(|j| v.data[j * n..(j + 1) * n].iter().sum::<f32>() as f64)
+        .collect();
+    let (mut speed, mut cnt, mut gap_min) = (0f64, 0usize, f64::MAX);
+    for r in 0..b {
+        for k in 1..t {
+            let px = a.data[(r * t + k) * 2] as f64;
+            for i in 0..n {
+                speed += (st(r, k, i, 3).abs() + st(r, k, i, 4).abs()) as f64 / 2.0;
+                cnt += 1;
+                let g = px - st(r, k, i, 0) as f64;
+                if g > 0.0 {
+                    gap_min = gap_min.min(g);
+                }
+            }
+        }
+    }
+    Ok(serde_json::json!({
+        "rollouts": b,
+        "t0_x_min": mean(&|r| ext(r, 0, 0, false)),
+        "t0_x_max": mean(&|r| ext(r, 0, 0, true)),
+        "t0_y_max": mean(&|r| ext(r, 0, 1, true)),
+        "final_x_min": mean(&|r| ext(r, last, 0, false)),
+        "final_x_max": mean(&|r| ext(r, last, 0, true)),
+        "visible_mean": vis.iter().sum::<f64>() / vis.len().max(1) as f64,
+        "visible_min": vis.iter().copied().fold(f64::MAX, f64::min),
+        "visible_max": vis.iter().copied().fold(f64::MIN, f64::max),
+        "mean_abs_velocity": speed / cnt.max(1) as f64,
+        "final_pusher_x": mean(&|r| a.data[(r * t + last) * 2] as f64),
+        "min_pusher_box_gap": gap_min,
+    }))
 }

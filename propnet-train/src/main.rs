@@ -447,11 +447,10 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 }
                 return Ok(());
             }
-            if scene != Scene::Cradle {
-                return Err(HostError::Input(format!(
-                    "validate-scene: {} is not implemented yet",
-                    scene.name()
-                )));
+            if scene == Scene::Box {
+                let v = dataset::box_stats(&data, limit)?;
+                println!("box statistics of {}: {v}", data.display());
+                return Ok(());
             }
             let v = dataset::validate_cradle(&data, limit, plot.as_deref(), !json)?;
             println!(

@@ -68,8 +68,16 @@ pub fn adapt_attributes<const N: usize, const R: usize, const F: usize>(
     }
     grad.clear();
     engine.step_vjp(g, &dnext[..n], grad)?;
-    let mut max_change = 0f32;
     let dims = g.dims();
+    let finite = grad
+        .attr
+        .iter()
+        .take(n)
+        .all(|r| r[..dims.attr].iter().all(|v| v.is_finite()));
+    if !finite {
+        return Err(Error::OutputNotFinite { index: 0 });
+    }
+    let mut max_change = 0f32;
     for ((row, grow), m) in g.attr_rows_mut().iter_mut().zip(&grad.attr).zip(mask) {
         for k in 0..dims.attr {
             if m[k] {

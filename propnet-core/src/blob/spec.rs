@@ -195,6 +195,23 @@ impl ModelSpec {
         }
     }
 
+    /// The normalisation of the velocity state components (`state[pos..2 pos]`), which also
+    /// de-normalises a dynamics model's output; unit statistics past them.
+    pub fn velocity_stats(&self) -> [Stat; crate::graph::MAX_STATE] {
+        let pos = self.dims.pos as usize;
+        let mut vel = [Stat {
+            mean: 0.0,
+            std: 1.0,
+        }; crate::graph::MAX_STATE];
+        for (v, s) in vel
+            .iter_mut()
+            .zip(self.norm.state.iter().skip(pos).take(pos))
+        {
+            *v = *s;
+        }
+        vel
+    }
+
     /// Width of the per-object output: the normalised velocity (dynamics kinds) or the
     /// normalised decoded state (partial observation).
     pub fn output_width(&self) -> usize {

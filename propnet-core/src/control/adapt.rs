@@ -47,13 +47,7 @@ pub fn adapt_attributes<const N: usize, const R: usize, const F: usize>(
     }
     let spec = engine.model().spec();
     let pos = spec.dims.pos as usize;
-    let mut vstd = [1f32; MAX_STATE];
-    for (v, s) in vstd
-        .iter_mut()
-        .zip(spec.norm.state.iter().skip(pos).take(pos))
-    {
-        *v = s.std;
-    }
+    let vstd = spec.velocity_stats().map(|s| s.std);
     let mut next = [[0f32; MAX_STATE]; N];
     engine.predict_next(g, &mut next[..n])?;
     let count = (n * pos).max(1) as f32;

@@ -131,6 +131,8 @@ pub struct Engine<'b, 'w, const N: usize, const R: usize, const F: usize> {
     model: Model<'b>,
     ws: &'w mut Workspace<N, R, F>,
     plan: Plan,
+    /// Floats the gradient calls need at capacity (`Model::grad_arena_floats(N, R)`).
+    grad_need: usize,
 }
 
 impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R, F> {
@@ -143,12 +145,29 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
                 have_bytes: 4 * F,
             });
         }
-        Ok(Self { model, ws, plan })
+        let grad_need = model.grad_arena_floats(N, R);
+        Ok(Self {
+            model,
+            ws,
+            plan,
+            grad_need,
+        })
     }
 
     /// The bound model.
     pub fn model(&self) -> &Model<'b> {
         &self.model
+    }
+
+    /// Refuses the gradient calls, with the numbers, if they do not fit the workspace.
+    pub(super) fn check_grad_fits(&self) -> Result<()> {
+        if self.grad_need > F {
+            return Err(Error::WorkspaceTooSmall {
+                need_bytes: 4 * self.grad_need,
+                have_bytes: 4 * F,
+            });
+        }
+        Ok(())
     }
 
     /// The model and the whole arena, borrowed apart.
@@ -284,16 +303,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         // validate() guarantees state == 2 * pos <= MAX_STATE for the dynamics kinds.
         let pos = spec.dims.pos as usize;
         let dt = spec.dt;
-        let mut vel = [crate::blob::Stat {
-            mean: 0.0,
-            std: 1.0,
-        }; MAX_STATE];
-        for (v, s) in vel
-            .iter_mut()
-            .zip(spec.norm.state.iter().skip(pos).take(pos))
-        {
-            *v = *s;
-        }
+        let vel = spec.velocity_stats();
         let out = self.predict(g)?;
         let mut bad = None;
         for (i, ((row, st), nx)) in out

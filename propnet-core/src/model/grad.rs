@@ -109,15 +109,8 @@ fn unnormalise_row(
 impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
     /// The workspace check of the gradient calls.
     fn grad_regions(&self, n: usize, r: usize) -> Result<[usize; GRAD_REGIONS]> {
-        let sizes = grad_plan(self.model(), n, r);
-        let need = self.model().grad_arena_floats(N, R);
-        if need > F {
-            return Err(Error::WorkspaceTooSmall {
-                need_bytes: 4 * need,
-                have_bytes: 4 * F,
-            });
-        }
-        Ok(sizes)
+        self.check_grad_fits()?;
+        Ok(grad_plan(self.model(), n, r))
     }
 
     /// Gradient of [`Engine::predict`]: given `dout` `(n_objects, pos)`, the gradient of a
@@ -169,13 +162,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         let spec = self.model().spec();
         let pos = spec.dims.pos as usize;
         let dt = spec.dt;
-        let mut vstd = [1f32; MAX_STATE];
-        for (v, s) in vstd
-            .iter_mut()
-            .zip(spec.norm.state.iter().skip(pos).take(pos))
-        {
-            *v = s.std;
-        }
+        let vstd = spec.velocity_stats().map(|s| s.std);
         // v' = out * std_v + mean_v, p' = p + v' dt:
         // d out = (d v' + d p' dt) std_v and d p += d p'.
         let fill = |d: &mut [f32]| {
@@ -330,13 +317,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
                 return Err(Error::InputNotFinite { index: i });
             }
         }
-        let need = self.model().grad_arena_floats(N, R);
-        if need > F {
-            return Err(Error::WorkspaceTooSmall {
-                need_bytes: 4 * need,
-                have_bytes: 4 * F,
-            });
-        }
+        self.check_grad_fits()?;
         let (model, arena) = self.parts();
         let mlp = model.mlp(partial::ROLLER);
         let n_in = h * (z + a);
@@ -344,7 +325,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         let sizes = [n_in, n_in, mlp_act_floats(mlp, 1), maxw, maxw, maxw];
         let Some([input, dinput, acts, dpre, ga, gb]) = carve(arena, sizes) else {
             return Err(Error::WorkspaceTooSmall {
-                need_bytes: 4 * need,
+                need_bytes: 4 * sizes.iter().sum::<usize>(),
                 have_bytes: 4 * F,
             });
         };

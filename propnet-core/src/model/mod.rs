@@ -172,3 +172,69 @@ pub(crate) fn relation_tail_scatter(
     };
     crate::nn::scatter_add(agg, eff, recv, ee);
 }
+
+/// A relation MLP whose first layer takes `[x_receiver, x_sender, attr]` (and, with `ph`,
+/// `[h_receiver, h_sender]` after them), on relations `k0..k1`, from the per-object
+/// projections `pe` (and `ph`) of that layer: every activation is kept in `acts`, and the
+/// offset of the MLP's output there is returned. The sums run in the forward passes' order.
+pub(crate) fn relation_mlp_save(
+    acts: &mut [f32],
+    mlp: &[Linear<'_>],
+    pe: (&[f32], &[f32]),
+    ph: Option<(&[f32], &[f32])>,
+    g: &propnet::GraphIn<'_>,
+    d: usize,
+    (k0, k1): (usize, usize),
+) -> usize {
+    let mb = k1 - k0;
+    let l0 = &mlp[0];
+    let w1 = l0.n_out;
+    let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
+    crate::nn::fill_rows(acts, l0.b, mb); // (mb, w1)
+    crate::nn::gather_add(acts, pe.0, recv, w1);
+    crate::nn::gather_add(acts, pe.1, send, w1);
+    let attrs = &g.rel_attr[k0 * crate::graph::MAX_REL_ATTR..];
+    let wa = l0.rows(2 * d, 2 * d + g.rad);
+    crate::nn::matmul_acc(acts, attrs, crate::graph::MAX_REL_ATTR, wa, mb, g.rad, w1);
+    if let Some((p3, p4)) = ph {
+        crate::nn::gather_add(acts, p3, recv, w1);
+        crate::nn::gather_add(acts, p4, send, w1);
+    }
+    crate::nn::mlp_finish_save(acts, mlp, mb, false);
+    crate::nn::mlp_act_floats(mlp, mb) - mb * mlp[mlp.len() - 1].n_out
+}
+
+/// Backward of the `[x_receiver, x_sender, attr]` part of a relation first layer `l0` on one
+/// block: from `dpb` `(mb, l0.n_out)`, the gradient of its pre-activation, scatters into the
+/// per-object projection gradients `dq` (receivers, senders) and adds the relation-attribute
+/// gradient into `drel` (rows of stride `MAX_REL_ATTR`).
+pub(crate) fn relation_input_backward(
+    dpb: &[f32],
+    l0: &Linear<'_>,
+    g: &propnet::GraphIn<'_>,
+    d: usize,
+    (k0, k1): (usize, usize),
+    dq: (&mut [f32], &mut [f32]),
+    drel: &mut [f32],
+) {
+    let (mb, w1) = (k1 - k0, l0.n_out);
+    crate::nn::scatter_add(dq.0, dpb, &g.recv[k0..k1], w1);
+    crate::nn::scatter_add(dq.1, dpb, &g.send[k0..k1], w1);
+    let wa = l0.rows(2 * d, 2 * d + g.rad);
+    let dr = &mut drel[k0 * crate::graph::MAX_REL_ATTR..];
+    crate::nn::matmul_t_acc(dr, crate::graph::MAX_REL_ATTR, dpb, wa, mb, g.rad, w1);
+}
+
+/// The end of [`relation_input_backward`] over all blocks: `dx(n, d) += dq.0 · W_recv^T +
+/// dq.1 · W_send^T`, the gradient of the object inputs through the projections.
+pub(crate) fn relation_input_finish(
+    dx: &mut [f32],
+    l0: &Linear<'_>,
+    d: usize,
+    n: usize,
+    dq: (&[f32], &[f32]),
+) {
+    let w1 = l0.n_out;
+    crate::nn::matmul_t_acc(dx, d, dq.0, l0.rows(0, d), n, d, w1);
+    crate::nn::matmul_t_acc(dx, d, dq.1, l0.rows(d, 2 * d), n, d, w1);
+}

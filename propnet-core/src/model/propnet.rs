@@ -6,7 +6,10 @@
 //! projections gathered to relations (`W·[a; b] = W_a·a + W_b·b`), and `W_c·c_r + b` once
 //! per call, since `c_r` is the same at every step.
 
-use super::{carve, max_out, mlp_tail, relation_tail_scatter, Model};
+use super::{
+    carve, max_out, mlp_tail, relation_input_backward, relation_input_finish, relation_mlp_save,
+    relation_tail_scatter, Model,
+};
 use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
     fill_rows, gather_add, linear_forward, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
@@ -287,29 +290,6 @@ pub(crate) fn grad_floats(model: &Model<'_>, m: usize, steps: usize, n: usize, r
     grad_sizes(model, m, steps, n, r).iter().sum()
 }
 
-/// The relation encoder on relations `k0..k1`, every activation kept in `acts`; returns
-/// the offset of `c_r` `(mb, wcr)` in `acts`. Same order of sums as [`forward`].
-fn rel_encoder_save(
-    acts: &mut [f32],
-    re: &[Linear<'_>],
-    pe: (&[f32], &[f32]),
-    g: &GraphIn<'_>,
-    d: usize,
-    (k0, k1): (usize, usize),
-) -> usize {
-    let mb = k1 - k0;
-    let l0 = &re[0];
-    let w1 = l0.n_out;
-    fill_rows(acts, l0.b, mb); // (mb, w1)
-    gather_add(acts, pe.0, &g.recv[k0..k1], w1);
-    gather_add(acts, pe.1, &g.send[k0..k1], w1);
-    let attrs = &g.rel_attr[k0 * MAX_REL_ATTR..];
-    let wa = l0.rows(2 * d, 2 * d + g.rad);
-    matmul_acc(acts, attrs, MAX_REL_ATTR, wa, mb, g.rad, w1);
-    mlp_finish_save(acts, re, mb, false);
-    mlp_act_floats(re, mb) - mb * re[re.len() - 1].n_out
-}
-
 /// The relation propagator on relations `k0..k1`: `crel + q1[recv] + q2[send]` (the last two
 /// only after the first step), every activation kept; returns the offset of the effects
 /// `(mb, ee)`. Same order of sums as [`forward`].
@@ -390,7 +370,7 @@ pub(crate) fn backward(
     project(pe2, g.x, d, l0.rows(d, 2 * d), n, d, w1); // (n, w1)
     for blk in blocks(r) {
         let mb = blk.1 - blk.0;
-        let off = rel_encoder_save(racts, re, (pe1, pe2), g, d, blk); // c_r (mb, wcr)
+        let off = relation_mlp_save(racts, re, (pe1, pe2), None, g, d, blk); // c_r (mb, wcr)
         let cb = &mut crel[blk.0 * wr..blk.1 * wr]; // (mb, wr)
         fill_rows(cb, rp0.b, mb);
         matmul_acc(cb, &racts[off..], wcr, rp0.rows(0, wcr), mb, wcr, wr);
@@ -484,8 +464,7 @@ pub(crate) fn backward(
     dq2[..n * w1].fill(0.0);
     for blk in blocks(r) {
         let mb = blk.1 - blk.0;
-        let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
-        rel_encoder_save(racts, re, (pe1, pe2), g, d, blk);
+        relation_mlp_save(racts, re, (pe1, pe2), None, g, d, blk);
         dyb[..mb * wcr].fill(0.0); // (mb, wcr)
         matmul_t_acc(
             dyb,
@@ -497,19 +476,7 @@ pub(crate) fn backward(
             wr,
         );
         mlp_finish_backward(dpb, dyb, racts, re, mb, false, ga, gb); // (mb, w1)
-        scatter_add(dq1, dpb, recv, w1);
-        scatter_add(dq2, dpb, send, w1);
-        let wa = l0.rows(2 * d, 2 * d + g.rad);
-        matmul_t_acc(
-            &mut drel[blk.0 * MAX_REL_ATTR..],
-            MAX_REL_ATTR,
-            dpb,
-            wa,
-            mb,
-            g.rad,
-            w1,
-        );
+        relation_input_backward(dpb, l0, g, d, blk, (&mut *dq1, &mut *dq2), drel);
     }
-    matmul_t_acc(dx, d, dq1, l0.rows(0, d), n, d, w1);
-    matmul_t_acc(dx, d, dq2, l0.rows(d, 2 * d), n, d, w1);
+    relation_input_finish(dx, l0, d, n, (dq1, dq2));
 }

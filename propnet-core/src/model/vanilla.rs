@@ -6,7 +6,10 @@
 //! object MLP gives the output. Relation first layers are factored per object.
 
 use super::propnet::{blocks, GraphIn, REL_BLOCK};
-use super::{carve, max_out, mlp_tail, relation_tail_scatter, Model};
+use super::{
+    carve, max_out, mlp_tail, relation_input_backward, relation_input_finish, relation_mlp_save,
+    relation_tail_scatter, Model,
+};
 use crate::blob::ModelKind;
 use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
@@ -262,42 +265,6 @@ fn projections(
     }
 }
 
-/// One step's relation MLP on relations `k0..k1`, activations kept; returns the offset of
-/// the effects. Same order of sums as [`forward`].
-fn rel_save(
-    acts: &mut [f32],
-    rel: &[Linear<'_>],
-    pe: [&[f32]; 4],
-    use_h: bool,
-    g: &GraphIn<'_>,
-    d: usize,
-    (k0, k1): (usize, usize),
-) -> usize {
-    let mb = k1 - k0;
-    let l0 = &rel[0];
-    let w1 = l0.n_out;
-    let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
-    fill_rows(acts, l0.b, mb); // (mb, w1)
-    gather_add(acts, pe[0], recv, w1);
-    gather_add(acts, pe[1], send, w1);
-    let attrs = &g.rel_attr[k0 * MAX_REL_ATTR..];
-    matmul_acc(
-        acts,
-        attrs,
-        MAX_REL_ATTR,
-        l0.rows(2 * d, 2 * d + g.rad),
-        mb,
-        g.rad,
-        w1,
-    );
-    if use_h {
-        gather_add(acts, pe[2], recv, w1);
-        gather_add(acts, pe[3], send, w1);
-    }
-    mlp_finish_save(acts, rel, mb, false);
-    mlp_act_floats(rel, mb) - mb * rel[rel.len() - 1].n_out
-}
-
 /// One step's object MLP on `[x, agg, h]`, activations kept; returns the offset of its
 /// output. Same order of sums as [`forward`].
 fn obj_save(
@@ -373,8 +340,8 @@ pub(crate) fn backward(
         agg.fill(0.0);
         for blk in blocks(r) {
             let mb = blk.1 - blk.0;
-            let pe = [&*pe1, &*pe2, &*pe3, &*pe4];
-            let off = rel_save(racts, rel, pe, use_h, g, d, blk);
+            let ph = use_h.then_some((&*pe3, &*pe4));
+            let off = relation_mlp_save(racts, rel, (&*pe1, &*pe2), ph, g, d, blk);
             scatter_add(agg, &racts[off..off + mb * ee], &g.recv[blk.0..blk.1], ee);
         }
         let off = obj_save(oacts, obj, g.x, agg, h, (d, ee), n);
@@ -425,30 +392,18 @@ pub(crate) fn backward(
         for blk in blocks(r) {
             let mb = blk.1 - blk.0;
             let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
-            let pe = [&*pe1, &*pe2, &*pe3, &*pe4];
-            rel_save(racts, rel, pe, use_h, g, d, blk);
+            let ph = use_h.then_some((&*pe3, &*pe4));
+            relation_mlp_save(racts, rel, (&*pe1, &*pe2), ph, g, d, blk);
             dyb[..mb * ee].fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
             gather_add(dyb, dagg, recv, ee);
             mlp_finish_backward(dpb, dyb, racts, rel, mb, false, ga, gb); // (mb, w1)
-            scatter_add(dq1, dpb, recv, w1);
-            scatter_add(dq2, dpb, send, w1);
+            relation_input_backward(dpb, l0, g, d, blk, (&mut *dq1, &mut *dq2), drel);
             if use_h {
                 scatter_add(dq3, dpb, recv, w1);
                 scatter_add(dq4, dpb, send, w1);
             }
-            let wa = l0.rows(2 * d, 2 * d + g.rad);
-            matmul_t_acc(
-                &mut drel[blk.0 * MAX_REL_ATTR..],
-                MAX_REL_ATTR,
-                dpb,
-                wa,
-                mb,
-                g.rad,
-                w1,
-            );
         }
-        matmul_t_acc(dx, d, dq1, l0.rows(0, d), n, d, w1);
-        matmul_t_acc(dx, d, dq2, l0.rows(d, 2 * d), n, d, w1);
+        relation_input_finish(dx, l0, d, n, (dq1, dq2));
         if use_h {
             let kh = 2 * d + g.rad;
             matmul_t_acc(dhp, e, dq3, l0.rows(kh, kh + e), n, e, w1);

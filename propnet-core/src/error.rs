@@ -129,6 +129,12 @@ pub enum Error {
     },
     /// The call does not exist for this model kind (e.g. `encode` on a PropNet dynamics model).
     CallWrongKind,
+    /// A parameter of a planning or adaptation call is out of range (a non-finite step
+    /// size, a terminal step past the horizon, ...). The call did nothing.
+    CallParameter {
+        /// Which parameter, and the range it must be in.
+        what: &'static str,
+    },
     /// A slice argument has the wrong length.
     CallShape {
         /// Which argument.
@@ -195,6 +201,7 @@ impl fmt::Display for Error {
             }
             Error::OutputNotFinite { index } => write!(f, "model output for object {index} is not finite"),
             Error::CallWrongKind => write!(f, "this call does not exist for the model's kind"),
+            Error::CallParameter { what } => write!(f, "parameter out of range: {what}"),
             Error::CallShape { what, expected, found } => {
                 write!(f, "{what}: length {found}, expected {expected}")
             }

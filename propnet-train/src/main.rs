@@ -137,8 +137,9 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Train a dynamics model with burn (flex backend, autodiff) and export the best
-    /// checkpoint (by validation rollout MSE) as a blob.
+    /// Train a model with burn (flex backend, autodiff) and export the best checkpoint as a
+    /// blob: dynamics models selected by validation rollout MSE, the box latent model by
+    /// its validation loss L_encode + λ L_forward / spread.
     Train {
         /// Scene.
         #[arg(long, value_enum)]
@@ -198,6 +199,9 @@ enum Cmd {
         /// Start from this blob (fine-tuning): its weights and normalisation.
         #[arg(long)]
         init: Option<PathBuf>,
+        /// Box: weight λ of the roller's loss in L_encode + λ L_forward / spread.
+        #[arg(long, default_value_t = 1.0)]
+        forward_weight: f32,
         /// Held-out fraction when there is no --valid.
         #[arg(long, default_value_t = 0.1)]
         valid_frac: f64,
@@ -233,13 +237,16 @@ enum Cmd {
         /// Number of targets (cradle).
         #[arg(long, default_value_t = 20)]
         targets: usize,
-        /// Episodes per condition (rope).
-        #[arg(long, default_value_t = 5)]
-        episodes: usize,
+        /// Episodes per condition (rope; default 5), or episodes (box; default 10).
+        #[arg(long)]
+        episodes: Option<usize>,
         /// Adam learning rate of the rope MPC (impulse units).
         #[arg(long, default_value_t = 5.0)]
         lr_rope: f32,
-        /// Adam iterations per plan (default: cradle 50, rope 10 per tick).
+        /// Adam learning rate of the box latent MPC (pusher velocity units).
+        #[arg(long, default_value_t = 30.0)]
+        lr_box: f32,
+        /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 20 per tick).
         #[arg(long)]
         iters: Option<usize>,
         /// Adam learning rate (cradle: on the angle in radians).
@@ -486,6 +493,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             loss,
             unroll,
             init,
+            forward_weight,
             valid_frac,
             valid_rollouts,
             seed,
@@ -514,10 +522,11 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 seed,
                 unroll,
                 init,
+                forward_weight,
             };
             let st = propnet_train::train::train(cfg, &out, resume, true)?;
             println!(
-                "trained {} epochs; best validation rollout MSE {:.4}; wrote {}",
+                "trained {} epochs; best validation criterion (rollout MSE; box: L_encode + λ L_forward / spread) {:.4}; wrote {}",
                 st.epoch,
                 st.best.unwrap_or(f64::NAN),
                 out.display()
@@ -530,6 +539,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             targets,
             episodes,
             lr_rope,
+            lr_box,
             iters,
             lr,
             seed,
@@ -559,7 +569,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 }
                 TaskArg::Rope => {
                     let t = propnet_train::control::RopeTask {
-                        episodes,
+                        episodes: episodes.unwrap_or(5),
                         seed,
                         mpc: propnet_firmware_sim::rope::MpcSettings {
                             iters: iters.unwrap_or(10),
@@ -574,10 +584,18 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     );
                 }
                 TaskArg::Box => {
-                    return Err(HostError::Input(
-                        "--task box is not implemented yet (the box scene and latent model training come first; see issue 3)"
-                            .into(),
-                    ))
+                    let d = propnet_train::control::BoxTask::default();
+                    let t = propnet_train::control::BoxTask {
+                        episodes: episodes.unwrap_or(d.episodes),
+                        iters: iters.unwrap_or(d.iters),
+                        lr: lr_box,
+                        seed,
+                        ..d
+                    };
+                    print!(
+                        "{}",
+                        propnet_train::control::box_report(&t, &models, json, Some(&gif))?
+                    );
                 }
             }
         }

@@ -281,3 +281,59 @@ pub fn rope_gif(
     }
     Ok(())
 }
+
+/// An animation of box pushing: every box centre per frame (blue), the goal's boxes (red
+/// crosses) and the pusher (a vertical line at its x).
+pub fn box_gif(
+    path: &Path,
+    frames: &[Vec<[f32; 2]>],
+    pusher: &[f32],
+    goal: &[[f64; 2]],
+) -> Result<()> {
+    let text = font();
+    let root = BitMapBackend::gif(path, (500, 250), 100)
+        .map_err(|e| HostError::Input(format!("{}: {e}", path.display())))?
+        .into_drawing_area();
+    let err = |e: DrawingAreaErrorKind<_>| HostError::Input(format!("{}: {e}", path.display()));
+    for (t, f) in frames.iter().enumerate() {
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(10)
+            .build_cartesian_2d(-450f64..550f64, 0f64..260f64)
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(-450.0, 10.0), (550.0, 10.0)],
+                BLACK,
+            )))
+            .map_err(err)?;
+        chart
+            .draw_series(goal.iter().map(|g| Cross::new((g[0], g[1]), 4, RED)))
+            .map_err(err)?;
+        // Boxes are 30 wide: ~7 pixels at 480 pixels for 1000 units.
+        chart
+            .draw_series(
+                f.iter()
+                    .map(|q| Circle::new((q[0] as f64, q[1] as f64), 7, BLUE.mix(0.6).filled())),
+            )
+            .map_err(err)?;
+        if let Some(&x) = pusher.get(t) {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(x as f64, 10.0), (x as f64, 250.0)],
+                    BLACK.stroke_width(3),
+                )))
+                .map_err(err)?;
+        }
+        if text {
+            root.draw(&Text::new(
+                format!("step {}", t + 1),
+                (10, 10),
+                ("sans-serif", 14).into_font(),
+            ))
+            .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(())
+}

@@ -3,5 +3,10 @@ fn main() {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).expect("usage: curve CKPT_DIR"));
     let s = std::fs::read_to_string(dir.join("state.json")).expect("state.json");
     let st: propnet_train::train::TrainState = serde_json::from_str(&s).expect("state");
-    propnet_train::train::curve(&dir.join("curve.png"), &st).expect("plot");
+    propnet_train::train::curve(
+        &dir.join("curve.png"),
+        &st,
+        &propnet_train::train::DYNAMICS_CURVE,
+    )
+    .expect("plot");
 }

@@ -210,3 +210,169 @@ fn adaptation_recovers_perturbed_attributes() {
         .fold(0.0, f32::max);
     eprintln!("adaptation: prediction error {first:e} -> {last:e}; largest radius error {dev} (started at 0.075)");
 }
+
+// ---------------------------------------------------------------------------------------
+// Latent planning (partial observation)
+// ---------------------------------------------------------------------------------------
+
+use propnet_core::control::{Integral, LatentPlanConfig, LatentPlanner};
+
+/// Latent width and history of `small_spec`'s partial-observation model.
+const LZ: usize = 16;
+const LH: usize = 3;
+const LT: usize = 6;
+
+fn latent_setup(
+    seed: u64,
+) -> (
+    propnet_train::blobio::AlignedBlob,
+    Box<LatentPlanner<LZ, LH, LT>>,
+) {
+    let spec = small_spec(ModelKind::PartialObs, Scene::Box, 2).unwrap();
+    assert_eq!((spec.latent_width(), spec.history as usize), (LZ, LH));
+    let blob = encode(&spec, &random_weights(&spec, seed)).unwrap();
+    let mut p = Box::new(LatentPlanner::<LZ, LH, LT>::new());
+    let mut rng = Rng::new(seed + 1);
+    for k in 0..LH {
+        let z: Vec<f32> = (0..LZ).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+        p.push(&z, &[0.3 * k as f32, rng.uniform_f32(-1.0, 1.0)])
+            .unwrap();
+    }
+    (blob, p)
+}
+
+fn latent_cfg(terminal: usize) -> LatentPlanConfig {
+    let mut controlled = [false; MAX_ACTION];
+    controlled[1] = true;
+    let mut lo = [f32::NEG_INFINITY; MAX_ACTION];
+    let mut hi = [f32::INFINITY; MAX_ACTION];
+    lo[1] = -2.0;
+    hi[1] = 2.0;
+    LatentPlanConfig {
+        iters: 40,
+        lr: 0.1,
+        controlled,
+        lo,
+        hi,
+        integral: Some(Integral {
+            pos: 0,
+            vel: 1,
+            dt: 0.5,
+        }),
+        terminal,
+        running: 0.3,
+    }
+}
+
+/// Back-propagation through the roller's predictions, chained through the integrated
+/// action component, against central finite differences on every planned control.
+#[test]
+fn latent_bptt_matches_finite_differences() {
+    let (blob, mut p) = latent_setup(4);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let cfg = latent_cfg(LT);
+    let mut rng = Rng::new(9);
+    for a in p.plan_mut().iter_mut() {
+        a[1] = rng.uniform_f32(-1.0, 1.0);
+    }
+    let goal: [f32; LZ] = core::array::from_fn(|_| rng.uniform_f32(-0.5, 0.5));
+    p.cost_and_grad(&mut e, &goal, &cfg).unwrap();
+    let grad = *p.plan_grad();
+    let largest = grad.iter().map(|a| a[1].abs()).fold(0f32, f32::max);
+    assert!(largest > 0.0, "the plan has no gradient");
+    let h = 1e-2f32;
+    let mut worst = 0f32;
+    // The last planned action enters no prediction up to the horizon: zero gradient.
+    for j in 0..LT {
+        let x = p.plan()[j][1];
+        p.plan_mut()[j][1] = x + h;
+        let cp = p.cost(&mut e, &goal, &cfg).unwrap();
+        p.plan_mut()[j][1] = x - h;
+        let cm = p.cost(&mut e, &goal, &cfg).unwrap();
+        p.plan_mut()[j][1] = x;
+        let fd = (cp - cm) / (2.0 * h);
+        let err = (fd - grad[j][1]).abs() / largest;
+        eprintln!(
+            "control {j}: bptt {:.6e} fd {fd:.6e} (rel {err:.2e})",
+            grad[j][1]
+        );
+        worst = worst.max(err);
+    }
+    assert_eq!(grad[LT - 1][1], 0.0, "the last action enters no prediction");
+    assert!(
+        worst < 1e-2,
+        "latent BPTT differs from finite differences: {worst:e}"
+    );
+}
+
+/// Latent shooting towards a reachable goal lowers the cost, keeps the controls within
+/// their bounds and the integrated component equal to the running sum, keeps the best plan,
+/// and refuses bad calls without changing anything.
+#[test]
+fn latent_shooting_lowers_the_cost_within_bounds() {
+    let (blob, mut p) = latent_setup(6);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let terminal = 4;
+    // Only the terminal prediction counts, so the goal is reachable with cost 0.
+    let cfg = LatentPlanConfig {
+        running: 0.0,
+        ..latent_cfg(terminal)
+    };
+    // A reachable goal: the prediction under a random plan.
+    let mut rng = Rng::new(2);
+    for a in p.plan_mut().iter_mut() {
+        a[1] = rng.uniform_f32(-1.5, 1.5);
+    }
+    p.cost(&mut e, &[0.0; LZ], &cfg).unwrap();
+    let goal = p.predicted()[terminal - 1];
+    for a in p.plan_mut().iter_mut() {
+        a[1] = 0.0;
+    }
+    let rep = p.optimize(&mut e, &goal, &cfg).unwrap();
+    eprintln!("latent shooting: {} -> {}", rep.initial_cost, rep.best_cost);
+    assert!(
+        rep.best_cost < 0.5 * rep.initial_cost,
+        "cost {} -> {}",
+        rep.initial_cost,
+        rep.best_cost
+    );
+    let kept = p.cost(&mut e, &goal, &cfg).unwrap();
+    assert_eq!(
+        kept, rep.best_cost,
+        "the plan kept is the best one evaluated"
+    );
+    let mut x = 0.3 * (LH - 1) as f32; // the last observed action's position component
+    for a in p.plan() {
+        assert!(
+            (-2.0..=2.0).contains(&a[1]),
+            "control {} out of bounds",
+            a[1]
+        );
+        x += 0.5 * a[1];
+        assert!((a[0] - x).abs() < 1e-5, "integrated {} vs {x}", a[0]);
+    }
+    // Bad calls: a terminal past the horizon, a non-finite goal or observation.
+    let before = *p.plan();
+    assert!(matches!(
+        p.optimize(&mut e, &goal, &latent_cfg(LT + 1)),
+        Err(propnet_core::Error::CallParameter { .. })
+    ));
+    let mut bad = goal;
+    bad[3] = f32::NAN;
+    assert!(p.optimize(&mut e, &bad, &cfg).is_err());
+    assert!(p.push(&[f32::INFINITY; LZ], &[0.0, 0.0]).is_err());
+    assert_eq!(*p.plan(), before);
+    assert_eq!(
+        p.cost(&mut e, &goal, &cfg).unwrap(),
+        kept,
+        "the window is unchanged"
+    );
+    // A fresh planner has no window yet: planning is refused.
+    let mut fresh = Box::new(LatentPlanner::<LZ, LH, LT>::new());
+    assert!(!fresh.ready());
+    assert!(fresh.optimize(&mut e, &goal, &cfg).is_err());
+}

@@ -34,6 +34,7 @@ fn tiny_training_run_learns_and_resumes() {
         seed: 3,
         unroll: 2,
         init: None,
+        forward_weight: 1.0,
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);
@@ -47,5 +48,56 @@ fn tiny_training_run_learns_and_resumes() {
     let st2 = train(TrainConfig { epochs: 4, ..cfg }, &out, true, false).unwrap();
     assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
     assert_eq!(st2.history.len(), 4);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The box latent model: a tiny encoder/decoder/roller on a few generated box rollouts
+/// trains (its loss falls), exports a blob the core encodes, decodes and rolls with, and
+/// resumes.
+#[test]
+fn tiny_box_latent_training_learns_and_resumes() {
+    use propnet_train::dataset::generate_box;
+    let dir = std::env::temp_dir().join(format!("propnet-smoke-box-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("box.safetensors");
+    write_safetensors(&data, &generate_box(4, 11, false).unwrap()).unwrap();
+    let out = dir.join("tiny-box.pnb");
+    let cfg = TrainConfig {
+        scene: "box".into(),
+        model: "propnet".into(),
+        steps: 2,
+        size: Size::Tiny,
+        data: vec![data.clone()],
+        valid: None,
+        valid_frac: 0.25,
+        valid_rollouts: 1,
+        epochs: 3,
+        iters: 40,
+        batch: 4,
+        lr: 3e-3,
+        patience: 3,
+        stop_patience: 100,
+        noise: 0.0,
+        focus: 0.0,
+        event_dv: 50.0,
+        loss: Loss::L1,
+        seed: 3,
+        unroll: 1,
+        init: None,
+        forward_weight: 1.0,
+    };
+    let st = train(cfg.clone(), &out, false, false).unwrap();
+    assert_eq!(st.epoch, 3);
+    let (first, last) = (st.history[0].1, st.history[2].1);
+    assert!(
+        last < first * 0.9,
+        "training loss did not fall: {first} -> {last}"
+    );
+    let blob = propnet_train::blobio::AlignedBlob::read(&out).unwrap();
+    let model = blob.model().expect("exported blob loads");
+    assert_eq!(model.kind(), propnet_core::ModelKind::PartialObs);
+    assert_eq!(model.spec().history, 5);
+    let st2 = train(TrainConfig { epochs: 4, ..cfg }, &out, true, false).unwrap();
+    assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -31,6 +31,11 @@ pub fn adapt_attributes<const N: usize, const R: usize, const F: usize>(
     max_step: f32,
     grad: &mut GraphGrad<N, R>,
 ) -> Result<AdaptReport> {
+    if !(lr.is_finite() && max_step >= 0.0 && max_step.is_finite()) {
+        return Err(Error::CallParameter {
+            what: "lr must be finite and max_step finite and >= 0",
+        });
+    }
     let n = g.n_objects();
     if observed.len() != n {
         return Err(Error::CallShape {

@@ -281,8 +281,9 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         for step in self.plan.iter_mut() {
             for (row, on) in step.iter_mut().zip(&cfg.controlled) {
                 if *on {
+                    // max then min: NaN bounds or lo > hi never panic (f32::clamp would).
                     for (k, a) in row.iter_mut().enumerate() {
-                        *a = a.clamp(cfg.lo[k], cfg.hi[k]);
+                        *a = a.max(cfg.lo[k]).min(cfg.hi[k]);
                     }
                 }
             }

@@ -89,6 +89,17 @@ impl Model<'_> {
         let g: usize = grad_plan(self, n, r).iter().sum();
         g.max(self.arena_floats(n, r))
     }
+
+    /// f32 slots of workspace arena [`Engine::roll_vjp`] needs on its own (latent planning
+    /// needs no encoder gradient): the roller's input, activations and scratch. 0 for a
+    /// model without a roller.
+    pub fn roll_grad_floats(&self) -> usize {
+        if self.kind() == ModelKind::PartialObs {
+            roller_floats(self)
+        } else {
+            0
+        }
+    }
 }
 
 /// Adds `dx / std` of one normalised input row into the raw-unit gradient rows.
@@ -279,7 +290,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
 
     /// Gradient of [`Engine::roll`]: given `dout` `(latent)`, adds the gradient with respect
     /// to the latents `(history, latent)` into `dlatents` and to the raw actions
-    /// `(history, action)` into `dactions`.
+    /// `(history, action)` into `dactions`. Needs [`Model::roll_grad_floats`] of workspace.
     pub fn roll_vjp(
         &mut self,
         latents: &[f32],
@@ -317,7 +328,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
                 return Err(Error::InputNotFinite { index: i });
             }
         }
-        self.check_grad_fits()?;
+        // Only the roller's rows are needed (not the encoder's gradient arena).
         let (model, arena) = self.parts();
         let mlp = model.mlp(partial::ROLLER);
         let n_in = h * (z + a);

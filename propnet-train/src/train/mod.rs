@@ -6,6 +6,7 @@
 
 pub mod data;
 pub mod model;
+pub mod partial;
 
 use crate::blobio::{encode, write_atomic, AlignedBlob};
 use crate::error::{HostError, Result};
@@ -101,10 +102,17 @@ pub struct TrainConfig {
     /// weights; its layers must be those of the config's model.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// Box only: the weight λ of the roller's loss in `L_encode + λ L_forward / spread`.
+    #[serde(default = "one_f32")]
+    pub forward_weight: f32,
 }
 
 fn one() -> usize {
     1
+}
+
+fn one_f32() -> f32 {
+    1.0
 }
 
 /// Progress of a run; saved as `state.json` in the checkpoint directory.
@@ -286,7 +294,7 @@ pub fn rollout_mse(
         .collect())
 }
 
-fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Result<T> {
+pub(crate) fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Result<T> {
     let s = std::fs::read_to_string(p).map_err(|source| HostError::Io {
         path: p.display().to_string(),
         source,
@@ -294,7 +302,7 @@ fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Result<T> {
     serde_json::from_str(&s).map_err(|e| HostError::Input(format!("{}: {e}", p.display())))
 }
 
-fn write_json<T: Serialize>(p: &Path, v: &T) -> Result<()> {
+pub(crate) fn write_json<T: Serialize>(p: &Path, v: &T) -> Result<()> {
     let s = serde_json::to_string_pretty(v).map_err(|e| HostError::Input(e.to_string()))?;
     write_atomic(p, s.as_bytes())
 }
@@ -322,9 +330,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     };
     let scene = scene_named(&cfg.scene)?;
     if scene == Scene::Box {
-        return Err(HostError::Input(
-            "box (partial observation) training is not implemented yet".into(),
-        ));
+        return partial::train_partial(cfg, out, resume, progress);
     }
     let mut data = Rollouts::load(
         cfg.data
@@ -570,18 +576,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
             }
         }
         state.epoch = epoch + 1;
-        write_atomic(&dir.join("last.pnb"), blob.bytes())?;
-        // Optimiser state: burnpack to a temporary file, then renamed (atomic).
-        let tmp = dir.join(format!(".optim.bpk.tmp{}", std::process::id()));
-        optim
-            .save(&tmp)
-            .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
-        std::fs::rename(&tmp, dir.join("optim.bpk")).map_err(|source| HostError::Io {
-            path: dir.display().to_string(),
-            source,
-        })?;
-        write_json(&dir.join("state.json"), &state)?;
-        let _ = curve(&dir.join("curve.png"), &state);
+        save_checkpoint(&dir, &blob, &optim, &state, &DYNAMICS_CURVE)?;
         eprintln!(
             "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE {:.4} (best {:.4})  lr {:.2e}  {:.0} graphs/s",
             epoch + 1,
@@ -603,8 +598,50 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     Ok(state)
 }
 
-/// The training curve: training loss and validation rollout MSE per epoch (log scale).
-pub fn curve(path: &Path, st: &TrainState) -> Result<()> {
+/// Writes a checkpoint into `dir`, each file atomically: the last weights (`last.pnb`),
+/// Adam's state (`optim.bpk`), the progress (`state.json`) and the curve (`curve.png`, best
+/// effort: a plotting failure does not stop training).
+pub(crate) fn save_checkpoint(
+    dir: &Path,
+    blob: &AlignedBlob,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &TrainState,
+    labels: &CurveLabels,
+) -> Result<()> {
+    write_atomic(&dir.join("last.pnb"), blob.bytes())?;
+    // Optimiser state: burnpack to a temporary file, then renamed (atomic).
+    let tmp = dir.join(format!(".optim.bpk.tmp{}", std::process::id()));
+    optim
+        .save(&tmp)
+        .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
+    std::fs::rename(&tmp, dir.join("optim.bpk")).map_err(|source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    write_json(&dir.join("state.json"), state)?;
+    let _ = curve(&dir.join("curve.png"), state, labels);
+    Ok(())
+}
+
+/// What the three curves of [`TrainState::history`] are (columns 1, 2 and 5).
+pub struct CurveLabels {
+    /// Column 1.
+    pub train: &'static str,
+    /// Column 2 (the selection criterion).
+    pub valid: &'static str,
+    /// Column 5.
+    pub extra: &'static str,
+}
+
+/// The dynamics models' curves.
+pub const DYNAMICS_CURVE: CurveLabels = CurveLabels {
+    train: "training loss (normalised velocity)",
+    valid: "validation rollout position MSE",
+    extra: "validation one-step loss",
+};
+
+/// The training curve: training loss and validation criterion per epoch (log scale).
+pub fn curve(path: &Path, st: &TrainState, labels: &CurveLabels) -> Result<()> {
     let loss: Vec<(f64, f64)> = st.history.iter().map(|h| (h.0 as f64, h.1)).collect();
     // Diverged epochs (1e30) are drawn at 1e6 so the rest stays readable.
     let val: Vec<(f64, f64)> = st
@@ -617,22 +654,22 @@ pub fn curve(path: &Path, st: &TrainState) -> Result<()> {
         path,
         "training curve",
         "epoch",
-        "loss / validation rollout MSE (log; diverged = 1e6)",
+        "loss / validation criterion (log; diverged = 1e6)",
         &[
             Series {
-                label: "training loss (normalised velocity)",
+                label: labels.train,
                 points: &loss,
                 dots: false,
                 color: RGBColor(30, 90, 200),
             },
             Series {
-                label: "validation one-step loss",
+                label: labels.extra,
                 points: &vloss,
                 dots: false,
                 color: RGBColor(40, 160, 60),
             },
             Series {
-                label: "validation rollout position MSE",
+                label: labels.valid,
                 points: &val,
                 dots: false,
                 color: RGBColor(220, 50, 50),
@@ -689,6 +726,7 @@ mod tests {
             seed: 1,
             unroll: 2,
             init: None,
+            forward_weight: 1.0,
         };
         let spec = spec_for(&cfg, norm).unwrap();
         let rels = data.relations().unwrap();

@@ -1,7 +1,8 @@
 //! The burn side of every model kind: one `Vec<Linear>` in the blob's layer-table order,
 //! wired by the same [`ModelSpec`] the core reads, so export is a copy of the weights.
-//! Concatenated inputs are materialised here (autodiff does the rest); the core computes
-//! the same maths factored.
+//! Relation layers on concatenated inputs are factored as in the core
+//! (`W [a; b] = W_a a + W_b b`, per-object parts multiplied per object, then gathered);
+//! object layers concatenate.
 
 use crate::error::{HostError, Result};
 use burn::module::{Module, Param};
@@ -85,15 +86,78 @@ pub struct Batch {
     pub n: usize,
 }
 
-fn mlp(net: &Net, spec: &ModelSpec, m: usize, mut x: Tensor<2>, defer_last_act: bool) -> Tensor<2> {
+fn mlp(net: &Net, spec: &ModelSpec, m: usize, x: Tensor<2>, defer_last_act: bool) -> Tensor<2> {
+    let (s, _) = spec.mlp_range(m);
+    let first = net.layers[s].forward(x);
+    mlp_tail(net, spec, m, first, defer_last_act)
+}
+
+/// MLP `m` of the spec on `x` (its ReLUs as the spec says).
+pub fn mlp_forward(net: &Net, spec: &ModelSpec, m: usize, x: Tensor<2>) -> Tensor<2> {
+    mlp(net, spec, m, x, false)
+}
+
+/// The rest of MLP `m` after its first layer's affine output `x` (its ReLU included).
+fn mlp_tail(
+    net: &Net,
+    spec: &ModelSpec,
+    m: usize,
+    mut x: Tensor<2>,
+    defer_last_act: bool,
+) -> Tensor<2> {
     let (s, c) = spec.mlp_range(m);
     for k in s..s + c {
-        x = net.layers[k].forward(x);
+        if k > s {
+            x = net.layers[k].forward(x);
+        }
         if spec.layers[k].relu && !(defer_last_act && k + 1 == s + c) {
             x = relu(x);
         }
     }
     x
+}
+
+/// One input part of a relation MLP's first layer: a per-relation tensor, or a per-object
+/// tensor gathered by relation index (receivers or senders).
+enum Part<'a> {
+    /// `(relations, w)`.
+    Rel(Tensor<2>),
+    /// `(objects, w)`, gathered by the index.
+    Obj(Tensor<2>, &'a Tensor<1, Int>),
+}
+
+/// `W[row0..] [a; b; ...]` (+ the bias if `bias`) for a layer on the concatenation of
+/// `parts` starting at input row `row0`, factored exactly as the core does:
+/// `W [a; b] = W_a a + W_b b`, with per-object parts multiplied per object and then
+/// gathered, so a relation costs only its own part. `(relations, out)`, before the
+/// activation.
+fn factored(layer: &Linear, row0: usize, parts: Vec<Part<'_>>, bias: bool) -> Tensor<2> {
+    let w = layer.weight.val(); // (in, out)
+    let out = w.dims()[1];
+    let mut row = row0;
+    let mut acc: Option<Tensor<2>> = None;
+    for p in parts {
+        let (t, idx) = match p {
+            Part::Rel(t) => (t, None),
+            Part::Obj(t, i) => (t, Some(i)),
+        };
+        let k = t.dims()[1];
+        let y = t.matmul(w.clone().slice([row..row + k, 0..out]));
+        row += k;
+        let y = match idx {
+            Some(i) => y.select(0, i.clone()),
+            None => y,
+        };
+        acc = Some(match acc {
+            Some(a) => a + y,
+            None => y,
+        });
+    }
+    let acc = acc.expect("a relation layer has inputs");
+    match (&layer.bias, bias) {
+        (Some(b), true) => acc + b.val().unsqueeze_dim(0),
+        _ => acc,
+    }
 }
 
 fn last_relu(spec: &ModelSpec, m: usize) -> bool {
@@ -121,28 +185,35 @@ pub fn propnet_module(
     b: &Batch,
 ) -> Tensor<2> {
     let c_o = mlp(net, spec, m, x.clone(), false);
-    let rel_in = Tensor::cat(
+    let (rs, _) = spec.mlp_range(m + 1);
+    let rel_first = factored(
+        &net.layers[rs],
+        0,
         vec![
-            x.clone().select(0, b.recv.clone()),
-            x.select(0, b.send.clone()),
-            b.rel_attr.clone(),
+            Part::Obj(x.clone(), &b.recv),
+            Part::Obj(x, &b.send),
+            Part::Rel(b.rel_attr.clone()),
         ],
-        1,
+        true,
     );
-    let c_r = mlp(net, spec, m + 1, rel_in, false);
+    let c_r = mlp_tail(net, spec, m + 1, rel_first, false);
     let e = out_width(spec, m + 3);
     let mut h = Tensor::<2>::zeros([b.n, e], &c_o.device());
     let act = last_relu(spec, m + 3);
+    // W_c c_r + bias is the same at every propagation step: computed once.
+    let (ps, _) = spec.mlp_range(m + 2);
+    let c_w = c_r.dims()[1];
+    let prop = &net.layers[ps];
+    let c_term = factored(prop, 0, vec![Part::Rel(c_r)], true);
     for _ in 0..steps {
-        let r_in = Tensor::cat(
-            vec![
-                c_r.clone(),
-                h.clone().select(0, b.recv.clone()),
-                h.clone().select(0, b.send.clone()),
-            ],
-            1,
-        );
-        let eff = mlp(net, spec, m + 2, r_in, false);
+        let eff_first = c_term.clone()
+            + factored(
+                prop,
+                c_w,
+                vec![Part::Obj(h.clone(), &b.recv), Part::Obj(h.clone(), &b.send)],
+                false,
+            );
+        let eff = mlp_tail(net, spec, m + 2, eff_first, false);
         let agg = scatter(eff, &b.recv, b.n);
         let y = mlp(
             net,
@@ -164,15 +235,17 @@ pub fn vanilla(net: &Net, spec: &ModelSpec, b: &Batch) -> Tensor<2> {
     let mut h = Tensor::<2>::zeros([b.n, e], &b.x.device());
     for l in 0..steps {
         let mut parts = vec![
-            b.x.clone().select(0, b.recv.clone()),
-            b.x.clone().select(0, b.send.clone()),
-            b.rel_attr.clone(),
+            Part::Obj(b.x.clone(), &b.recv),
+            Part::Obj(b.x.clone(), &b.send),
+            Part::Rel(b.rel_attr.clone()),
         ];
         if !is_in {
-            parts.push(h.clone().select(0, b.recv.clone()));
-            parts.push(h.clone().select(0, b.send.clone()));
+            parts.push(Part::Obj(h.clone(), &b.recv));
+            parts.push(Part::Obj(h.clone(), &b.send));
         }
-        let eff = mlp(net, spec, 2 * l, Tensor::cat(parts, 1), false);
+        let (rs, _) = spec.mlp_range(2 * l);
+        let first = factored(&net.layers[rs], 0, parts, true);
+        let eff = mlp_tail(net, spec, 2 * l, first, false);
         let agg = scatter(eff, &b.recv, b.n);
         let mut parts = vec![b.x.clone(), agg];
         if !is_in {

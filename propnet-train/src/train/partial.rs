@@ -1,0 +1,565 @@
+//! Training of the partial-observation latent model (box pushing) with burn: the encoder
+//! PropNet module on the visible boxes, the latent as the sum of its per-box outputs, the
+//! decoder module back to the normalised states, and the roller predicting the next latent
+//! from a window of `H` latents and actions. Loss: `L_encode + λ L_forward / spread` (L1 or
+//! L2), where `L_encode` is the decoder's error on the visible boxes' normalised states and
+//! `L_forward` the roller's error on a latent from the `H` frames before it (encoded from the
+//! true states), as in the paper; dividing by the target latents' spread (mean |z - mean z|)
+//! makes the roller's term blind to the latents' scale, so the encoder cannot lower it by
+//! shrinking them. Checkpoints, resume, the curve and the config as for the dynamics models.
+
+use super::model::{mlp_forward, propnet_module, Batch, Net};
+use super::{ckpt_dir, read_json, write_json, Loss, Size, TrainConfig, TrainState};
+use crate::blobio::{encode, write_atomic, AlignedBlob};
+use crate::error::{HostError, Result};
+use crate::tensors::TensorFile;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
+use propnet_core::blob::{Norm, PropNetShape, Stat};
+use propnet_core::ModelSpec;
+use propnet_scenes::Rng;
+use std::path::Path;
+use std::time::Instant;
+
+/// MLP index of the encoder module (the blob's layer table).
+const ENCODER: usize = 0;
+/// MLP index of the decoder module.
+const DECODER: usize = 5;
+/// MLP index of the roller.
+const ROLLER: usize = 10;
+/// Roller history (the published model's).
+pub const HISTORY: usize = 5;
+/// Latent width (the published model's).
+pub const LATENT: u16 = 100;
+
+/// Box rollouts in the `box_train` layout: states `(B, T, n, 6)`, pusher actions
+/// `(B, T, 2)` = `[x, xdot]`, visibility `(B, T, n)`.
+#[derive(Debug, Clone)]
+pub struct BoxRollouts {
+    /// Rollouts.
+    pub b: usize,
+    /// Steps per rollout.
+    pub t: usize,
+    /// Boxes.
+    pub n: usize,
+    /// States.
+    pub states: Vec<f32>,
+    /// Actions.
+    pub actions: Vec<f32>,
+    /// Visibility (0 or 1).
+    pub visible: Vec<f32>,
+}
+
+impl BoxRollouts {
+    /// Loads a box dataset (`states`, `actions`, `visible`).
+    pub fn load(path: &Path) -> Result<Self> {
+        let f = TensorFile::read(path)?;
+        let s = f.get_rank("states", 4)?;
+        let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
+        let a = f.get("actions")?;
+        let v = f.get_rank("visible", 3)?;
+        let bad = |what: String| HostError::Tensors {
+            path: f.path.clone(),
+            what,
+        };
+        if s.shape[3] != 6 {
+            return Err(bad(format!("states {:?}: not 6 features", s.shape)));
+        }
+        if a.data.len() != b * t * 2 {
+            return Err(bad(format!("actions {:?}: not (B, T, 1, 2)", a.shape)));
+        }
+        if v.shape != [b, t, n] {
+            return Err(bad(format!("visible {:?}: not (B, T, n)", v.shape)));
+        }
+        if t <= HISTORY + TARGETS {
+            return Err(bad(format!(
+                "{t} steps: need more than {} (the roller's history and targets)",
+                HISTORY + TARGETS
+            )));
+        }
+        Ok(Self {
+            b,
+            t,
+            n,
+            states: s.data.clone(),
+            actions: a.data.clone(),
+            visible: v.data.clone(),
+        })
+    }
+
+    /// Appends `o` (same steps and boxes).
+    pub fn extend(&mut self, o: BoxRollouts) -> Result<()> {
+        if (o.t, o.n) != (self.t, self.n) {
+            return Err(HostError::Input(
+                "box datasets of different shapes cannot be combined".into(),
+            ));
+        }
+        self.b += o.b;
+        self.states.extend(o.states);
+        self.actions.extend(o.actions);
+        self.visible.extend(o.visible);
+        Ok(())
+    }
+
+    /// The visible boxes of rollout `r` at step `t`, in box order.
+    pub fn visible_at(&self, r: usize, t: usize) -> Vec<usize> {
+        let o = (r * self.t + t) * self.n;
+        (0..self.n)
+            .filter(|&i| self.visible[o + i] != 0.0)
+            .collect()
+    }
+
+    /// State of box `i` at step `t` of rollout `r`.
+    pub fn state(&self, r: usize, t: usize, i: usize) -> &[f32] {
+        let o = ((r * self.t + t) * self.n + i) * 6;
+        &self.states[o..o + 6]
+    }
+
+    /// Action at step `t` of rollout `r`.
+    pub fn action(&self, r: usize, t: usize) -> &[f32] {
+        let o = (r * self.t + t) * 2;
+        &self.actions[o..o + 2]
+    }
+
+    /// Mean and std of the visible boxes' states and of the actions over `rollouts`.
+    pub fn norm(&self, rollouts: &[usize]) -> Result<Norm> {
+        let mut s = [[0f64; 3]; 8];
+        for &r in rollouts {
+            for t in 0..self.t {
+                for i in self.visible_at(r, t) {
+                    for (k, v) in self.state(r, t, i).iter().enumerate() {
+                        s[k][0] += *v as f64;
+                        s[k][1] += (*v as f64) * (*v as f64);
+                        s[k][2] += 1.0;
+                    }
+                }
+                for (k, v) in self.action(r, t).iter().enumerate() {
+                    s[6 + k][0] += *v as f64;
+                    s[6 + k][1] += (*v as f64) * (*v as f64);
+                    s[6 + k][2] += 1.0;
+                }
+            }
+        }
+        let stat = |a: [f64; 3]| {
+            let c = a[2].max(1.0);
+            let mean = a[0] / c;
+            let std = (a[1] / c - mean * mean).max(0.0).sqrt();
+            Stat {
+                mean: mean as f32,
+                std: if std > 0.0 { std as f32 } else { 1.0 },
+            }
+        };
+        let mut norm = Norm {
+            attr: Default::default(),
+            state: Default::default(),
+            action: Default::default(),
+        };
+        for a in &s[..6] {
+            norm.state
+                .push(stat(*a))
+                .map_err(|_| HostError::Input("state statistics".into()))?;
+        }
+        for a in &s[6..] {
+            norm.action
+                .push(stat(*a))
+                .map_err(|_| HostError::Input("action statistics".into()))?;
+        }
+        Ok(norm)
+    }
+}
+
+/// The spec of a latent model for `cfg` (`propnet`: encoder L = `cfg.steps`; `in`: L = 1).
+pub fn partial_spec(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
+    let shape = match cfg.size {
+        Size::Published => PropNetShape::PUBLISHED,
+        Size::Compact => PropNetShape {
+            obj_enc: &[32, 32],
+            rel_enc: &[48, 48],
+            effect: 32,
+            predictor: &[32],
+        },
+        Size::Mcu => PropNetShape {
+            obj_enc: &[16],
+            rel_enc: &[16],
+            effect: 16,
+            predictor: &[16],
+        },
+        Size::Tiny => PropNetShape {
+            obj_enc: &[8],
+            rel_enc: &[8],
+            effect: 8,
+            predictor: &[8],
+        },
+    };
+    let (latent, hidden): (u16, u16) = match cfg.size {
+        Size::Published => (LATENT, 100),
+        Size::Compact => (32, 32),
+        Size::Mcu | Size::Tiny => (8, 8),
+    };
+    let steps = match cfg.model.as_str() {
+        "propnet" => cfg.steps,
+        "in" => 1,
+        m => {
+            return Err(HostError::Input(format!(
+                "box: unknown model {m} (in, propnet)"
+            )))
+        }
+    };
+    Ok(ModelSpec::partial_obs(
+        crate::synth::core_dims(crate::scene::Scene::Box),
+        norm,
+        steps,
+        1,
+        HISTORY as u8,
+        latent,
+        &shape,
+        &shape,
+        &[hidden],
+    )?)
+}
+
+/// The latent model's curves.
+const BOX_CURVE: super::CurveLabels = super::CurveLabels {
+    train: "training loss L_encode + λ L_forward / spread",
+    valid: "validation L_encode + λ L_forward / spread",
+    extra: "validation L_forward / latent spread",
+};
+
+/// Roller targets per sample: a sample is a window of `HISTORY + TARGETS` consecutive
+/// frames, whose last `TARGETS` frames are each predicted from the `HISTORY` before them
+/// and decoded (the encoder's work is shared by the overlapping windows).
+pub const TARGETS: usize = 5;
+
+/// Frames of a sample window.
+const WINDOW: usize = HISTORY + TARGETS;
+
+/// One batch: every sample's `WINDOW` frames `t - WINDOW + 1 ..= t` as graphs of their
+/// visible boxes.
+struct Frames {
+    /// The frames' graphs, stacked.
+    batch: Batch,
+    /// Graph of every object `(objects)`.
+    graph_of: Tensor<1, Int>,
+    /// Objects of the decoded frames (the last `TARGETS` of each window) `(decoded objects)`.
+    dec_rows: Tensor<1, Int>,
+    /// Relations among the decoded frames' objects, re-indexed into `dec_rows` (its `x` is
+    /// unused: the decoder's input is the encodings).
+    dec_batch: Batch,
+    /// Normalised actions `(samples, WINDOW * 2)`.
+    actions: Tensor<2>,
+    /// Samples.
+    samples: usize,
+}
+
+/// The first step a sample window can end at.
+const FIRST_END: usize = WINDOW - 1;
+
+fn make_frames(
+    data: &BoxRollouts,
+    norm: &Norm,
+    samples: &[(usize, usize)],
+    device: &Device,
+) -> Frames {
+    let (mut x, mut gid, mut recv, mut send) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut dec_rows, mut drecv, mut dsend) = (Vec::new(), Vec::new(), Vec::new());
+    let mut acts = Vec::new();
+    let mut n = 0usize;
+    let mut n_dec = 0usize;
+    for (s, &(r, t)) in samples.iter().enumerate() {
+        for f in 0..WINDOW {
+            let step = t + 1 - WINDOW + f;
+            let vis = data.visible_at(r, step);
+            let base = n;
+            let decoded = f >= HISTORY;
+            for &i in &vis {
+                for (v, st) in data.state(r, step, i).iter().zip(&norm.state) {
+                    x.push((v - st.mean) / st.std);
+                }
+                gid.push((s * WINDOW + f) as i64);
+                if decoded {
+                    dec_rows.push(n as i64);
+                }
+                n += 1;
+            }
+            let m = vis.len();
+            for i in 0..m {
+                for j in 0..m {
+                    recv.push((base + i) as i64);
+                    send.push((base + j) as i64);
+                    if decoded {
+                        drecv.push((n_dec + i) as i64);
+                        dsend.push((n_dec + j) as i64);
+                    }
+                }
+            }
+            if decoded {
+                n_dec += m;
+            }
+            for (v, st) in data.action(r, step).iter().zip(&norm.action) {
+                acts.push((v - st.mean) / st.std);
+            }
+        }
+    }
+    let ints = |v: Vec<i64>| {
+        let l = v.len();
+        Tensor::<1, Int>::from_data(TensorData::new(v, [l]), device)
+    };
+    let nr = recv.len();
+    let ndr = drecv.len();
+    let batch = Batch {
+        x: Tensor::from_data(TensorData::new(x, [n, 6]), device),
+        rel_attr: Tensor::zeros([nr, 1], device),
+        recv: ints(recv),
+        send: ints(send),
+        n,
+    };
+    let dec_batch = Batch {
+        x: Tensor::zeros([1, 1], device),
+        rel_attr: Tensor::zeros([ndr, 1], device),
+        recv: ints(drecv),
+        send: ints(dsend),
+        n: n_dec,
+    };
+    let actions = Tensor::from_data(TensorData::new(acts, [samples.len(), WINDOW * 2]), device);
+    Frames {
+        batch,
+        graph_of: ints(gid),
+        dec_rows: ints(dec_rows),
+        dec_batch,
+        actions,
+        samples: samples.len(),
+    }
+}
+
+/// The losses of a batch: `(L_encode, L_forward, latent spread)`. `L_forward` is the
+/// roller's mean error on the target latents; the spread is their mean |z - mean z|
+/// (the training objective uses `L_forward / spread`, which shrinking the latents cannot
+/// lower).
+fn losses(
+    net: &Net,
+    spec: &ModelSpec,
+    fr: &Frames,
+    loss: Loss,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let b = &fr.batch;
+    let enc = propnet_module(net, spec, ENCODER, spec.steps as usize, b.x.clone(), b);
+    let z = enc.dims()[1];
+    let ns = fr.samples;
+    let lat = Tensor::<2>::zeros([ns * WINDOW, z], &enc.device())
+        .select_assign(0, fr.graph_of.clone(), enc.clone(), IndexingUpdateOp::Add)
+        .reshape([ns, WINDOW * z]);
+    // Every target frame j of every window: [z_{j-H}..z_{j-1}, a_{j-H}..a_{j-1}] -> z_j.
+    let mut inputs = Vec::new();
+    let mut targets = Vec::new();
+    for j in HISTORY..WINDOW {
+        let hist = lat.clone().slice([0..ns, (j - HISTORY) * z..j * z]);
+        let acts = fr.actions.clone().slice([0..ns, (j - HISTORY) * 2..j * 2]);
+        inputs.push(Tensor::cat(vec![hist, acts], 1));
+        targets.push(lat.clone().slice([0..ns, j * z..(j + 1) * z]));
+    }
+    let pred = mlp_forward(net, spec, ROLLER, Tensor::cat(inputs, 0));
+    let target = Tensor::cat(targets, 0);
+    let dec_x = b.x.clone().select(0, fr.dec_rows.clone());
+    let dec_in = enc.select(0, fr.dec_rows.clone());
+    let dec = propnet_module(
+        net,
+        spec,
+        DECODER,
+        spec.decoder_steps as usize,
+        dec_in,
+        &fr.dec_batch,
+    );
+    let reduce = |d: Tensor<2>| match loss {
+        Loss::L1 => d.abs().mean(),
+        Loss::L2 => d.powi_scalar(2).mean(),
+    };
+    let spread = {
+        let m = target.clone().mean_dim(0);
+        (target.clone() - m).abs().mean()
+    };
+    (reduce(dec - dec_x), reduce(pred - target), spread)
+}
+
+/// Trains the latent model per `cfg` (scene `box`), writing the best blob (by the validation
+/// loss `L_encode + λ L_forward / spread`) to `out` and checkpoints to `<out>.ckpt/`.
+pub fn train_partial(
+    cfg: TrainConfig,
+    out: &Path,
+    resume: bool,
+    progress: bool,
+) -> Result<TrainState> {
+    let dir = ckpt_dir(out);
+    let mut data = BoxRollouts::load(
+        cfg.data
+            .first()
+            .ok_or_else(|| HostError::Input("no --data".into()))?,
+    )?;
+    for p in &cfg.data[1..] {
+        data.extend(BoxRollouts::load(p)?)?;
+    }
+    let (train_idx, valid_data, valid_idx) = match &cfg.valid {
+        Some(v) => {
+            let vd = BoxRollouts::load(v)?;
+            let vi: Vec<usize> = (0..vd.b.min(cfg.valid_rollouts)).collect();
+            ((0..data.b).collect::<Vec<_>>(), vd, vi)
+        }
+        None => {
+            let nv = ((data.b as f64 * cfg.valid_frac).round() as usize)
+                .clamp(1, data.b.saturating_sub(1).max(1));
+            let split = data.b - nv;
+            let vi = (split..data.b).take(cfg.valid_rollouts).collect();
+            ((0..split).collect(), data.clone(), vi)
+        }
+    };
+    if train_idx.is_empty() || valid_idx.is_empty() {
+        return Err(HostError::Input(
+            "box training needs training and validation rollouts".into(),
+        ));
+    }
+    let norm = data.norm(&train_idx)?;
+    let spec = partial_spec(&cfg, norm)?;
+    let device = Device::flex().autodiff();
+    std::fs::create_dir_all(&dir).map_err(|source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    write_json(&dir.join("config.json"), &cfg)?;
+    let mut optim = AdamConfig::new().init();
+    let (mut net, mut state) = if resume && dir.join("state.json").exists() {
+        let st: TrainState = read_json(&dir.join("state.json"))?;
+        let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
+        let m = blob.model()?;
+        if m.spec() != &spec {
+            return Err(HostError::Input(
+                "checkpoint spec differs from the config's".into(),
+            ));
+        }
+        let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
+        optim = optim
+            .load(dir.join("optim.bpk"))
+            .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
+        (Net::from_weights(&spec, &w, &device), st)
+    } else {
+        (
+            Net::init(&spec, cfg.seed, &device),
+            TrainState {
+                lr: cfg.lr,
+                ..Default::default()
+            },
+        )
+    };
+    let lambda = cfg.forward_weight;
+    let mut rng = Rng::for_rollout(cfg.seed, state.epoch as u64);
+    // Fixed validation samples (the selection criterion's).
+    let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
+    let valid_batches: Vec<Vec<(usize, usize)>> = (0..16)
+        .map(|_| {
+            (0..cfg.batch.max(8))
+                .map(|_| {
+                    (
+                        valid_idx[vrng.next_u64() as usize % valid_idx.len()],
+                        FIRST_END + vrng.next_u64() as usize % (valid_data.t - FIRST_END),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let plain = Device::flex();
+    for epoch in state.epoch..cfg.epochs {
+        let bar = crate::progress::bar(
+            cfg.iters as u64,
+            &format!("epoch {}/{}", epoch + 1, cfg.epochs),
+            progress,
+        );
+        let t0 = Instant::now();
+        let mut loss_sum = 0.0;
+        for it in 0..cfg.iters {
+            let samples: Vec<(usize, usize)> = (0..cfg.batch)
+                .map(|_| {
+                    (
+                        train_idx[rng.next_u64() as usize % train_idx.len()],
+                        FIRST_END + rng.next_u64() as usize % (data.t - FIRST_END),
+                    )
+                })
+                .collect();
+            let fr = make_frames(&data, &spec.norm, &samples, &device);
+            let (le, lf, spread) = losses(&net, &spec, &fr, cfg.loss);
+            let loss = le + (lf / spread.add_scalar(1e-12)).mul_scalar(lambda);
+            loss_sum += loss.clone().into_scalar::<f32>() as f64;
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optim.step(state.lr, net, grads);
+            bar.inc(1);
+            if it % 10 == 0 {
+                bar.set_message(format!(
+                    "epoch {}/{} loss {:.4}",
+                    epoch + 1,
+                    cfg.epochs,
+                    loss_sum / (it + 1) as f64
+                ));
+            }
+        }
+        bar.finish_and_clear();
+        let gps = (cfg.iters * cfg.batch) as f64 / t0.elapsed().as_secs_f64();
+        let eval_net = Net::from_weights(&spec, &net.weights(), &plain);
+        let (mut ve, mut vf, mut vs) = (0.0, 0.0, 0.0);
+        for vb in &valid_batches {
+            let fr = make_frames(&valid_data, &spec.norm, vb, &plain);
+            let (le, lf, sp) = losses(&eval_net, &spec, &fr, cfg.loss);
+            let k = valid_batches.len() as f64;
+            ve += le.into_scalar::<f32>() as f64 / k;
+            vf += lf.into_scalar::<f32>() as f64 / k;
+            vs += sp.into_scalar::<f32>() as f64 / k;
+        }
+        let val = ve + lambda as f64 * vf / vs.max(1e-12);
+        let val = if val.is_finite() { val } else { 1e30 };
+        let train_loss = loss_sum / cfg.iters.max(1) as f64;
+        state.history.push((
+            epoch + 1,
+            train_loss,
+            val,
+            state.lr,
+            gps,
+            vf / vs.max(1e-12),
+        ));
+        let blob = encode(&spec, &net.weights())?;
+        if state.best.is_none_or(|b| val < b) {
+            state.best = Some(val);
+            state.since_best = 0;
+            write_atomic(out, blob.bytes())?;
+        } else {
+            state.since_best += 1;
+        }
+        if state.best_loss.is_none_or(|b| val < b) {
+            state.best_loss = Some(val);
+            state.since_best_loss = 0;
+        } else {
+            state.since_best_loss += 1;
+            if state.since_best_loss >= cfg.patience {
+                state.lr *= 0.8;
+                state.since_best_loss = 0;
+            }
+        }
+        state.epoch = epoch + 1;
+        super::save_checkpoint(&dir, &blob, &optim, &state, &BOX_CURVE)?;
+        eprintln!(
+            "epoch {:3}: train loss {:.5}  valid L_encode {:.5}  L_forward {:.5} ({:.3} of the latents' spread {:.5})  best {:.5}  lr {:.2e}  {:.0} samples/s",
+            epoch + 1,
+            train_loss,
+            ve,
+            vf,
+            vf / vs.max(1e-12),
+            vs,
+            state.best.unwrap_or(f64::NAN),
+            state.lr,
+            gps
+        );
+        if state.since_best >= cfg.stop_patience {
+            eprintln!(
+                "stopping: no validation improvement for {} epochs",
+                cfg.stop_patience
+            );
+            break;
+        }
+    }
+    Ok(state)
+}

@@ -595,3 +595,117 @@ fn partial_observation_gradients_match_finite_differences() {
     }
     eprintln!("partial observation: encode worst {worst_enc:e}, roll worst {worst:e}");
 }
+
+/// The partial-observation model's gradient calls against burn's autodiff on the same
+/// random weights: `encode_vjp` (the latent's gradient with respect to the visible boxes'
+/// states, through the encoder module and the sum) and `roll_vjp` (the next latent's with
+/// respect to the latent and action history), 4 seeds, to <= 1e-3 relative.
+#[test]
+fn partial_observation_gradients_match_burn_autodiff() {
+    use propnet_train::train::model::{mlp_forward, propnet_module};
+    let device = Device::flex().autodiff();
+    let mut worst = 0f32;
+    for seed in 0..4u64 {
+        let spec = small_spec(ModelKind::PartialObs, Scene::Box, 2).unwrap();
+        let weights = random_weights(&spec, 30 + seed);
+        let blob = encode(&spec, &weights).unwrap();
+        let dims = spec.graph_dims();
+        let s = dims.state;
+        let nobj = 5;
+        let mut g: Graph<N, R> = Graph::new(dims).unwrap();
+        let mut rng = Rng::new(seed + 40);
+        let mut x = Vec::new();
+        for _ in 0..nobj {
+            let st: Vec<f32> = (0..s).map(|_| rng.uniform_f32(-2.0, 2.0)).collect();
+            x.extend(
+                st.iter()
+                    .zip(&spec.norm.state)
+                    .map(|(v, n)| (v - n.mean) / n.std),
+            );
+            g.add_object(&st, &[], &[]).unwrap();
+        }
+        let (mut recv, mut send) = (Vec::new(), Vec::new());
+        for i in 0..nobj {
+            for j in 0..nobj {
+                g.add_relation(i, j, &[0.0]).unwrap();
+                recv.push(i as i64);
+                send.push(j as i64);
+            }
+        }
+        let nr = recv.len();
+        let z = spec.latent_width();
+        let coef: Vec<f32> = (0..z).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+        let model = blob.model().unwrap();
+        let mut ws = Box::new(Workspace::<N, R, F>::new());
+        let mut e = Engine::new(model, &mut ws).unwrap();
+        let net = Net::from_weights(&spec, &weights, &device);
+        let ct = Tensor::<2>::from_data(TensorData::new(coef.clone(), [1, z]), &device);
+        let mut check = |what: &str, ours: &[f32], theirs: &[f32]| {
+            let scale = theirs.iter().fold(0f32, |m, v| m.max(v.abs()));
+            assert!(scale > 0.0, "seed {seed}: {what} gradients are all zero");
+            for (k, (a, b)) in ours.iter().zip(theirs).enumerate() {
+                let err = rel_err(*a, *b, scale);
+                worst = worst.max(err);
+                assert!(err <= 1e-3, "seed {seed} {what}[{k}]: core {a} burn {b}");
+            }
+        };
+        // Encoder: latent = sum of the module's per-object outputs.
+        let xt = Tensor::<2>::from_data(TensorData::new(x, [nobj, s]), &device).require_grad();
+        let batch = Batch {
+            x: xt.clone(),
+            rel_attr: Tensor::zeros([nr, 1], &device),
+            recv: Tensor::<1, Int>::from_data(TensorData::new(recv, [nr]), &device),
+            send: Tensor::<1, Int>::from_data(TensorData::new(send, [nr]), &device),
+            n: nobj,
+        };
+        let enc = propnet_module(&net, &spec, 0, spec.steps as usize, xt.clone(), &batch);
+        let grads = (enc.sum_dim(0) * ct.clone()).sum().backward();
+        let gx: Vec<f32> = xt.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        let theirs: Vec<f32> = gx
+            .chunks_exact(s)
+            .flat_map(|row| row.iter().zip(&spec.norm.state).map(|(v, n)| v / n.std))
+            .collect();
+        let mut grad = Box::new(GraphGrad::new());
+        e.encode_vjp(&g, &coef, &mut grad).unwrap();
+        let ours: Vec<f32> = (0..nobj)
+            .flat_map(|i| grad.state[i][..s].to_vec())
+            .collect();
+        check("encode d/d state", &ours, &theirs);
+        // Roller: [latents (history * z), normalised actions (history * a)] -> next latent.
+        let hist = spec.history as usize;
+        let a = spec.dims.action as usize;
+        let lat: Vec<f32> = (0..hist * z).map(|_| rng.uniform_f32(0.0, 2.0)).collect();
+        let act: Vec<f32> = (0..hist * a).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
+        let act_norm: Vec<f32> = act
+            .chunks_exact(a)
+            .flat_map(|row| {
+                row.iter()
+                    .zip(&spec.norm.action)
+                    .map(|(v, n)| (v - n.mean) / n.std)
+            })
+            .collect();
+        let lt = Tensor::<2>::from_data(TensorData::new(lat.clone(), [1, hist * z]), &device)
+            .require_grad();
+        let at = Tensor::<2>::from_data(TensorData::new(act_norm, [1, hist * a]), &device)
+            .require_grad();
+        let out = mlp_forward(
+            &net,
+            &spec,
+            10,
+            Tensor::cat(vec![lt.clone(), at.clone()], 1),
+        );
+        let grads = (out * ct).sum().backward();
+        let gl: Vec<f32> = lt.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        let ga: Vec<f32> = at.grad(&grads).unwrap().into_data().try_to_vec().unwrap();
+        let ga_raw: Vec<f32> = ga
+            .chunks_exact(a)
+            .flat_map(|row| row.iter().zip(&spec.norm.action).map(|(v, n)| v / n.std))
+            .collect();
+        let mut dl = vec![0f32; hist * z];
+        let mut da = vec![0f32; hist * a];
+        e.roll_vjp(&lat, &act, &coef, &mut dl, &mut da).unwrap();
+        check("roll d/d latent", &dl, &gl);
+        check("roll d/d action", &da, &ga_raw);
+    }
+    eprintln!("partial observation vs burn: worst relative error {worst:e}");
+}

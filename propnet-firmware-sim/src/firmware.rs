@@ -1,19 +1,21 @@
-//! A firmware-shaped rope controller and the faults firmware meets.
+//! Firmware-shaped controllers (rope, box pushing) and the faults firmware meets.
 //!
-//! The controller's memory is `static` ([`WORKSPACE`], [`PLANNER`], [`GRAD`]): nothing is
-//! allocated at boot or per tick. It boots from a weight blob given as `&'static [u8]`
-//! (refusing a bad one with the core's typed error), and is then called once per tick
-//! (50 Hz, the rope's dt) with the latest sensor reading, returning the impulses to apply.
+//! Each controller's memory is `static` (rope: [`WORKSPACE`], [`PLANNER`], [`GRAD`]; box:
+//! [`BOX_WORKSPACE`], [`BOX_PLANNER`]): nothing is allocated at boot or per tick. It boots
+//! from a weight blob given as `&'static [u8]` (refusing a bad one with the core's typed
+//! error), and is then called once per tick (50 Hz, the scenes' dt) with the latest sensor
+//! reading, returning the actuator command. The tick logic ([`Controller`]) is the same for
+//! every task; a task is a [`Policy`].
 //!
-//! The simulator ([`run`]) puts the ground-truth rope behind a sensor and an actuator that
-//! misbehave as configured ([`Faults`]): noise and quantisation, one tick of latency,
-//! dropped, stale and NaN/Inf readings, saturation, ticks that overrun their budget, a
-//! corrupted blob. Every fault has a defined outcome:
+//! The simulators ([`run`] for the rope, [`run_box`] for box pushing) put the ground-truth
+//! scene behind a sensor and an actuator that misbehave as configured ([`Faults`]): noise
+//! and quantisation, one tick of latency, dropped, stale and NaN/Inf readings, saturation,
+//! ticks that overrun their budget, a corrupted blob. Every fault has a defined outcome:
 //!
 //! | fault | outcome |
 //! |---|---|
 //! | corrupted blob at boot | [`boot`] refuses with the blob error; nothing runs |
-//! | dropped reading | safe action (zero impulses), [`Flags::DROPPED`] |
+//! | dropped reading | safe action (rope: zero impulses; box: pusher stopped), [`Flags::DROPPED`] |
 //! | stale reading (sequence number not advanced) | safe action, [`Flags::STALE`] |
 //! | NaN/Inf in a reading | safe action, [`Flags::NON_FINITE`] |
 //! | planning error | safe action, [`Flags::PLAN_FAILED`] |
@@ -21,12 +23,14 @@
 //! | command beyond the actuator's range | the actuator saturates; counted by the simulator |
 //!
 //! No command is ever non-finite: a last check replaces it by the safe action
-//! ([`Flags::NON_FINITE_OUTPUT`]).
+//! ([`Flags::NON_FINITE_OUTPUT`]). The box controller keeps one window entry per tick: a
+//! tick without a usable reading holds the last latent with the action applied.
 
+use crate::boxes::{self, BoxMpc};
 use crate::rope::{
     self, Episode, MpcSettings, RopeController, RopeMpc, DIMS, HORIZON, MPC_F, N, R,
 };
-use propnet_core::control::Planner;
+use propnet_core::control::{LatentPlanner, Planner};
 use propnet_core::graph::MAX_STATE;
 use propnet_core::{Error, GraphGrad, Model, Workspace};
 use propnet_scenes::Rng;
@@ -38,6 +42,12 @@ pub static WORKSPACE: Mutex<Workspace<N, R, MPC_F>> = Mutex::new(Workspace::new(
 pub static PLANNER: Mutex<Planner<N, R, HORIZON>> = Mutex::new(Planner::new(DIMS));
 /// Gradient scratch (static).
 pub static GRAD: Mutex<GraphGrad<N, R>> = Mutex::new(GraphGrad::new());
+/// The core's workspace of the box controller (static, zeroed).
+pub static BOX_WORKSPACE: Mutex<Workspace<{ boxes::N }, { boxes::R }, { boxes::F }>> =
+    Mutex::new(Workspace::new());
+/// The box controller's latent planner (static).
+pub static BOX_PLANNER: Mutex<LatentPlanner<{ boxes::Z }, { boxes::H }, { boxes::EPISODE }>> =
+    Mutex::new(LatentPlanner::new());
 
 /// What happened at a tick, as bits.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -68,8 +78,8 @@ impl Flags {
     }
 }
 
-/// A sensor reading: a sequence number and one state row per object (masses, then
-/// cylinders).
+/// A sensor reading: a sequence number and one state row per object (rope: masses, then
+/// cylinders; box: the boxes the camera sees).
 #[derive(Clone, Debug)]
 pub struct Reading {
     /// Increments with every new measurement.
@@ -82,14 +92,14 @@ pub struct Reading {
 
 /// The command of one tick.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Command {
-    /// Impulses for the two controlled masses.
-    pub impulses: [[f32; 2]; 2],
+pub struct Command<A> {
+    /// The actuator command.
+    pub action: A,
     /// What happened.
     pub flags: Flags,
 }
 
-/// The safe action: no impulse.
+/// The rope's safe action: no impulse.
 pub const SAFE: [[f32; 2]; 2] = [[0.0; 2]; 2];
 
 /// Boots the controller: validates `blob` and binds it to the static memory. A corrupted
@@ -98,19 +108,96 @@ pub fn boot(blob: &'static [u8]) -> Result<Model<'static>, Error> {
     Model::from_blob(blob)
 }
 
-/// The firmware's tick logic around a [`RopeMpc`].
-pub struct Controller<'b, 'w> {
-    mpc: RopeMpc<'b, 'w>,
+/// A task's control law inside the firmware tick.
+pub trait Policy {
+    /// The actuator command.
+    type Action: Copy;
+    /// The action held when a tick cannot compute one.
+    fn safe(&self) -> Self::Action;
+    /// Computes the command of tick `t` from a usable reading.
+    fn act(&mut self, t: usize, reading: &Reading) -> Result<Self::Action, Error>;
+    /// Tick `t` had no usable reading (dropped, stale or non-finite).
+    fn missed(&mut self, _t: usize) {}
+    /// The command emitted at the end of every tick (safe or not).
+    fn emitted(&mut self, _a: &Self::Action) {}
+    /// Whether every component of `a` is finite.
+    fn finite(a: &Self::Action) -> bool;
+}
+
+impl Policy for RopeMpc<'_, '_> {
+    type Action = [[f32; 2]; 2];
+    fn safe(&self) -> Self::Action {
+        SAFE
+    }
+    fn act(&mut self, t: usize, r: &Reading) -> Result<Self::Action, Error> {
+        RopeController::act(self, t, &r.rows[..r.n])
+    }
+    fn finite(a: &Self::Action) -> bool {
+        a.iter().flatten().all(|v| v.is_finite())
+    }
+}
+
+/// The box controller: the latent MPC, with the pusher's x dead-reckoned from the emitted
+/// velocities (the action that led to each observation).
+pub struct BoxPolicy<'b, 'w> {
+    mpc: BoxMpc<'b, 'w>,
+    /// The action `[pusher x, xdot]` that led to the coming observation.
+    action: [f32; 2],
+    dt: f32,
+}
+
+impl<'b, 'w> BoxPolicy<'b, 'w> {
+    /// A box policy over `mpc`, the pusher starting at `x0`, still.
+    pub fn new(mpc: BoxMpc<'b, 'w>, x0: f32) -> Self {
+        Self {
+            mpc,
+            action: [x0, 0.0],
+            dt: propnet_scenes::BoxParams::default().dt,
+        }
+    }
+}
+
+impl Policy for BoxPolicy<'_, '_> {
+    type Action = f32;
+    /// The pusher stops.
+    fn safe(&self) -> f32 {
+        0.0
+    }
+    fn act(&mut self, t: usize, r: &Reading) -> Result<f32, Error> {
+        let vis: Vec<[f32; 6]> = r.rows[..r.n.min(boxes::N)]
+            .iter()
+            .map(|row| core::array::from_fn(|k| row[k]))
+            .collect();
+        self.mpc.observe(&vis, self.action)?;
+        self.mpc.plan(t)
+    }
+    fn missed(&mut self, t: usize) {
+        // One window entry per tick; an error here (nothing observed yet) leaves the
+        // window as it is, and planning waits for a full window.
+        let _ = self.mpc.hold(self.action);
+        self.mpc.skip(t);
+    }
+    fn emitted(&mut self, a: &f32) {
+        self.action = [self.action[0] + a * self.dt, *a];
+    }
+    fn finite(a: &f32) -> bool {
+        a.is_finite()
+    }
+}
+
+/// The firmware's tick logic around a [`Policy`].
+pub struct Controller<P> {
+    policy: P,
     last_seq: Option<u32>,
     tick: usize,
     budget_us: u64,
 }
 
-impl<'b, 'w> Controller<'b, 'w> {
-    /// A controller over `mpc` with a compute budget per tick.
-    pub fn new(mpc: RopeMpc<'b, 'w>, budget_us: u64) -> Self {
+impl<P: Policy> Controller<P> {
+    /// A controller over `policy` with a compute budget per tick.
+    pub fn new(policy: P, budget_us: u64) -> Self {
         Self {
-            mpc,
+            policy,
             last_seq: None,
             tick: 0,
             budget_us,
@@ -123,56 +210,58 @@ impl<'b, 'w> Controller<'b, 'w> {
         &mut self,
         reading: Option<&Reading>,
         elapsed_us: &mut dyn FnMut() -> u64,
-    ) -> Command {
+    ) -> Command<P::Action> {
+        let cmd = self.decide(reading, elapsed_us);
+        self.policy.emitted(&cmd.action);
+        cmd
+    }
+
+    fn decide(
+        &mut self,
+        reading: Option<&Reading>,
+        elapsed_us: &mut dyn FnMut() -> u64,
+    ) -> Command<P::Action> {
         let t = self.tick;
         self.tick += 1;
-        let flags = match reading {
-            None => Flags::DROPPED,
-            Some(r) if Some(r.seq) == self.last_seq => Flags::STALE,
+        let safe_action = self.policy.safe();
+        let safe = |flags| Command {
+            action: safe_action,
+            flags,
+        };
+        let r = match reading {
+            None => None,
+            Some(r) if Some(r.seq) == self.last_seq => {
+                self.policy.missed(t);
+                return safe(Flags::STALE);
+            }
             Some(r)
-                if r.rows[..r.n]
+                if r.rows[..r.n.min(N)]
                     .iter()
                     .any(|row| row.iter().any(|v| !v.is_finite())) =>
             {
-                Flags::NON_FINITE
+                self.policy.missed(t);
+                return safe(Flags::NON_FINITE);
             }
-            Some(_) => Flags::default(),
+            Some(r) => Some(r),
         };
-        if flags.safe() {
-            return Command {
-                impulses: SAFE,
-                flags,
-            };
-        }
-        let Some(r) = reading else {
-            return Command {
-                impulses: SAFE,
-                flags: Flags::DROPPED,
-            };
+        let Some(r) = r else {
+            self.policy.missed(t);
+            return safe(Flags::DROPPED);
         };
         self.last_seq = Some(r.seq);
-        let cmd = match self.mpc.act(t, &r.rows[..r.n]) {
-            Err(_) => Command {
-                impulses: SAFE,
-                flags: Flags::PLAN_FAILED,
-            },
+        let cmd = match self.policy.act(t, r) {
+            Err(_) => safe(Flags::PLAN_FAILED),
             // Late: the command would miss its slot; the plan stays as the next warm start.
-            Ok(_) if elapsed_us() > self.budget_us => Command {
-                impulses: SAFE,
-                flags: Flags::OVERRUN,
-            },
+            Ok(_) if elapsed_us() > self.budget_us => safe(Flags::OVERRUN),
             Ok(a) => Command {
-                impulses: a,
+                action: a,
                 flags: Flags::default(),
             },
         };
-        if cmd.impulses.iter().flatten().all(|v| v.is_finite()) {
+        if P::finite(&cmd.action) {
             cmd
         } else {
-            Command {
-                impulses: SAFE,
-                flags: Flags::NON_FINITE_OUTPUT,
-            }
+            safe(Flags::NON_FINITE_OUTPUT)
         }
     }
 }
@@ -220,7 +309,8 @@ impl Faults {
     }
 
     /// A bit of everything: noise 0.5, quantisation 0.1, one tick of latency, 5 % dropped,
-    /// 5 % stale, 2 % NaN/Inf readings, ticks 10 and 25 overrun, actuator range 40.
+    /// 5 % stale, 2 % NaN/Inf readings, ticks 10 and 25 overrun, actuator range 40 (the
+    /// rope's impulses; the box loop uses [`Faults::typical_box`]).
     pub fn typical() -> Self {
         Self {
             noise: 0.5,
@@ -235,13 +325,23 @@ impl Faults {
             seed: 7,
         }
     }
+
+    /// [`Faults::typical`] with the pusher's actuator range: 300 units/s (the scene's
+    /// velocities reach 600).
+    pub fn typical_box() -> Self {
+        Self {
+            actuator_max: 300.0,
+            ..Self::typical()
+        }
+    }
 }
 
 /// What an episode under faults gave.
 #[derive(Clone, Debug, Default)]
 pub struct Report {
-    /// Final goal MSE of the masses.
-    pub goal_mse: f64,
+    /// The task metric: the rope's final goal MSE of the masses, or the box pile's final
+    /// Chamfer distance to the goal's visible boxes.
+    pub metric: f64,
     /// Compute time per planning tick (µs): min, mean, max.
     pub tick_us: (u64, f64, u64),
     /// Ticks by outcome: normal, dropped, stale, non-finite, plan failed, overrun,
@@ -253,90 +353,95 @@ pub struct Report {
     pub emitted_non_finite: bool,
 }
 
-/// Runs one rope episode through the firmware loop with `faults`; `blob` is the model.
-/// A corrupted blob (by `faults.corrupt_blob`) is refused at boot: the error is returned.
-pub fn run(
-    blob: &'static [u8],
-    ep: &Episode,
-    settings: MpcSettings,
-    faults: &Faults,
+/// The simulated sensor bus, clock and bookkeeping shared by the task loops.
+struct Bench<'f> {
+    faults: &'f Faults,
+    rng: Rng,
+    history: Vec<Reading>,
+    last: Option<Reading>,
+    rep: Report,
+    planned: usize,
     budget_us: u64,
-) -> Result<Report, Error> {
-    let blob: &'static [u8] = if faults.corrupt_blob {
-        let mut b = blob.to_vec();
-        let mid = b.len() / 2;
-        b[mid] ^= 0x5a;
-        crate::leak_aligned(&b)
-    } else {
-        blob
-    };
-    let model = boot(blob)?;
-    let mut ws = WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
-    let mut planner = PLANNER.lock().unwrap_or_else(|p| p.into_inner());
-    let mut grad = GRAD.lock().unwrap_or_else(|p| p.into_inner());
-    let mpc = RopeMpc::new(model, (&mut ws, &mut planner, &mut grad), ep, settings)?;
-    let mut ctl = Controller::new(mpc, budget_us);
-    let mut rope = ep.init.clone();
-    let mut vel = ep.init_vel.clone();
-    let m = rope.pos.len();
-    let mut rng = Rng::new(faults.seed);
-    let mut history: Vec<Reading> = Vec::new();
-    let mut last: Option<Reading> = None;
-    let mut rep = Report {
-        tick_us: (u64::MAX, 0.0, 0),
-        ..Default::default()
-    };
-    let mut planned = 0usize;
-    for t in 0..rope::EPISODE {
-        // Measure: noise and quantisation on every state component.
-        let rows = rope::sense(&rope, &vel);
+}
+
+impl<'f> Bench<'f> {
+    fn new(faults: &'f Faults, budget_us: u64) -> Self {
+        Self {
+            faults,
+            rng: Rng::new(faults.seed),
+            history: Vec::new(),
+            last: None,
+            rep: Report {
+                tick_us: (u64::MAX, 0.0, 0),
+                ..Default::default()
+            },
+            planned: 0,
+            budget_us,
+        }
+    }
+
+    /// Measures step `t` (`width` components of each row get noise and quantisation, a
+    /// NaN/Inf may appear), then delivers a reading after the latency, or none (dropped),
+    /// or the last one again (stale).
+    fn sense(&mut self, t: usize, rows: &[[f32; MAX_STATE]], width: usize) -> Option<Reading> {
+        let f = self.faults;
+        let n = rows.len().min(N);
         let mut r = Reading {
             seq: t as u32,
             rows: [[0.0; MAX_STATE]; N],
-            n: rows.len(),
+            n,
         };
-        for (dst, src) in r.rows.iter_mut().zip(&rows) {
-            for k in 0..4 {
-                let mut v = src[k] + faults.noise * rng.normal() as f32;
-                if faults.quant > 0.0 {
-                    v = (v / faults.quant).round() * faults.quant;
+        for (dst, src) in r.rows.iter_mut().zip(&rows[..n]) {
+            for k in 0..width {
+                let mut v = src[k] + f.noise * self.rng.normal() as f32;
+                if f.quant > 0.0 {
+                    v = (v / f.quant).round() * f.quant;
                 }
                 dst[k] = v;
             }
         }
-        if rng.unit() < faults.non_finite {
-            let i = rng.below(r.n);
-            r.rows[i][rng.below(4)] = if rng.unit() < 0.5 {
+        if self.rng.unit() < f.non_finite && n > 0 {
+            let i = self.rng.below(n);
+            r.rows[i][self.rng.below(width)] = if self.rng.unit() < 0.5 {
                 f32::NAN
             } else {
                 f32::INFINITY
             };
         }
-        history.push(r);
-        // Latency, then dropped or stale delivery (the last delivered reading again).
-        let delivered: Option<Reading> = if t < faults.latency || rng.unit() < faults.drop {
+        self.history.push(r);
+        let delivered = if t < f.latency || self.rng.unit() < f.drop {
             None
-        } else if rng.unit() < faults.stale && last.is_some() {
-            last.clone()
+        } else if self.rng.unit() < f.stale && self.last.is_some() {
+            self.last.clone()
         } else {
-            Some(history[t - faults.latency].clone())
+            Some(self.history[t - f.latency].clone())
         };
         if delivered.is_some() {
-            last.clone_from(&delivered);
+            self.last.clone_from(&delivered);
         }
+        delivered
+    }
+
+    /// Runs tick `t` of `ctl` on `reading` with the overrun clock, and counts its outcome.
+    fn tick<P: Policy>(
+        &mut self,
+        t: usize,
+        ctl: &mut Controller<P>,
+        reading: Option<&Reading>,
+    ) -> Command<P::Action> {
         let start = std::time::Instant::now();
-        let overrun = faults.overrun_ticks.contains(&t);
+        let overrun = self.faults.overrun_ticks.contains(&t);
+        let budget = self.budget_us;
         let mut clock = || {
             let us = start.elapsed().as_micros() as u64;
             if overrun {
-                us + budget_us + 1
+                us + budget + 1
             } else {
                 us
             }
         };
-        let cmd = ctl.tick(delivered.as_ref(), &mut clock);
+        let cmd = ctl.tick(reading, &mut clock);
         let us = start.elapsed().as_micros() as u64;
-        let f = cmd.flags;
         let idx = [
             Flags::DROPPED,
             Flags::STALE,
@@ -346,33 +451,124 @@ pub fn run(
             Flags::NON_FINITE_OUTPUT,
         ]
         .iter()
-        .position(|x| f.has(*x))
+        .position(|x| cmd.flags.has(*x))
         .map_or(0, |i| i + 1);
-        rep.counts[idx] += 1;
+        self.rep.counts[idx] += 1;
         if idx == 0 || idx == 5 {
-            planned += 1;
-            rep.tick_us.0 = rep.tick_us.0.min(us);
-            rep.tick_us.1 += us as f64;
-            rep.tick_us.2 = rep.tick_us.2.max(us);
+            self.planned += 1;
+            self.rep.tick_us.0 = self.rep.tick_us.0.min(us);
+            self.rep.tick_us.1 += us as f64;
+            self.rep.tick_us.2 = self.rep.tick_us.2.max(us);
         }
-        rep.emitted_non_finite |= cmd.impulses.iter().flatten().any(|v| !v.is_finite());
+        self.rep.emitted_non_finite |= !P::finite(&cmd.action);
+        cmd
+    }
+
+    /// The actuator: `v` saturated at the fault's range (counted).
+    fn saturate(&mut self, v: f32) -> (f32, bool) {
+        let m = self.faults.actuator_max;
+        (v.max(-m).min(m), v.abs() > m)
+    }
+
+    fn finish(mut self, metric: f64) -> Report {
+        self.rep.tick_us.1 /= self.planned.max(1) as f64;
+        if self.planned == 0 {
+            self.rep.tick_us.0 = 0;
+        }
+        self.rep.metric = metric;
+        self.rep
+    }
+}
+
+/// The blob in simulated flash, a byte flipped if the faults say so.
+fn flash(blob: &'static [u8], faults: &Faults) -> &'static [u8] {
+    if faults.corrupt_blob {
+        let mut b = blob.to_vec();
+        let mid = b.len() / 2;
+        b[mid] ^= 0x5a;
+        crate::leak_aligned(&b)
+    } else {
+        blob
+    }
+}
+
+/// Runs one rope episode through the firmware loop with `faults`; `blob` is the model.
+/// A corrupted blob (by `faults.corrupt_blob`) is refused at boot: the error is returned.
+pub fn run(
+    blob: &'static [u8],
+    ep: &Episode,
+    settings: MpcSettings,
+    faults: &Faults,
+    budget_us: u64,
+) -> Result<Report, Error> {
+    let model = boot(flash(blob, faults))?;
+    let mut ws = WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
+    let mut planner = PLANNER.lock().unwrap_or_else(|p| p.into_inner());
+    let mut grad = GRAD.lock().unwrap_or_else(|p| p.into_inner());
+    let mpc = RopeMpc::new(model, (&mut ws, &mut planner, &mut grad), ep, settings)?;
+    let mut ctl = Controller::new(mpc, budget_us);
+    let mut rope = ep.init.clone();
+    let mut vel = ep.init_vel.clone();
+    let m = rope.pos.len();
+    let mut bench = Bench::new(faults, budget_us);
+    for t in 0..rope::EPISODE {
+        let delivered = bench.sense(t, &rope::sense(&rope, &vel), 4);
+        let cmd = bench.tick(t, &mut ctl, delivered.as_ref());
         // Actuate: saturation, then the plant.
         let mut imp = vec![[0.0f64; 2]; m];
-        for (j, a) in cmd.impulses.iter().enumerate() {
+        for (j, a) in cmd.action.iter().enumerate() {
             let mut sat = false;
             let u = a.map(|v| {
-                sat |= v.abs() > faults.actuator_max;
-                v.clamp(-faults.actuator_max, faults.actuator_max) as f64
+                let (u, s) = bench.saturate(v);
+                sat |= s;
+                u as f64
             });
-            rep.saturated += sat as usize;
+            bench.rep.saturated += sat as usize;
             imp[m - 2 + j] = u;
         }
         vel = rope.step(&imp);
     }
-    rep.tick_us.1 /= planned.max(1) as f64;
-    if planned == 0 {
-        rep.tick_us.0 = 0;
+    Ok(bench.finish(rope::goal_mse(&rope.pos, &ep.goal)))
+}
+
+/// Runs one box-pushing episode through the firmware loop with `faults`: the camera gives
+/// the visible boxes' states (noise, quantisation, latency, drops, stale and NaN/Inf
+/// readings), the controller commands the pusher's velocity (saturating at
+/// `faults.actuator_max`, then at the scene's range). `blob` is the latent model; a
+/// corrupted blob is refused at boot. The metric is the final Chamfer distance.
+pub fn run_box(
+    blob: &'static [u8],
+    ep: &boxes::Episode,
+    settings: &boxes::MpcSettings,
+    faults: &Faults,
+    budget_us: u64,
+) -> Result<Report, Error> {
+    let model = boot(flash(blob, faults))?;
+    let mut ws = BOX_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
+    let mut planner = BOX_PLANNER.lock().unwrap_or_else(|p| p.into_inner());
+    let mpc = BoxMpc::new(model, (&mut ws, &mut planner), ep, settings)?;
+    let (mut scene, _) = boxes::pile(ep.seed, ep.index);
+    let mut ctl = Controller::new(BoxPolicy::new(mpc, scene.pusher_x), budget_us);
+    let range = propnet_scenes::BoxParams::default().xdot;
+    let mut bench = Bench::new(faults, budget_us);
+    let mut st = scene.step(0.0);
+    for t in 0..boxes::EPISODE - 1 {
+        let vis = scene.visible(&st);
+        let rows: Vec<[f32; MAX_STATE]> = boxes::visible_states(&st, &vis)
+            .iter()
+            .map(|b| {
+                let mut r = [0f32; MAX_STATE];
+                r[..6].copy_from_slice(b);
+                r
+            })
+            .collect();
+        let delivered = bench.sense(t, &rows, 6);
+        let cmd = bench.tick(t, &mut ctl, delivered.as_ref());
+        let (u, sat) = bench.saturate(cmd.action);
+        bench.rep.saturated += sat as usize;
+        st = scene.step(u.max(range[0]).min(range[1]));
     }
-    rep.goal_mse = rope::goal_mse(&rope.pos, &ep.goal);
-    Ok(rep)
+    let vis = scene.visible(&st);
+    let cd = boxes::chamfer(&boxes::visible_states(&st, &vis), &ep.goal_visible());
+    Ok(bench.finish(cd))
 }

@@ -6,10 +6,13 @@
 //!
 //! - [`rope`]: the rope task — the graph the core sees, goals made by random forces, PD and
 //!   MPC controllers, and episodes against the simulated rope.
+//! - [`boxes`]: the box-pushing task — episodes and goals, the Chamfer metric, the visible
+//!   boxes' graph, and the latent MPC.
 //! - [`firmware`]: the firmware-shaped controller (static memory, boot from a blob, one
 //!   call per tick, a defined outcome for every fault) and the fault-injecting simulator.
 #![deny(missing_docs)]
 
+pub mod boxes;
 pub mod firmware;
 pub mod rope;
 

@@ -19,14 +19,11 @@
 //! and the goal's.
 
 use crate::error::{HostError, Result};
-use crate::run::{self, boxed_workspace};
-use crate::scene::{self, BOX_N, BOX_R, CRADLE_N, CRADLE_R};
-use propnet_core::control::{
-    Adam, Integral, LatentPlanConfig, LatentPlanner, Planner, TargetHeight,
-};
-use propnet_core::graph::MAX_ACTION;
+use crate::run::boxed_workspace;
+use crate::scene::{self, CRADLE_N, CRADLE_R};
+use propnet_core::control::{Adam, LatentPlanner, Planner, TargetHeight};
 use propnet_core::{Engine, Graph, Model};
-use propnet_scenes::{BoxParams, BoxScene, Cradle, CradleParams, Rng};
+use propnet_scenes::{Cradle, CradleParams, Rng};
 use std::time::Instant;
 
 /// Steps of a cradle control rollout: the right ball peaks before step 1000 for every
@@ -535,346 +532,145 @@ pub fn rope_report(
 // Box pushing (paper §5.4), partially observed
 // ------------------------------------------------------------------------------------
 
-/// Latent width of the box task's planner (the published latent model's).
-pub const BOX_Z: usize = 100;
-/// Roller history of the box task's planner.
-pub const BOX_H: usize = 5;
-/// Steps of a box episode (pusher moves after the first, still, step).
-pub const BOX_EPISODE: usize = 40;
-/// Gradient/roller arena floats of the box task (the published latent model needs less).
-pub const BOX_GRAD_F: usize = run::BOX_F;
+use propnet_firmware_sim::boxes::{self, BoxMpc, Constant, MpcSettings as BoxSettings};
 
 /// Settings of the box task.
 #[derive(Clone, Debug)]
 pub struct BoxTask {
     /// Episodes.
     pub episodes: usize,
-    /// Adam iterations per tick.
-    pub iters: usize,
-    /// Adam learning rate on the pusher velocity.
-    pub lr: f32,
+    /// Latent MPC settings (iterations, learning rate, first guess).
+    pub mpc: BoxSettings,
     /// Seed of the episodes.
     pub seed: u64,
-    /// The plan's first guess and the "constant" baseline: pusher velocity.
-    pub guess: f32,
 }
 
 impl Default for BoxTask {
     fn default() -> Self {
         Self {
             episodes: 10,
-            iters: 20,
-            lr: 30.0,
+            mpc: BoxSettings::default(),
             seed: 2019,
-            guess: -250.0,
         }
     }
 }
 
-/// One box episode: the pile (rebuilt from its seed), and the goal made by pushing the same
-/// pile for the episode's steps at an episode-specific constant speed.
-#[derive(Clone, Debug)]
-pub struct BoxEpisode {
-    /// Seed and index of the pile.
-    pub seed: u64,
-    /// Index.
-    pub index: u64,
-    /// Goal: the visible boxes' positions after the goal pushes.
-    pub goal_visible: Vec<[f32; 2]>,
-    /// Goal: every box's state `[x, y, angle, vx, vy, w]` after the goal pushes.
-    pub goal_states: Vec<[f32; 6]>,
-    /// Goal: which boxes the camera sees.
-    pub goal_vis: Vec<bool>,
-    /// The goal's pusher velocity.
-    pub goal_xdot: f32,
-}
-
-fn box_pile(seed: u64, index: u64) -> (BoxScene, Rng) {
-    let mut rng = Rng::for_rollout(seed, index);
-    let s = BoxScene::random(BoxParams::default(), &mut rng);
-    (s, rng)
-}
-
-/// The positions of the boxes `vis` marks.
-fn visible_positions(states: &[[f32; 6]], vis: &[bool]) -> Vec<[f32; 2]> {
-    states
-        .iter()
-        .zip(vis)
-        .filter(|(_, v)| **v)
-        .map(|(s, _)| [s[0], s[1]])
-        .collect()
-}
-
-/// Episode `index` of `seed`: goal speed U(-400, -100), the first step still.
-pub fn box_episode(seed: u64, index: u64) -> BoxEpisode {
-    let (mut s, mut rng) = box_pile(seed, index);
-    let goal_xdot = rng.uniform_f32(-400.0, -100.0);
-    let mut st = s.step(0.0);
-    for _ in 1..BOX_EPISODE {
-        st = s.step(goal_xdot);
-    }
-    let vis = s.visible(&st);
-    BoxEpisode {
-        seed,
-        index,
-        goal_visible: visible_positions(&st, &vis),
-        goal_states: st,
-        goal_vis: vis,
-        goal_xdot,
-    }
-}
-
-/// Chamfer distance between two point sets: the mean distance from each point of `a` to
-/// the nearest of `b`, plus the same from `b` to `a` (infinite if either is empty).
-pub fn chamfer(a: &[[f32; 2]], b: &[[f32; 2]]) -> f64 {
-    if a.is_empty() || b.is_empty() {
-        return f64::INFINITY;
-    }
-    let one = |p: &[[f32; 2]], q: &[[f32; 2]]| {
-        p.iter()
-            .map(|x| {
-                q.iter()
-                    .map(|y| {
-                        (((x[0] - y[0]) as f64).powi(2) + ((x[1] - y[1]) as f64).powi(2)).sqrt()
-                    })
-                    .fold(f64::INFINITY, f64::min)
-            })
-            .sum::<f64>()
-            / p.len() as f64
-    };
-    one(a, b) + one(b, a)
-}
-
-/// A box controller: gives the pusher velocity of the next step from the step just observed.
-enum BoxPolicy<'m> {
-    /// A constant velocity.
-    Constant(f32),
-    /// Latent MPC with a model.
-    Mpc(Box<BoxMpc<'m>>),
-}
-
-/// Latent MPC state of one episode.
-struct BoxMpc<'m> {
-    engine_ws: Box<propnet_core::Workspace<BOX_N, BOX_R, BOX_GRAD_F>>,
-    model: Model<'m>,
-    planner: Box<LatentPlanner<BOX_Z, BOX_H, BOX_EPISODE>>,
-    goal: [f32; BOX_Z],
-    task: BoxTask,
+/// A box controller with its compute time counted (the plant's is not).
+struct Timed<C> {
+    inner: C,
+    seconds: f64,
     ticks: usize,
-    plan_time: f64,
 }
 
-/// Encodes the visible boxes of `states` into a latent.
-fn box_latent<const F: usize>(
-    engine: &mut Engine<'_, '_, BOX_N, BOX_R, F>,
-    states: &[[f32; 6]],
-    vis: &[bool],
-) -> Result<[f32; BOX_Z]> {
-    let idx: Vec<usize> = (0..states.len()).filter(|&i| vis[i]).collect();
-    let mut g = scene::box_graph(idx.len())?;
-    for (j, &i) in idx.iter().enumerate() {
-        g.set_state(j, &states[i])?;
-    }
-    let e = engine.encode(&g)?;
-    let mut z = [0f32; BOX_Z];
-    if e.latent.len() != BOX_Z {
-        return Err(HostError::Input(format!(
-            "the box task plans with latents of {BOX_Z}; the model's are {}",
-            e.latent.len()
-        )));
-    }
-    z.copy_from_slice(e.latent);
-    Ok(z)
-}
-
-impl BoxMpc<'_> {
-    /// Observes step `t` (states, visibility, the action that led there) and returns the
-    /// next pusher velocity.
+impl<C: boxes::BoxController> boxes::BoxController for Timed<C> {
     fn act(
         &mut self,
         t: usize,
         states: &[[f32; 6]],
         vis: &[bool],
         action: [f32; 2],
-    ) -> Result<f32> {
-        let mut engine = Engine::new(self.model.clone(), &mut self.engine_ws)?;
-        let z = box_latent(&mut engine, states, vis)?;
-        self.planner.push(&z, &action)?;
-        let remaining = BOX_EPISODE - 1 - t;
-        if t > 0 {
-            self.planner.shift();
-        }
-        if !self.planner.ready() || remaining == 0 {
-            return Ok(self.planner.first_action()[1]);
-        }
-        let mut controlled = [false; MAX_ACTION];
-        controlled[1] = true;
-        let (mut lo, mut hi) = ([f32::NEG_INFINITY; MAX_ACTION], [f32::INFINITY; MAX_ACTION]);
-        let p = BoxParams::default();
-        lo[1] = p.xdot[0];
-        hi[1] = p.xdot[1];
-        let cfg = LatentPlanConfig {
-            iters: self.task.iters,
-            lr: self.task.lr,
-            controlled,
-            lo,
-            hi,
-            integral: Some(Integral {
-                pos: 0,
-                vel: 1,
-                dt: p.dt,
-            }),
-            terminal: remaining,
-            running: 0.0,
-        };
+    ) -> std::result::Result<f32, propnet_core::Error> {
         let t0 = Instant::now();
-        self.planner.optimize(&mut engine, &self.goal, &cfg)?;
-        self.plan_time += t0.elapsed().as_secs_f64();
+        let r = self.inner.act(t, states, vis, action);
+        self.seconds += t0.elapsed().as_secs_f64();
         self.ticks += 1;
-        Ok(self.planner.first_action()[1])
+        r
     }
 }
 
-/// Outcome of one box episode: the final Chamfer distance to the goal's visible boxes, the
-/// pusher velocities applied, the boxes' positions per step, and the mean planning time per
-/// planning tick (seconds; 0 without a model).
-struct BoxRun {
-    chamfer: f64,
-    frames: Vec<Vec<[f32; 2]>>,
-    pusher: Vec<f32>,
-    plan_time: f64,
-}
-
-fn run_box_episode(ep: &BoxEpisode, policy: &mut BoxPolicy<'_>) -> Result<BoxRun> {
-    let (mut s, _) = box_pile(ep.seed, ep.index);
-    let mut st = s.step(0.0);
-    let mut action = [s.pusher_x, 0.0];
-    let (mut frames, mut pusher) = (Vec::new(), Vec::new());
-    for t in 0..BOX_EPISODE {
-        frames.push(st.iter().map(|b| [b[0], b[1]]).collect());
-        pusher.push(s.pusher_x);
-        if t + 1 == BOX_EPISODE {
-            break;
-        }
-        let vis = s.visible(&st);
-        let xdot = match policy {
-            BoxPolicy::Constant(v) => *v,
-            BoxPolicy::Mpc(m) => m.act(t, &st, &vis, action)?,
+/// One controller's outcomes over the episodes, and its mean planning time per tick (s).
+fn box_runs(
+    blob: Option<&crate::blobio::AlignedBlob>,
+    velocity: f32,
+    task: &BoxTask,
+    eps: &[boxes::Episode],
+    bar: &indicatif::ProgressBar,
+) -> Result<(Vec<boxes::Outcome>, f64)> {
+    let mut runs = Vec::new();
+    let mut time = 0.0;
+    let mut ticks = 0usize;
+    for ep in eps {
+        let out = match blob {
+            None => boxes::run_episode(ep, &mut Constant(velocity))?,
+            Some(b) => {
+                let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
+                let mut planner = Box::new(LatentPlanner::new());
+                let mut timed = Timed {
+                    inner: BoxMpc::new(b.model()?, (&mut ws, &mut planner), ep, &task.mpc)?,
+                    seconds: 0.0,
+                    ticks: 0,
+                };
+                let out = boxes::run_episode(ep, &mut timed)?;
+                time += timed.seconds;
+                ticks += timed.ticks;
+                out
+            }
         };
-        let p = BoxParams::default();
-        let xdot = xdot.max(p.xdot[0]).min(p.xdot[1]);
-        st = s.step(xdot);
-        action = [s.pusher_x, xdot];
+        runs.push(out);
+        bar.inc(1);
     }
-    let vis = s.visible(&st);
-    let plan_time = match policy {
-        BoxPolicy::Mpc(m) => m.plan_time / m.ticks.max(1) as f64,
-        BoxPolicy::Constant(_) => 0.0,
-    };
-    Ok(BoxRun {
-        chamfer: chamfer(&visible_positions(&st, &vis), &ep.goal_visible),
-        frames,
-        pusher,
-        plan_time,
-    })
+    Ok((runs, time / ticks.max(1) as f64))
 }
 
-/// The box task's controllers: baselines, then one latent MPC per model.
-fn box_controllers(
-    models: &[(String, std::path::PathBuf)],
-    guess: f32,
-) -> Result<Vec<(String, Option<crate::blobio::AlignedBlob>, f32)>> {
-    let mut c = vec![
-        ("hold (no push)".to_string(), None, 0.0),
-        (format!("constant push ({guess})"), None, guess),
-    ];
-    for (l, p) in models {
-        c.push((l.clone(), Some(crate::blobio::AlignedBlob::read(p)?), guess));
-    }
-    Ok(c)
-}
-
-/// Runs the box task: baselines and latent MPC with each `(label, blob)`; returns the
-/// printed table (with `json`, a last line of JSON) and writes a GIF of the first episode
-/// under the first model's MPC.
+/// Runs the box task: baselines (hold still, a constant push at the first guess's speed)
+/// and latent MPC with each `(label, blob)`; returns the printed table (with `json`, a last
+/// line of JSON) and writes a GIF of the first episode under the first model's MPC.
 pub fn box_report(
     task: &BoxTask,
     models: &[(String, std::path::PathBuf)],
     json: bool,
     gif: Option<&std::path::Path>,
 ) -> Result<String> {
-    let eps: Vec<BoxEpisode> = (0..task.episodes as u64)
-        .map(|i| box_episode(task.seed, i))
+    let eps: Vec<boxes::Episode> = (0..task.episodes as u64)
+        .map(|i| boxes::episode(task.seed, i))
         .collect();
-    let ctls = box_controllers(models, task.guess)?;
-    let items: Vec<(String, (Option<crate::blobio::AlignedBlob>, f32))> =
-        ctls.into_iter().map(|(l, b, g)| (l, (b, g))).collect();
-    let results = on_threads(&items, eps.len() as u64, json, |(_, (blob, guess)), bar| {
-        let mut runs = Vec::new();
-        for ep in &eps {
-            let mut policy = match blob {
-                None => BoxPolicy::Constant(*guess),
-                Some(b) => {
-                    let model = b.model()?;
-                    let need = model
-                        .roll_grad_floats()
-                        .max(model.arena_floats(BOX_N, BOX_R));
-                    if need > BOX_GRAD_F {
-                        return Err(HostError::Input(format!(
-                            "model needs {need} arena floats (encoder and roller gradient), the box task has {BOX_GRAD_F}"
-                        )));
-                    }
-                    let mut engine_ws = run::boxed_workspace::<BOX_N, BOX_R, BOX_GRAD_F>();
-                    let goal = {
-                        let mut e = Engine::new(model.clone(), &mut engine_ws)?;
-                        box_latent(&mut e, &ep.goal_states, &ep.goal_vis)?
-                    };
-                    let mut planner = Box::new(LatentPlanner::new());
-                    for a in planner.plan_mut().iter_mut() {
-                        a[1] = *guess;
-                    }
-                    BoxPolicy::Mpc(Box::new(BoxMpc {
-                        engine_ws,
-                        model,
-                        planner,
-                        goal,
-                        task: task.clone(),
-                        ticks: 0,
-                        plan_time: 0.0,
-                    }))
-                }
-            };
-            runs.push(run_box_episode(ep, &mut policy)?);
-            bar.inc(1);
-        }
-        Ok(runs)
+    let guess = task.mpc.guess;
+    let mut items: Vec<(String, (Option<crate::blobio::AlignedBlob>, f32))> = vec![
+        ("hold (no push)".into(), (None, 0.0)),
+        (format!("constant push ({guess})"), (None, guess)),
+    ];
+    for (l, p) in models {
+        items.push((
+            l.clone(),
+            (Some(crate::blobio::AlignedBlob::read(p)?), guess),
+        ));
+    }
+    let results = on_threads(&items, eps.len() as u64, json, |(_, (blob, v)), bar| {
+        box_runs(blob.as_ref(), *v, task, &eps, bar)
     });
     let mut s = String::new();
     s.push_str(&format!(
         "box pushing (partially observed): push the pile to a goal made by {} steps at an episode-specific constant speed U(-400, -100)\n\
          {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {} Adam iterations per tick (lr {}), warm start, pusher velocity within [-600, 100], pusher x integrated\n\
-         MPC memory: workspace {} bytes (Workspace<{BOX_N}, {BOX_R}, {BOX_GRAD_F}>) + planner {} bytes (LatentPlanner<{BOX_Z}, {BOX_H}, {BOX_EPISODE}>)\n\n",
-        BOX_EPISODE,
+         MPC memory: {} bytes (Workspace<{}, {}, {}> + LatentPlanner<{}, {}, {}>)\n\n",
+        boxes::EPISODE,
         task.episodes,
         task.seed,
-        task.iters,
-        task.lr,
-        propnet_core::Workspace::<BOX_N, BOX_R, BOX_GRAD_F>::BYTES,
-        LatentPlanner::<BOX_Z, BOX_H, BOX_EPISODE>::BYTES,
+        task.mpc.iters,
+        task.mpc.lr,
+        BoxMpc::memory_bytes(),
+        boxes::N,
+        boxes::R,
+        boxes::F,
+        boxes::Z,
+        boxes::H,
+        boxes::EPISODE,
     ));
     s.push_str("final Chamfer distance between the visible boxes and the goal's (scene units; mean, median over episodes)\n\n");
-    s.push_str("| controller | Chamfer mean | median | ms / planning tick |\n|---|---|---|---|\n");
+    s.push_str(
+        "| controller | Chamfer mean | median | ms / tick (encode + plan) |\n|---|---|---|---|\n",
+    );
     let mut js = serde_json::Map::new();
     js.insert("task".into(), "box".into());
     js.insert("episodes".into(), task.episodes.into());
     let mut gif_run = None;
     for ((label, (blob, _)), r) in items.iter().zip(results) {
-        let runs = r?;
+        let (runs, per_tick) = r?;
         let mut cds: Vec<f64> = runs.iter().map(|r| r.chamfer).collect();
         let mean = cds.iter().sum::<f64>() / cds.len().max(1) as f64;
         cds.sort_by(f64::total_cmp);
         let med = cds.get(cds.len() / 2).copied().unwrap_or(f64::NAN);
-        let ms = runs.iter().map(|r| r.plan_time).sum::<f64>() / runs.len().max(1) as f64 * 1e3;
+        let ms = per_tick * 1e3;
         s.push_str(&format!("| {label} | {mean:.2} | {med:.2} | {ms:.1} |\n"));
         js.insert(
             label.clone(),

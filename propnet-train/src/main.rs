@@ -587,10 +587,12 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     let d = propnet_train::control::BoxTask::default();
                     let t = propnet_train::control::BoxTask {
                         episodes: episodes.unwrap_or(d.episodes),
-                        iters: iters.unwrap_or(d.iters),
-                        lr: lr_box,
+                        mpc: propnet_firmware_sim::boxes::MpcSettings {
+                            iters: iters.unwrap_or(d.mpc.iters),
+                            lr: lr_box,
+                            ..d.mpc
+                        },
                         seed,
-                        ..d
                     };
                     print!(
                         "{}",

@@ -283,7 +283,8 @@ pub fn rope_gif(
 }
 
 /// An animation of box pushing: every box centre per frame (blue), the goal's boxes (red
-/// crosses) and the pusher (a vertical line at its x).
+/// crosses) and the pusher (a vertical line at its x); `frames[t]` and `pusher[t]` are
+/// step `t`.
 pub fn box_gif(
     path: &Path,
     frames: &[Vec<[f32; 2]>],

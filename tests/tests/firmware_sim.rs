@@ -1,4 +1,4 @@
-//! The firmware-shaped rope controller under every fault the simulator injects: each has
+//! The firmware-shaped rope and box controllers under every fault the simulator injects: each has
 //! its defined outcome, and no command is ever non-finite.
 
 use propnet_core::ModelKind;
@@ -27,7 +27,7 @@ fn go(f: &Faults) -> Report {
         !r.emitted_non_finite,
         "{f:?}: a non-finite command was emitted"
     );
-    assert!(r.goal_mse.is_finite());
+    assert!(r.metric.is_finite());
     assert_eq!(r.counts.iter().sum::<usize>(), EPISODE);
     r
 }
@@ -106,4 +106,99 @@ fn every_fault_has_its_outcome() {
     assert_eq!(r.counts[0], EPISODE, "noise: {r:?}");
     // Everything at once.
     go(&Faults::typical());
+}
+
+/// A small random latent model with the box loop's latent width and history, in flash.
+fn box_flash() -> &'static [u8] {
+    use propnet_core::blob::PropNetShape;
+    let base = small_spec(ModelKind::PartialObs, Scene::Box, 2).unwrap();
+    let shape = PropNetShape {
+        obj_enc: &[12],
+        rel_enc: &[12],
+        effect: 12,
+        predictor: &[12],
+    };
+    let spec = propnet_core::ModelSpec::partial_obs(
+        base.dims,
+        base.norm.clone(),
+        2,
+        1,
+        boxes::H as u8,
+        boxes::Z as u16,
+        &shape,
+        &shape,
+        &[16],
+    )
+    .unwrap();
+    let blob = encode(&spec, &random_weights(&spec, 5)).unwrap();
+    leak_aligned(blob.bytes())
+}
+
+use propnet_firmware_sim::boxes;
+use propnet_firmware_sim::firmware::run_box;
+
+fn go_box(f: &Faults) -> Report {
+    let ep = boxes::episode(2019, 0);
+    let settings = boxes::MpcSettings {
+        iters: 2,
+        ..Default::default()
+    };
+    let r = run_box(box_flash(), &ep, &settings, f, u64::MAX / 4).unwrap();
+    assert!(
+        !r.emitted_non_finite,
+        "{f:?}: a non-finite command was emitted"
+    );
+    assert!(r.metric.is_finite(), "{f:?}: Chamfer {}", r.metric);
+    assert_eq!(r.counts.iter().sum::<usize>(), boxes::EPISODE - 1);
+    r
+}
+
+/// The box loop: a corrupted blob is refused at boot, and every fault has its outcome
+/// (safe action = pusher stopped, flagged), never a non-finite command.
+#[test]
+fn box_loop_faults_have_their_outcomes() {
+    let ticks = boxes::EPISODE - 1;
+    let ep = boxes::episode(2019, 0);
+    let f = Faults {
+        corrupt_blob: true,
+        ..Faults::none()
+    };
+    assert!(run_box(box_flash(), &ep, &boxes::MpcSettings::default(), &f, 1).is_err());
+    let r = go_box(&Faults::none());
+    assert_eq!(r.counts[0], ticks, "ideal: {r:?}");
+    let r = go_box(&Faults {
+        drop: 1.0,
+        ..Faults::none()
+    });
+    assert_eq!(r.counts[1], ticks, "dropped: {r:?}");
+    // The pusher never moved: the pile is where holding still leaves it.
+    let hold = boxes::run_episode(&ep, &mut boxes::Constant(0.0)).unwrap();
+    assert!(
+        (r.metric - hold.chamfer).abs() < 1e-6,
+        "{} vs {}",
+        r.metric,
+        hold.chamfer
+    );
+    let r = go_box(&Faults {
+        non_finite: 1.0,
+        ..Faults::none()
+    });
+    assert_eq!(r.counts[3], ticks, "non-finite: {r:?}");
+    let r = go_box(&Faults {
+        latency: 1,
+        stale: 1.0,
+        ..Faults::none()
+    });
+    assert!(r.counts[2] > ticks / 3, "stale: {r:?}");
+    let r = go_box(&Faults {
+        overrun_ticks: vec![6, 20],
+        ..Faults::none()
+    });
+    assert_eq!(r.counts[5], 2, "overrun: {r:?}");
+    let r = go_box(&Faults {
+        actuator_max: 1.0,
+        ..Faults::none()
+    });
+    assert!(r.saturated > 0, "saturation: {r:?}");
+    go_box(&Faults::typical_box());
 }

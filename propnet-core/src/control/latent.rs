@@ -71,6 +71,7 @@ pub struct LatentPlanner<const Z: usize, const H: usize, const T: usize> {
     dwin_a: [[f32; MAX_ACTION]; H],
     /// Observations pushed so far (the window is full once it reaches `H`).
     seen: usize,
+    zero: [f32; Z],
 }
 
 impl<const Z: usize, const H: usize, const T: usize> Default for LatentPlanner<Z, H, T> {
@@ -100,6 +101,7 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
             dwin_z: [[0.0; Z]; H],
             dwin_a: [[0.0; MAX_ACTION]; H],
             seen: 0,
+            zero: [0.0; Z],
         }
     }
 
@@ -138,6 +140,12 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
         }
         self.seen = self.seen.saturating_add(1);
         Ok(())
+    }
+
+    /// The latest observed latent (zeros before the first [`LatentPlanner::push`]).
+    pub fn last_latent(&self) -> &[f32; Z] {
+        // H = 0 has no window: zeros.
+        self.obs_z.last().unwrap_or(&self.zero)
     }
 
     /// Whether `H` observations have been pushed (planning needs a full window).

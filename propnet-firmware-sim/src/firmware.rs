@@ -1,13 +1,14 @@
 //! Firmware-shaped controllers (rope, box pushing) and the faults firmware meets.
 //!
-//! Each controller's memory is `static` (rope: [`WORKSPACE`], [`PLANNER`], [`GRAD`]; box:
-//! [`BOX_WORKSPACE`], [`BOX_PLANNER`]): nothing is allocated at boot or per tick. It boots
+//! Each controller's memory is `static` (rope: [`WORKSPACE`], [`PLANNER`], [`GRAD`]; cradle:
+//! [`CRADLE_WORKSPACE`], [`CRADLE_PLANNER`]; box: [`BOX_WORKSPACE`], [`BOX_PLANNER`]):
+//! nothing is allocated at boot or per tick. It boots
 //! from a weight blob given as `&'static [u8]` (refusing a bad one with the core's typed
 //! error), and is then called once per tick (50 Hz, the scenes' dt) with the latest sensor
 //! reading, returning the actuator command. The tick logic ([`Controller`]) is the same for
 //! every task; a task is a [`Policy`].
 //!
-//! The simulators ([`run`] for the rope, [`run_box`] for box pushing) put the ground-truth
+//! The simulators ([`run`] for the rope, [`run_cradle`], [`run_box`]) put the ground-truth
 //! scene behind a sensor and an actuator that misbehave as configured ([`Faults`]): noise
 //! and quantisation, one tick of latency, dropped, stale and NaN/Inf readings, saturation,
 //! ticks that overrun their budget, a corrupted blob. Every fault has a defined outcome:
@@ -15,7 +16,7 @@
 //! | fault | outcome |
 //! |---|---|
 //! | corrupted blob at boot | [`boot`] refuses with the blob error; nothing runs |
-//! | dropped reading | safe action (rope: zero impulses; box: pusher stopped), [`Flags::DROPPED`] |
+//! | dropped reading | safe action (rope: zero impulses; cradle: keep holding; box: pusher stopped), [`Flags::DROPPED`] |
 //! | stale reading (sequence number not advanced) | safe action, [`Flags::STALE`] |
 //! | NaN/Inf in a reading | safe action, [`Flags::NON_FINITE`] |
 //! | planning error | safe action, [`Flags::PLAN_FAILED`] |
@@ -27,6 +28,7 @@
 //! tick without a usable reading holds the last latent with the action applied.
 
 use crate::boxes::{self, BoxMpc};
+use crate::cradle::{self, AnglePlanner};
 use crate::rope::{
     self, Episode, MpcSettings, RopeController, RopeMpc, DIMS, HORIZON, MPC_F, N, R,
 };
@@ -42,6 +44,12 @@ pub static WORKSPACE: Mutex<Workspace<N, R, MPC_F>> = Mutex::new(Workspace::new(
 pub static PLANNER: Mutex<Planner<N, R, HORIZON>> = Mutex::new(Planner::new(DIMS));
 /// Gradient scratch (static).
 pub static GRAD: Mutex<GraphGrad<N, R>> = Mutex::new(GraphGrad::new());
+/// The core's workspace of the cradle controller (static, zeroed).
+pub static CRADLE_WORKSPACE: Mutex<Workspace<{ cradle::N }, { cradle::R }, { cradle::F }>> =
+    Mutex::new(Workspace::new());
+/// The cradle controller's planner: the predicted states of its 1000-step horizon (static).
+pub static CRADLE_PLANNER: Mutex<Planner<{ cradle::N }, { cradle::R }, { cradle::HORIZON }>> =
+    Mutex::new(Planner::new(cradle::DIMS));
 /// The core's workspace of the box controller (static, zeroed).
 pub static BOX_WORKSPACE: Mutex<Workspace<{ boxes::N }, { boxes::R }, { boxes::F }>> =
     Mutex::new(Workspace::new());
@@ -185,6 +193,86 @@ impl Policy for BoxPolicy<'_, '_> {
     }
 }
 
+/// The cradle controller's command: the angle (degrees) at which the holder keeps the left
+/// ball, and whether to release it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CradleCommand {
+    /// Holding angle, degrees.
+    pub hold_deg: f32,
+    /// Release the ball (final: a released ball is not caught again).
+    pub release: bool,
+}
+
+/// The cradle controller: while holding the left ball it runs one Adam step on the release
+/// angle per tick with a usable reading (the balls at rest, as measured), moves the holder to
+/// the new angle, and releases at the best angle after `release_after` planning ticks. Safe
+/// action: keep holding where it is (or stay released); a cradle that never gets readings
+/// is never released.
+pub struct CradlePolicy<'b, 'w> {
+    planner: AnglePlanner<'b, 'w>,
+    release_after: usize,
+    planned: usize,
+    hold_deg: f32,
+    released: bool,
+}
+
+impl<'b, 'w> CradlePolicy<'b, 'w> {
+    /// A cradle policy over `planner`, releasing after `release_after` planning ticks.
+    pub fn new(planner: AnglePlanner<'b, 'w>, release_after: usize) -> Self {
+        let hold_deg = planner.angle().to_degrees();
+        Self {
+            planner,
+            release_after,
+            planned: 0,
+            hold_deg,
+            released: false,
+        }
+    }
+}
+
+impl Policy for CradlePolicy<'_, '_> {
+    type Action = CradleCommand;
+    fn safe(&self) -> CradleCommand {
+        CradleCommand {
+            hold_deg: self.hold_deg,
+            release: self.released,
+        }
+    }
+    fn act(&mut self, _t: usize, r: &Reading) -> Result<CradleCommand, Error> {
+        if r.n != cradle::N {
+            return Err(Error::CallShape {
+                what: "cradle reading rows",
+                expected: cradle::N,
+                found: r.n,
+            });
+        }
+        if self.released {
+            return Ok(self.safe());
+        }
+        if self.planned < self.release_after {
+            self.planner.iterate()?;
+            self.planned += 1;
+            return Ok(CradleCommand {
+                hold_deg: self.planner.angle().to_degrees(),
+                release: false,
+            });
+        }
+        // The budget is spent: go to the best angle seen and release there.
+        self.planner.evaluate()?;
+        Ok(CradleCommand {
+            hold_deg: self.planner.best().0.to_degrees(),
+            release: true,
+        })
+    }
+    fn emitted(&mut self, a: &CradleCommand) {
+        self.hold_deg = a.hold_deg;
+        self.released |= a.release;
+    }
+    fn finite(a: &CradleCommand) -> bool {
+        a.hold_deg.is_finite()
+    }
+}
+
 /// The firmware's tick logic around a [`Policy`].
 pub struct Controller<P> {
     policy: P,
@@ -323,6 +411,14 @@ impl Faults {
             actuator_max: 40.0,
             corrupt_blob: false,
             seed: 7,
+        }
+    }
+
+    /// [`Faults::typical`] with the cradle holder's range: 80 degrees.
+    pub fn typical_cradle() -> Self {
+        Self {
+            actuator_max: 80.0,
+            ..Self::typical()
         }
     }
 
@@ -571,4 +667,80 @@ pub fn run_box(
     let vis = scene.visible(&st);
     let cd = boxes::chamfer(&boxes::visible_states(&st, &vis), &ep.goal_visible());
     Ok(bench.finish(cd))
+}
+
+/// What a cradle episode in the firmware loop gave (beside the [`Report`], whose metric is
+/// the squared error of the right ball's peak height).
+#[derive(Clone, Debug)]
+pub struct CradleRun {
+    /// Angle at release (degrees), if released.
+    pub released_deg: Option<f32>,
+    /// The right ball's peak height after release in the ground truth.
+    pub peak: f64,
+}
+
+/// Runs one cradle episode through the firmware loop with `faults`: the holder keeps the
+/// left ball at the commanded angle (the actuator saturates at `faults.actuator_max`
+/// degrees, and at 0..90), the sensor reads the balls at rest (noise, quantisation,
+/// latency, drops, stale and NaN/Inf readings), the controller plans for `ticks` ticks at
+/// most (`release_after` Adam steps, then release). After release the ground truth runs
+/// [`cradle::HORIZON`] steps; the metric is `(peak - target)^2`.
+#[allow(clippy::too_many_arguments)]
+pub fn run_cradle(
+    blob: &'static [u8],
+    target: f32,
+    start_deg: f32,
+    lr: f32,
+    release_after: usize,
+    ticks: usize,
+    faults: &Faults,
+    budget_us: u64,
+) -> Result<(Report, CradleRun), Error> {
+    let model = boot(flash(blob, faults))?;
+    let mut ws = CRADLE_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
+    let mut planner = CRADLE_PLANNER.lock().unwrap_or_else(|p| p.into_inner());
+    let ap = AnglePlanner::new(
+        model,
+        (&mut ws, &mut planner),
+        target,
+        start_deg.to_radians(),
+        lr,
+    )?;
+    let mut ctl = Controller::new(CradlePolicy::new(ap, release_after), budget_us);
+    let mut bench = Bench::new(faults, budget_us);
+    let mut hold = start_deg;
+    let mut released = None;
+    for t in 0..ticks {
+        // The balls at rest, the left one held at the holder's angle.
+        let (g, _) = cradle::start_graph((hold as f64).to_radians())?;
+        let rows: Vec<[f32; MAX_STATE]> = (0..g.n_objects())
+            .map(|i| {
+                let mut r = [0f32; MAX_STATE];
+                let s = g.state(i).unwrap_or(&[]);
+                r[..s.len()].copy_from_slice(s);
+                r
+            })
+            .collect();
+        let delivered = bench.sense(t, &rows, 4);
+        let cmd = bench.tick(t, &mut ctl, delivered.as_ref());
+        let (u, sat) = bench.saturate(cmd.action.hold_deg);
+        bench.rep.saturated += sat as usize;
+        hold = u.clamp(0.0, 90.0);
+        if cmd.action.release {
+            released = Some(hold);
+            break;
+        }
+    }
+    let peak = released.map_or(f64::NAN, |deg| {
+        cradle::true_peak(deg as f64, cradle::HORIZON)
+    });
+    let err = (peak - target as f64).powi(2);
+    let metric = if err.is_finite() { err } else { f64::INFINITY };
+    Ok((
+        bench.finish(metric),
+        CradleRun {
+            released_deg: released,
+            peak,
+        },
+    ))
 }

@@ -8,15 +8,19 @@
 //!   MPC controllers, and episodes against the simulated rope.
 //! - [`boxes`]: the box-pushing task — episodes and goals, the Chamfer metric, the visible
 //!   boxes' graph, and the latent MPC.
+//! - [`cradle`]: the cradle task — the graph at rest with the left ball raised, the ground
+//!   truth's peak height, and gradient descent on the release angle.
 //! - [`firmware`]: the firmware-shaped controller (static memory, boot from a blob, one
 //!   call per tick, a defined outcome for every fault) and the fault-injecting simulator.
 #![deny(missing_docs)]
 
 pub mod boxes;
+pub mod cradle;
 pub mod firmware;
 pub mod rope;
 
 pub use propnet_core;
+pub use propnet_scenes;
 
 /// Copies `bytes` into memory that lives for the rest of the program, 4-byte aligned (the
 /// blob's weights are read in place as f32): the simulated flash.

@@ -3,9 +3,9 @@
 //! statistics and the faults seen.
 
 use clap::Parser;
-use propnet_firmware_sim::boxes;
 use propnet_firmware_sim::firmware::{self, Faults};
 use propnet_firmware_sim::rope::{self, MpcSettings};
+use propnet_firmware_sim::{boxes, cradle};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -14,7 +14,7 @@ use std::process::ExitCode;
 enum Task {
     /// Rope: MPC on the two free-end masses towards a goal configuration.
     Rope,
-    /// Newton's cradle (not implemented in the firmware loop yet).
+    /// Newton's cradle: plan the release angle for a target height, then release.
     Cradle,
     /// Box pushing: latent MPC on the pusher's velocity towards a goal pile.
     Box,
@@ -37,7 +37,7 @@ struct Cli {
     #[arg(long, value_enum, default_value = "rope")]
     task: Task,
     /// Weight blob (the simulated flash); default: the task's shipped PropNet
-    /// (`models/rope-propnet.pnb`, `models/box-propnet.pnb`).
+    /// (`models/{rope,cradle,box}-propnet.pnb`).
     #[arg(long)]
     model: Option<PathBuf>,
     /// Fault profile.
@@ -49,7 +49,8 @@ struct Cli {
     /// Episodes (seed 2019; rope of 15 masses).
     #[arg(long, default_value_t = 2)]
     episodes: usize,
-    /// Adam iterations per tick (default: rope 5, box 20).
+    /// Adam iterations per tick (default: rope 5, box 20); cradle: planning ticks before
+    /// release (one Adam step each; default 50).
     #[arg(long)]
     iters: Option<usize>,
     /// Compute budget per tick in microseconds (host time; the MCU's is counted under QEMU).
@@ -60,21 +61,21 @@ struct Cli {
     json: bool,
 }
 
+/// Ticks the cradle loop may spend beyond its planning budget (missed readings).
+const CRADLE_SPARE_TICKS: usize = 20;
+
 /// One episode's report, or the boot refusal.
 type Outcome = Result<firmware::Report, propnet_firmware_sim::propnet_core::Error>;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if matches!(cli.task, Task::Cradle) {
-        eprintln!("propnet-firmware-sim: --task cradle is not implemented in the firmware loop yet (rope, box)");
-        return ExitCode::from(2);
-    }
     let is_box = matches!(cli.task, Task::Box);
+    let is_cradle = matches!(cli.task, Task::Cradle);
     let model = cli.model.clone().unwrap_or_else(|| {
-        PathBuf::from(if is_box {
-            "models/box-propnet.pnb"
-        } else {
-            "models/rope-propnet.pnb"
+        PathBuf::from(match cli.task {
+            Task::Box => "models/box-propnet.pnb",
+            Task::Cradle => "models/cradle-propnet.pnb",
+            Task::Rope => "models/rope-propnet.pnb",
         })
     });
     let blob = match propnet_firmware_sim::read_flash(&model) {
@@ -84,13 +85,55 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let mut faults = match (cli.faults, is_box) {
+    let mut faults = match (cli.faults, cli.task) {
         (Profile::None, _) => Faults::none(),
-        (Profile::Typical, false) => Faults::typical(),
-        (Profile::Typical, true) => Faults::typical_box(),
+        (Profile::Typical, Task::Rope) => Faults::typical(),
+        (Profile::Typical, Task::Cradle) => Faults::typical_cradle(),
+        (Profile::Typical, Task::Box) => Faults::typical_box(),
     };
     faults.corrupt_blob = cli.corrupt_blob;
-    let (task, metric, episode): (&str, &str, Box<dyn Fn(usize) -> Outcome>) = if is_box {
+    let (task, metric, episode): (&str, &str, Box<dyn Fn(usize) -> Outcome>) = if is_cradle {
+        let iters = cli.iters.unwrap_or(50);
+        println!(
+            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr 0.1 rad) on the release angle per tick through a {}-step rollout, release after {} planning ticks (at most {} ticks), start 45 deg, budget {} us; static memory {} bytes",
+            model.display(),
+            blob.len(),
+            cradle::HORIZON,
+            iters,
+            iters + CRADLE_SPARE_TICKS,
+            cli.budget_us,
+            cradle::AnglePlanner::memory_bytes()
+        );
+        let (f, b) = (faults.clone(), cli.budget_us);
+        (
+            "cradle",
+            "peak error^2",
+            Box::new(move |e| {
+                // The host task's targets: the peak of a true angle U(15, 75), seeded per episode.
+                let true_deg =
+                    propnet_firmware_sim::propnet_scenes::Rng::for_rollout(2019, e as u64)
+                        .uniform(15.0, 75.0);
+                let target = cradle::true_peak(true_deg, cradle::HORIZON) as f32;
+                let (r, run) = firmware::run_cradle(
+                    blob,
+                    target,
+                    45.0,
+                    0.1,
+                    iters,
+                    iters + CRADLE_SPARE_TICKS,
+                    &f,
+                    b,
+                )?;
+                println!(
+                    "episode {e}: true angle {true_deg:.2} deg, target {target:.2}; released at {} -> peak {:.2}",
+                    run.released_deg
+                        .map_or("never (no usable readings)".to_string(), |d| format!("{d:.2} deg")),
+                    run.peak
+                );
+                Ok(r)
+            }),
+        )
+    } else if is_box {
         let settings = boxes::MpcSettings {
             iters: cli.iters.unwrap_or(20),
             ..Default::default()

@@ -20,10 +20,10 @@
 
 use crate::error::{HostError, Result};
 use crate::run::boxed_workspace;
-use crate::scene::{self, CRADLE_N, CRADLE_R};
-use propnet_core::control::{Adam, LatentPlanner, Planner, TargetHeight};
-use propnet_core::{Engine, Graph, Model};
-use propnet_scenes::{Cradle, CradleParams, Rng};
+use crate::scene::{CRADLE_N, CRADLE_R};
+use propnet_core::control::{LatentPlanner, Planner};
+use propnet_core::Model;
+use propnet_scenes::Rng;
 use std::time::Instant;
 
 /// Steps of a cradle control rollout: the right ball peaks before step 1000 for every
@@ -75,37 +75,8 @@ pub struct CradleOutcome {
     pub achieved: f64,
 }
 
-/// The right ball's highest `y` over `steps` steps of the ground-truth simulator.
-pub fn true_peak(theta_deg: f64, steps: usize) -> f64 {
-    let mut c = Cradle::new(CradleParams::default(), theta_deg);
-    let nb = c.params.balls;
-    let mut peak = f64::NEG_INFINITY;
-    for _ in 0..steps {
-        c.step();
-        peak = peak.max(c.positions()[nb - 1][1]);
-    }
-    peak
-}
-
-/// The cradle graph at rest with the left ball raised by `theta` radians, and the
-/// derivative of the left ball's position with respect to `theta`.
-fn cradle_start(theta: f64) -> Result<(Graph<CRADLE_N, CRADLE_R>, [f64; 2])> {
-    let p = CradleParams::default();
-    let c = Cradle::new(p, theta.to_degrees());
-    let mut g = scene::cradle_graph()?;
-    let pos = c.positions();
-    let nb = p.balls;
-    for (k, q) in pos.iter().enumerate().take(nb) {
-        g.set_state(k, &[q[0] as f32, q[1] as f32, 0.0, 0.0])?;
-        g.set_attr(k, &[1.0, 0.0])?;
-        let a = c.anchor(k);
-        g.set_state(nb + k, &[a[0] as f32, a[1] as f32, 0.0, 0.0])?;
-        g.set_attr(nb + k, &[0.0, 1.0])?;
-    }
-    // Ball 0 at (ax - l sin theta, ay - l cos theta).
-    let dpos = [-p.length * theta.cos(), p.length * theta.sin()];
-    Ok((g, dpos))
-}
+pub use propnet_firmware_sim::cradle::true_peak;
+use propnet_firmware_sim::cradle::AnglePlanner;
 
 /// Runs the cradle task with one model; returns the outcomes and the mean time per
 /// planning iteration (seconds).
@@ -122,43 +93,33 @@ pub fn run_cradle(
             "model needs {need} gradient arena floats, the cradle task has {CRADLE_GRAD_F}"
         )));
     }
-    let mut engine = Engine::new(model.clone(), &mut ws)?;
-    let (g0, _) = cradle_start(0.0)?;
     let mut planner = Box::new(Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::new(
-        g0.dims(),
+        propnet_firmware_sim::cradle::DIMS,
     ));
-    let nb = CradleParams::default().balls;
     let mut out = Vec::new();
     let t0 = Instant::now();
     let mut iters = 0usize;
     for &(true_deg, target) in targets {
-        let mut theta = [task.start_deg.to_radians() as f32];
-        let mut adam = Adam::<1>::new(task.lr);
-        let mut best = (f32::INFINITY, theta[0]);
-        let mut obj = TargetHeight::new(nb - 1, 1, target);
+        let start = task.start_deg.to_radians() as f32;
+        let mut p = AnglePlanner::new(
+            model.clone(),
+            (&mut ws, &mut planner),
+            target,
+            start,
+            task.lr,
+        )?;
         for _ in 0..task.iters {
-            let (g, dpos) = cradle_start(theta[0] as f64)?;
-            let c = planner.cost_and_grad(&mut engine, &mut (), &g, &mut obj)?;
+            p.iterate()?;
             iters += 1;
-            if c < best.0 {
-                best = (c, theta[0]);
-            }
-            let d0 = planner.initial_state_grad()[0];
-            let dtheta = (d0[0] as f64 * dpos[0] + d0[1] as f64 * dpos[1]) as f32;
-            adam.step(&mut theta, &[dtheta])?;
-            theta[0] = theta[0].clamp(0.0, std::f32::consts::FRAC_PI_2);
         }
-        let (g, _) = cradle_start(theta[0] as f64)?;
-        let c = planner.cost(&mut engine, &mut (), &g, &mut obj)?;
-        if c < best.0 {
-            best = (c, theta[0]);
-        }
-        let found_deg = (best.1 as f64).to_degrees();
+        p.evaluate()?;
+        let (angle, cost) = p.best();
+        let found_deg = (angle as f64).to_degrees();
         out.push(CradleOutcome {
             true_deg,
             target,
             found_deg,
-            model_cost: best.0,
+            model_cost: cost,
             achieved: true_peak(found_deg, CRADLE_HORIZON),
         });
         progress.inc(1);

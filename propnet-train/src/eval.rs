@@ -1,6 +1,7 @@
 //! `propnet eval`: rollout position MSE of a dynamics model over a dataset laid out like
 //! the reference datasets (`states (B, T, n, 4)`, `attrs (n, A)` or `(B, n, A)`,
-//! `actions (B, T, n, 2)` for rope).
+//! `actions (B, T, n, 2)` for rope); for the box latent model, the decoder's position error
+//! and the roller's error one and ten steps ahead ([`eval_box`]).
 
 use crate::error::{HostError, Result};
 use crate::run::{self, median, position_mse, Drive};
@@ -140,4 +141,140 @@ pub fn eval(
     }
     bar.finish_and_clear();
     Ok(EvalReport { scene, mse })
+}
+
+/// What the latent model does on a box dataset.
+#[derive(Debug, Clone)]
+pub struct BoxEvalReport {
+    /// Rollouts evaluated.
+    pub rollouts: usize,
+    /// Mean |decoded - true| of the visible boxes' positions (x and y), scene units.
+    pub decode_pos_mae: f64,
+    /// The roller's one-step error: mean |predicted - encoded latent|, relative to the
+    /// latents' spread (mean |z - mean z| over the rollout's frames).
+    pub roll1_rel: f64,
+    /// The same after `ROLL_STEPS` predictions fed back into the window (the observed
+    /// actions driving it).
+    pub roll10_rel: f64,
+}
+
+/// Predictions of the open-loop roller error in [`BoxEvalReport::roll10_rel`].
+pub const ROLL_STEPS: usize = 10;
+
+impl BoxEvalReport {
+    /// JSON summary.
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "scene": "box",
+            "rollouts": self.rollouts,
+            "decode_pos_mae": self.decode_pos_mae,
+            "roll1_rel": self.roll1_rel,
+            "roll10_rel": self.roll10_rel,
+        })
+    }
+}
+
+/// Evaluates a latent model on rollouts `from..from + limit` of a box dataset
+/// (`states`, `actions`, `visible`): the decoder's position error, and the roller's error
+/// one step and [`ROLL_STEPS`] steps ahead relative to the latents' spread.
+pub fn eval_box(
+    model: &Model<'_>,
+    data: &Path,
+    from: usize,
+    limit: Option<usize>,
+    progress: bool,
+) -> Result<BoxEvalReport> {
+    use crate::train::partial::BoxRollouts;
+    let d = BoxRollouts::load(data)?;
+    let spec = model.spec();
+    let (h, z) = (spec.history as usize, spec.latent_width());
+    if d.t < h + ROLL_STEPS + 1 {
+        return Err(HostError::Input(format!(
+            "{} steps per rollout: need at least {}",
+            d.t,
+            h + ROLL_STEPS + 1
+        )));
+    }
+    let from = from.min(d.b);
+    let count = limit.unwrap_or(d.b - from).min(d.b - from);
+    let bar = crate::progress::bar(count as u64, "rollouts", progress);
+    let one = |k: usize| -> Result<(f64, f64, f64, f64)> {
+        let r = from + k;
+        let mut ws = run::boxed_workspace::<{ scene::BOX_N }, { scene::BOX_R }, { run::BOX_F }>();
+        let mut e = propnet_core::Engine::new(model.clone(), &mut ws)?;
+        let mut lat = vec![0f32; d.t * z];
+        let (mut pos_err, mut pos_n) = (0f64, 0f64);
+        for t in 0..d.t {
+            let vis = d.visible_at(r, t);
+            let mut g = scene::box_graph(vis.len())?;
+            for (j, &i) in vis.iter().enumerate() {
+                g.set_state(j, d.state(r, t, i))?;
+            }
+            let dec = e.decode(&g)?;
+            lat[t * z..(t + 1) * z].copy_from_slice(dec.latent);
+            for (j, &i) in vis.iter().enumerate() {
+                let truth = d.state(r, t, i);
+                for (c, (v, st)) in truth.iter().zip(&spec.norm.state).take(2).enumerate() {
+                    let raw = dec.decoded[j * 6 + c] * st.std + st.mean;
+                    pos_err += (raw - v).abs() as f64;
+                    pos_n += 1.0;
+                }
+            }
+        }
+        let mean: Vec<f64> = (0..z)
+            .map(|c| (0..d.t).map(|t| lat[t * z + c] as f64).sum::<f64>() / d.t as f64)
+            .collect();
+        let spread = (0..d.t * z)
+            .map(|i| (lat[i] as f64 - mean[i % z]).abs())
+            .sum::<f64>()
+            / (d.t * z) as f64;
+        let acts: Vec<f32> = (0..d.t).flat_map(|t| d.action(r, t).to_vec()).collect();
+        let (mut e1, mut e10, mut n1, mut n10) = (0f64, 0f64, 0f64, 0f64);
+        for t in h..d.t {
+            let p = e.roll(&lat[(t - h) * z..t * z], &acts[(t - h) * 2..t * 2])?;
+            e1 += p
+                .iter()
+                .zip(&lat[t * z..(t + 1) * z])
+                .map(|(a, b)| (a - b).abs() as f64)
+                .sum::<f64>();
+            n1 += z as f64;
+        }
+        for t0 in (h..d.t - ROLL_STEPS + 1).step_by(ROLL_STEPS) {
+            let mut win = lat[(t0 - h) * z..t0 * z].to_vec();
+            for k in 0..ROLL_STEPS {
+                let t = t0 + k;
+                let p = e.roll(&win, &acts[(t - h) * 2..t * 2])?.to_vec();
+                if k + 1 == ROLL_STEPS {
+                    e10 += p
+                        .iter()
+                        .zip(&lat[t * z..(t + 1) * z])
+                        .map(|(a, b)| (a - b).abs() as f64)
+                        .sum::<f64>();
+                    n10 += z as f64;
+                }
+                win.drain(..z);
+                win.extend_from_slice(&p);
+            }
+        }
+        let s = spread.max(1e-12);
+        Ok((
+            pos_err / pos_n.max(1.0),
+            e1 / n1.max(1.0) / s,
+            e10 / n10.max(1.0) / s,
+            1.0,
+        ))
+    };
+    let mut sums = (0f64, 0f64, 0f64, 0f64);
+    for r in crate::dataset::parallel_map(count, &bar, one) {
+        let r = r?;
+        sums = (sums.0 + r.0, sums.1 + r.1, sums.2 + r.2, sums.3 + r.3);
+    }
+    bar.finish_and_clear();
+    let k = sums.3.max(1.0);
+    Ok(BoxEvalReport {
+        rollouts: count,
+        decode_pos_mae: sums.0 / k,
+        roll1_rel: sums.1 / k,
+        roll10_rel: sums.2 / k,
+    })
 }

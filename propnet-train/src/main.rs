@@ -51,7 +51,8 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Rollout position MSE of a dynamics model over a dataset.
+    /// Rollout position MSE of a dynamics model over a dataset; for a latent (box) model,
+    /// its decoder's position error and its roller's error relative to the latents' spread.
     Eval {
         /// The blob.
         #[arg(long)]
@@ -59,9 +60,12 @@ enum Cmd {
         /// Dataset (`states`, `attrs`, `actions`).
         #[arg(long)]
         data: PathBuf,
-        /// Evaluate only the first N rollouts.
+        /// Evaluate only N rollouts.
         #[arg(long)]
         limit: Option<usize>,
+        /// Box: the first rollout evaluated (e.g. the held-out split's start).
+        #[arg(long, default_value_t = 0)]
+        from: usize,
         /// End with one JSON line.
         #[arg(long)]
         json: bool,
@@ -336,10 +340,26 @@ fn run(cli: Cli) -> Result<(), HostError> {
             model,
             data,
             limit,
+            from,
             json,
         } => {
             let blob = AlignedBlob::read(&model)?;
             let m = blob.model()?;
+            if m.kind() == propnet_core::ModelKind::PartialObs {
+                let r = eval::eval_box(&m, &data, from, limit, !json)?;
+                println!(
+                    "eval box: {} rollouts from {from}, decoded position MAE {:.4}, roller error / latent spread: one step {:.4}, {} steps {:.4}",
+                    r.rollouts,
+                    r.decode_pos_mae,
+                    r.roll1_rel,
+                    eval::ROLL_STEPS,
+                    r.roll10_rel
+                );
+                if json {
+                    println!("{}", r.json());
+                }
+                return Ok(());
+            }
             let r = eval::eval(&m, &data, limit, !json)?;
             println!(
                 "eval {}: {} rollouts, MSE mean {:.4} median {:.4}",

@@ -202,3 +202,56 @@ fn box_loop_faults_have_their_outcomes() {
     assert!(r.saturated > 0, "saturation: {r:?}");
     go_box(&Faults::typical_box());
 }
+
+/// The cradle loop: planning ticks move the holder, the release comes after the planning
+/// budget, a cradle without usable readings is never released, a corrupted blob is refused,
+/// and no command is non-finite.
+#[test]
+fn cradle_loop_faults_have_their_outcomes() {
+    use propnet_firmware_sim::firmware::run_cradle;
+    let spec = small_spec(ModelKind::PropNet, Scene::Cradle, 2).unwrap();
+    let flash = leak_aligned(encode(&spec, &random_weights(&spec, 6)).unwrap().bytes());
+    let go = |f: &Faults| {
+        let (r, run) = run_cradle(flash, -50.0, 45.0, 0.1, 3, 8, f, u64::MAX / 4).unwrap();
+        assert!(
+            !r.emitted_non_finite,
+            "{f:?}: a non-finite command was emitted"
+        );
+        (r, run)
+    };
+    let (r, run) = go(&Faults::none());
+    // Three planning ticks, then the release tick.
+    assert_eq!(r.counts[0], 4, "ideal: {r:?}");
+    let deg = run.released_deg.expect("released");
+    assert!((0.0..=90.0).contains(&deg));
+    assert!(r.metric.is_finite() && run.peak.is_finite());
+    let (r, run) = go(&Faults {
+        drop: 1.0,
+        ..Faults::none()
+    });
+    assert_eq!(r.counts[1], 8, "dropped: {r:?}");
+    assert!(run.released_deg.is_none(), "released without readings");
+    assert!(r.metric.is_infinite());
+    let (r, _) = go(&Faults {
+        non_finite: 1.0,
+        ..Faults::none()
+    });
+    assert_eq!(r.counts[3], 8, "non-finite: {r:?}");
+    let (r, run) = go(&Faults {
+        overrun_ticks: vec![1],
+        ..Faults::none()
+    });
+    assert_eq!(r.counts[5], 1, "overrun: {r:?}");
+    assert!(run.released_deg.is_some());
+    let (r, _) = go(&Faults {
+        actuator_max: 10.0,
+        ..Faults::none()
+    });
+    assert!(r.saturated > 0, "saturation: {r:?}");
+    go(&Faults::typical_cradle());
+    let f = Faults {
+        corrupt_blob: true,
+        ..Faults::none()
+    };
+    assert!(run_cradle(flash, -50.0, 45.0, 0.1, 3, 8, &f, 1).is_err());
+}

@@ -314,6 +314,72 @@ pub fn ckpt_dir(out: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
+/// The training and validation rollouts: all of the training data with a validation file
+/// (`valid_b` of its rollouts), else the last `valid_frac` of the training rollouts (at least
+/// one each). Returns the training indices and the validation indices (at most
+/// `valid_rollouts`, into the file if there is one, else into the training data).
+pub(crate) fn split(
+    train_b: usize,
+    valid_b: Option<usize>,
+    cfg: &TrainConfig,
+) -> (Vec<usize>, Vec<usize>) {
+    match valid_b {
+        Some(vb) => (
+            (0..train_b).collect(),
+            (0..vb.min(cfg.valid_rollouts)).collect(),
+        ),
+        None => {
+            let nv = ((train_b as f64 * cfg.valid_frac).round() as usize)
+                .clamp(1, train_b.saturating_sub(1).max(1));
+            let at = train_b - nv;
+            (
+                (0..at).collect(),
+                (at..train_b).take(cfg.valid_rollouts).collect(),
+            )
+        }
+    }
+}
+
+/// Starts a run in `dir`: writes the config, then either resumes (the last weights, Adam's
+/// state and the progress; the checkpoint's spec must be `spec`) or starts fresh from
+/// `fresh` weights (blob order) at the config's learning rate.
+pub(crate) fn start_run(
+    dir: &Path,
+    cfg: &TrainConfig,
+    spec: &ModelSpec,
+    resume: bool,
+    fresh: impl FnOnce() -> Vec<f32>,
+    device: &Device,
+) -> Result<(Net, TrainState, burn::optim::ModuleOptimizer)> {
+    std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    write_json(&dir.join("config.json"), cfg)?;
+    let optim = AdamConfig::new().init();
+    if resume && dir.join("state.json").exists() {
+        let st: TrainState = read_json(&dir.join("state.json"))?;
+        let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
+        let m = blob.model()?;
+        if m.spec() != spec {
+            return Err(HostError::Input(
+                "checkpoint spec differs from the config's".into(),
+            ));
+        }
+        let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
+        let optim = optim
+            .load(dir.join("optim.bpk"))
+            .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
+        Ok((Net::from_weights(spec, &w, device), st, optim))
+    } else {
+        let state = TrainState {
+            lr: cfg.lr,
+            ..Default::default()
+        };
+        Ok((Net::from_weights(spec, &fresh(), device), state, optim))
+    }
+}
+
 /// Trains per `cfg`, writing the best model to `out` and checkpoints to `<out>.ckpt/`;
 /// with `resume`, continues from the checkpoint there (its saved config wins, except for
 /// `epochs`).
@@ -341,20 +407,13 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     for p in &cfg.data[1..] {
         data.extend(Rollouts::load(p, scene)?)?;
     }
-    let (train_idx, valid_data, valid_idx): (Vec<usize>, Rollouts, Vec<usize>) = match &cfg.valid {
-        Some(v) => {
-            let vd = Rollouts::load(v, scene)?;
-            let vi = (0..vd.b.min(cfg.valid_rollouts)).collect();
-            ((0..data.b).collect(), vd, vi)
-        }
-        None => {
-            let nv = ((data.b as f64 * cfg.valid_frac).round() as usize)
-                .clamp(1, data.b.saturating_sub(1).max(1));
-            let split = data.b - nv;
-            let vi = (split..data.b).take(cfg.valid_rollouts).collect();
-            ((0..split).collect(), data.clone(), vi)
-        }
-    };
+    let valid_file = cfg
+        .valid
+        .as_ref()
+        .map(|v| Rollouts::load(v, scene))
+        .transpose()?;
+    let (train_idx, valid_idx) = split(data.b, valid_file.as_ref().map(|v| v.b), &cfg);
+    let valid_data = valid_file.unwrap_or_else(|| data.clone());
     if train_idx.is_empty() {
         return Err(HostError::Input(
             "no training rollouts left after the validation split".into(),
@@ -384,39 +443,11 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let rels = data.relations()?;
     let device = Device::flex().autodiff();
-    std::fs::create_dir_all(&dir).map_err(|source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
-    write_json(&dir.join("config.json"), &cfg)?;
-
-    let mut optim = AdamConfig::new().init();
-    let (mut net, mut state) = if resume && dir.join("state.json").exists() {
-        let st: TrainState = read_json(&dir.join("state.json"))?;
-        let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
-        let m = blob.model()?;
-        if m.spec() != &spec {
-            return Err(HostError::Input(
-                "checkpoint spec differs from the config's".into(),
-            ));
-        }
-        let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
-        optim = optim
-            .load(dir.join("optim.bpk"))
-            .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
-        (Net::from_weights(&spec, &w, &device), st)
-    } else {
-        (
-            match &init {
-                Some((_, w)) => Net::from_weights(&spec, w, &device),
-                None => Net::init(&spec, cfg.seed, &device),
-            },
-            TrainState {
-                lr: cfg.lr,
-                ..Default::default()
-            },
-        )
+    let fresh = || match init {
+        Some((_, w)) => w,
+        None => crate::synth::random_weights(&spec, cfg.seed),
     };
+    let (mut net, mut state, mut optim) = start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
 
     let mut rng = Rng::for_rollout(cfg.seed, state.epoch as u64);
     let unroll = cfg.unroll.max(1);

@@ -9,11 +9,11 @@
 //! shrinking them. Checkpoints, resume, the curve and the config as for the dynamics models.
 
 use super::model::{mlp_forward, propnet_module, Batch, Net};
-use super::{ckpt_dir, read_json, write_json, Loss, Size, TrainConfig, TrainState};
-use crate::blobio::{encode, write_atomic, AlignedBlob};
+use super::{ckpt_dir, Loss, Size, TrainConfig, TrainState};
+use crate::blobio::{encode, write_atomic};
 use crate::error::{HostError, Result};
 use crate::tensors::TensorFile;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use propnet_core::blob::{Norm, PropNetShape, Stat};
 use propnet_core::ModelSpec;
@@ -397,20 +397,13 @@ pub fn train_partial(
     for p in &cfg.data[1..] {
         data.extend(BoxRollouts::load(p)?)?;
     }
-    let (train_idx, valid_data, valid_idx) = match &cfg.valid {
-        Some(v) => {
-            let vd = BoxRollouts::load(v)?;
-            let vi: Vec<usize> = (0..vd.b.min(cfg.valid_rollouts)).collect();
-            ((0..data.b).collect::<Vec<_>>(), vd, vi)
-        }
-        None => {
-            let nv = ((data.b as f64 * cfg.valid_frac).round() as usize)
-                .clamp(1, data.b.saturating_sub(1).max(1));
-            let split = data.b - nv;
-            let vi = (split..data.b).take(cfg.valid_rollouts).collect();
-            ((0..split).collect(), data.clone(), vi)
-        }
-    };
+    let valid_file = cfg
+        .valid
+        .as_ref()
+        .map(|v| BoxRollouts::load(v))
+        .transpose()?;
+    let (train_idx, valid_idx) = super::split(data.b, valid_file.as_ref().map(|v| v.b), &cfg);
+    let valid_data = valid_file.unwrap_or_else(|| data.clone());
     if train_idx.is_empty() || valid_idx.is_empty() {
         return Err(HostError::Input(
             "box training needs training and validation rollouts".into(),
@@ -419,35 +412,9 @@ pub fn train_partial(
     let norm = data.norm(&train_idx)?;
     let spec = partial_spec(&cfg, norm)?;
     let device = Device::flex().autodiff();
-    std::fs::create_dir_all(&dir).map_err(|source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
-    write_json(&dir.join("config.json"), &cfg)?;
-    let mut optim = AdamConfig::new().init();
-    let (mut net, mut state) = if resume && dir.join("state.json").exists() {
-        let st: TrainState = read_json(&dir.join("state.json"))?;
-        let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
-        let m = blob.model()?;
-        if m.spec() != &spec {
-            return Err(HostError::Input(
-                "checkpoint spec differs from the config's".into(),
-            ));
-        }
-        let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
-        optim = optim
-            .load(dir.join("optim.bpk"))
-            .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
-        (Net::from_weights(&spec, &w, &device), st)
-    } else {
-        (
-            Net::init(&spec, cfg.seed, &device),
-            TrainState {
-                lr: cfg.lr,
-                ..Default::default()
-            },
-        )
-    };
+    let fresh = || crate::synth::random_weights(&spec, cfg.seed);
+    let (mut net, mut state, mut optim) =
+        super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
     let lambda = cfg.forward_weight;
     let mut rng = Rng::for_rollout(cfg.seed, state.epoch as u64);
     // Fixed validation samples (the selection criterion's).

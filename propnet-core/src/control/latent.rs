@@ -209,6 +209,13 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
             }
         }
         let a = spec.dims.action as usize;
+        if a > MAX_ACTION {
+            return Err(Error::CallShape {
+                what: "action width",
+                expected: MAX_ACTION,
+                found: a,
+            });
+        }
         if let Some(i) = cfg.integral {
             if i.pos >= a || i.vel >= a || i.pos == i.vel || !i.dt.is_finite() {
                 return Err(Error::CallParameter {
@@ -311,7 +318,8 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
         }
     }
 
-    /// The cost of the current plan (a rollout, no gradient).
+    /// The cost of the current plan (a rollout, no gradient; an integrated component is
+    /// first recomputed from its control).
     pub fn cost<const N: usize, const R: usize, const F: usize>(
         &mut self,
         engine: &mut Engine<'_, '_, N, R, F>,

@@ -54,7 +54,7 @@ struct Cli {
     #[arg(long)]
     iters: Option<usize>,
     /// Compute budget per tick in microseconds (host time; the MCU's is counted under QEMU).
-    #[arg(long, default_value_t = 1_000_000)]
+    #[arg(long, default_value_t = 5_000_000)]
     budget_us: u64,
     /// Print one JSON object of the numbers as the last line.
     #[arg(long)]

@@ -135,6 +135,40 @@ pub struct TrainState {
     pub history: Vec<(usize, f64, f64, f64, f64, f64)>,
 }
 
+impl TrainState {
+    /// Books epoch `epoch` (0-based): `val` is the selection criterion (lower is better),
+    /// `plateau` the loss whose plateau (`patience` epochs without improvement) multiplies the
+    /// learning rate by 0.8. Returns whether `val` is the best so far (the caller keeps that
+    /// model).
+    pub(crate) fn end_epoch(
+        &mut self,
+        epoch: usize,
+        val: f64,
+        plateau: f64,
+        patience: usize,
+    ) -> bool {
+        let best = self.best.is_none_or(|b| val < b);
+        if best {
+            self.best = Some(val);
+            self.since_best = 0;
+        } else {
+            self.since_best += 1;
+        }
+        if self.best_loss.is_none_or(|b| plateau < b) {
+            self.best_loss = Some(plateau);
+            self.since_best_loss = 0;
+        } else {
+            self.since_best_loss += 1;
+            if self.since_best_loss >= patience {
+                self.lr *= 0.8;
+                self.since_best_loss = 0;
+            }
+        }
+        self.epoch = epoch + 1;
+        best
+    }
+}
+
 /// Scene by name.
 pub fn scene_named(s: &str) -> Result<Scene> {
     match s {
@@ -589,24 +623,9 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         state
             .history
             .push((epoch + 1, train_loss, val, state.lr, gps, vloss));
-        if state.best.is_none_or(|b| val < b) {
-            state.best = Some(val);
-            state.since_best = 0;
+        if state.end_epoch(epoch, val, vloss, cfg.patience) {
             write_atomic(out, blob.bytes())?;
-        } else {
-            state.since_best += 1;
         }
-        if state.best_loss.is_none_or(|b| vloss < b) {
-            state.best_loss = Some(vloss);
-            state.since_best_loss = 0;
-        } else {
-            state.since_best_loss += 1;
-            if state.since_best_loss >= cfg.patience {
-                state.lr *= 0.8;
-                state.since_best_loss = 0;
-            }
-        }
-        state.epoch = epoch + 1;
         save_checkpoint(&dir, &blob, &optim, &state, &DYNAMICS_CURVE)?;
         eprintln!(
             "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE {:.4} (best {:.4})  lr {:.2e}  {:.0} graphs/s",

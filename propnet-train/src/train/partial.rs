@@ -489,24 +489,10 @@ pub fn train_partial(
             vf / vs.max(1e-12),
         ));
         let blob = encode(&spec, &net.weights())?;
-        if state.best.is_none_or(|b| val < b) {
-            state.best = Some(val);
-            state.since_best = 0;
+        // The validation loss is both the selection criterion and the plateau signal.
+        if state.end_epoch(epoch, val, val, cfg.patience) {
             write_atomic(out, blob.bytes())?;
-        } else {
-            state.since_best += 1;
         }
-        if state.best_loss.is_none_or(|b| val < b) {
-            state.best_loss = Some(val);
-            state.since_best_loss = 0;
-        } else {
-            state.since_best_loss += 1;
-            if state.since_best_loss >= cfg.patience {
-                state.lr *= 0.8;
-                state.since_best_loss = 0;
-            }
-        }
-        state.epoch = epoch + 1;
         super::save_checkpoint(&dir, &blob, &optim, &state, &BOX_CURVE)?;
         eprintln!(
             "epoch {:3}: train loss {:.5}  valid L_encode {:.5}  L_forward {:.5} ({:.3} of the latents' spread {:.5})  best {:.5}  lr {:.2e}  {:.0} samples/s",

@@ -30,7 +30,7 @@
 use crate::boxes::{self, BoxMpc};
 use crate::cradle::{self, AnglePlanner};
 use crate::rope::{
-    self, Episode, MpcSettings, RopeController, RopeMpc, DIMS, HORIZON, MPC_F, N, R,
+    self, Episode, MpcSettings, RopeController, RopeMpc, DIMS, HORIZON, MCU_HORIZON, MPC_F, N, R,
 };
 use propnet_core::control::{LatentPlanner, Planner};
 use propnet_core::graph::MAX_STATE;
@@ -42,6 +42,8 @@ use std::sync::Mutex;
 pub static WORKSPACE: Mutex<Workspace<N, R, MPC_F>> = Mutex::new(Workspace::new());
 /// The planner's memory (static).
 pub static PLANNER: Mutex<Planner<N, R, HORIZON>> = Mutex::new(Planner::new(DIMS));
+/// The planner's memory in the microcontroller configuration ([`MCU_HORIZON`] steps).
+pub static MCU_PLANNER: Mutex<Planner<N, R, MCU_HORIZON>> = Mutex::new(Planner::new(DIMS));
 /// Gradient scratch (static).
 pub static GRAD: Mutex<GraphGrad<N, R>> = Mutex::new(GraphGrad::new());
 /// The core's workspace of the cradle controller (static, zeroed).
@@ -132,7 +134,7 @@ pub trait Policy {
     fn finite(a: &Self::Action) -> bool;
 }
 
-impl Policy for RopeMpc<'_, '_> {
+impl<const H: usize> Policy for RopeMpc<'_, '_, H> {
     type Action = [[f32; 2]; 2];
     fn safe(&self) -> Self::Action {
         SAFE
@@ -588,7 +590,8 @@ fn flash(blob: &'static [u8], faults: &Faults) -> &'static [u8] {
     }
 }
 
-/// Runs one rope episode through the firmware loop with `faults`; `blob` is the model.
+/// Runs one rope episode through the firmware loop with `faults`; `blob` is the model,
+/// planning over `settings.horizon` steps ([`HORIZON`] or [`MCU_HORIZON`]).
 /// A corrupted blob (by `faults.corrupt_blob`) is refused at boot: the error is returned.
 pub fn run(
     blob: &'static [u8],
@@ -597,9 +600,26 @@ pub fn run(
     faults: &Faults,
     budget_us: u64,
 ) -> Result<Report, Error> {
+    match settings.horizon {
+        HORIZON => run_on(&PLANNER, blob, ep, settings, faults, budget_us),
+        MCU_HORIZON => run_on(&MCU_PLANNER, blob, ep, settings, faults, budget_us),
+        _ => Err(Error::CallParameter {
+            what: "rope MPC horizon: rope::HORIZON or rope::MCU_HORIZON",
+        }),
+    }
+}
+
+fn run_on<const H: usize>(
+    planner: &Mutex<Planner<N, R, H>>,
+    blob: &'static [u8],
+    ep: &Episode,
+    settings: MpcSettings,
+    faults: &Faults,
+    budget_us: u64,
+) -> Result<Report, Error> {
     let model = boot(flash(blob, faults))?;
     let mut ws = WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
-    let mut planner = PLANNER.lock().unwrap_or_else(|p| p.into_inner());
+    let mut planner = planner.lock().unwrap_or_else(|p| p.into_inner());
     let mut grad = GRAD.lock().unwrap_or_else(|p| p.into_inner());
     let mpc = RopeMpc::new(model, (&mut ws, &mut planner, &mut grad), ep, settings)?;
     let mut ctl = Controller::new(mpc, budget_us);

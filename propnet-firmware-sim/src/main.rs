@@ -4,6 +4,7 @@
 
 use clap::Parser;
 use propnet_firmware_sim::firmware::{self, Faults};
+use propnet_firmware_sim::propnet_scenes::RopeGraph;
 use propnet_firmware_sim::rope::{self, MpcSettings};
 use propnet_firmware_sim::{boxes, cradle};
 use std::path::PathBuf;
@@ -53,6 +54,18 @@ struct Cli {
     /// release (one Adam step each; default 50).
     #[arg(long)]
     iters: Option<usize>,
+    /// Rope: the microcontroller configuration (`MpcSettings::mcu`: chain graph, horizon 3,
+    /// one Adam iteration per tick) with `models/rope-mcu.pnb` by default; overrides
+    /// --rope-graph and --horizon.
+    #[arg(long)]
+    mcu: bool,
+    /// Rope: the relations of the model's graph (`full`, or `chain` for a model trained
+    /// with `--rope-graph chain`).
+    #[arg(long, default_value = "full")]
+    rope_graph: RopeGraph,
+    /// Rope: the MPC's horizon, 10 or 4 (the microcontroller configuration).
+    #[arg(long, default_value_t = rope::HORIZON)]
+    horizon: usize,
     /// Compute budget per tick in microseconds (host time; the MCU's is counted under QEMU).
     #[arg(long, default_value_t = 5_000_000)]
     budget_us: u64,
@@ -75,6 +88,7 @@ fn main() -> ExitCode {
         PathBuf::from(match cli.task {
             Task::Box => "models/box-propnet.pnb",
             Task::Cradle => "models/cradle-propnet.pnb",
+            Task::Rope if cli.mcu => "models/rope-mcu.pnb",
             Task::Rope => "models/rope-propnet.pnb",
         })
     });
@@ -157,19 +171,41 @@ fn main() -> ExitCode {
             }),
         )
     } else {
-        let settings = MpcSettings {
-            iters: cli.iters.unwrap_or(5),
-            ..Default::default()
+        let settings = if cli.mcu {
+            MpcSettings {
+                iters: cli.iters.unwrap_or(1),
+                ..MpcSettings::mcu()
+            }
+        } else {
+            MpcSettings {
+                iters: cli.iters.unwrap_or(5),
+                graph: cli.rope_graph,
+                horizon: cli.horizon,
+                ..Default::default()
+            }
+        };
+        let memory = match settings.horizon {
+            rope::HORIZON => rope::RopeMpc::<{ rope::HORIZON }>::memory_bytes(),
+            rope::MCU_HORIZON => rope::RopeMpc::<{ rope::MCU_HORIZON }>::memory_bytes(),
+            h => {
+                eprintln!(
+                    "propnet-firmware-sim: --horizon {h}: must be {} or {}",
+                    rope::HORIZON,
+                    rope::MCU_HORIZON
+                );
+                return ExitCode::from(2);
+            }
         };
         println!(
-            "rope firmware loop: {} (flash {} bytes), {} Hz, MPC horizon {}, {} Adam iterations per tick, budget {} us; static memory {} bytes",
+            "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick, budget {} us; static memory {} bytes",
             model.display(),
             blob.len(),
+            settings.graph,
             (1.0 / 0.02) as u32,
-            rope::HORIZON,
+            settings.horizon,
             settings.iters,
             cli.budget_us,
-            rope::RopeMpc::memory_bytes()
+            memory
         );
         let (f, b) = (faults.clone(), cli.budget_us);
         (

@@ -7,7 +7,7 @@
 use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, PlanReport, Planner};
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
 use propnet_core::{Engine, Error, Graph, GraphDims, GraphGrad, Model, Workspace};
-use propnet_scenes::{Rng, Rope, RopeParams};
+use propnet_scenes::{Rng, Rope, RopeGraph, RopeParams};
 
 /// Object capacity: up to 20 masses and 2 cylinders.
 pub const N: usize = 22;
@@ -15,6 +15,12 @@ pub const N: usize = 22;
 pub const R: usize = 514;
 /// Planning horizon (steps of 0.02 s).
 pub const HORIZON: usize = 10;
+/// Planning horizon of the microcontroller configuration: the longest whose tick (one Adam
+/// iteration with the chain-graph rope model) fits 50 Hz on a 168 MHz Cortex-M4F.
+pub const MCU_HORIZON: usize = 3;
+/// Adam's step of the microcontroller configuration (impulse units; chosen on the episodes
+/// of seed 2020 among 10, 20, 30, 40, 60; evaluation uses seed 2019).
+pub const MCU_LR: f32 = 40.0;
 /// Steps of an episode (0.8 s).
 pub const EPISODE: usize = 40;
 /// Steps of random forces that make the goal.
@@ -36,8 +42,14 @@ pub const DIMS: GraphDims = GraphDims {
 };
 
 /// The core graph of a rope of `m` masses (mass 0 pinned) and two cylinders of radii
-/// `cyl_radius`, every radius attribute multiplied by `radius_scale`; zero states.
-pub fn rope_graph(m: usize, cyl_radius: [f32; 2], radius_scale: f32) -> Result<Graph<N, R>, Error> {
+/// `cyl_radius`, every radius attribute multiplied by `radius_scale`, with the relations of
+/// `graph`; zero states.
+pub fn rope_graph(
+    m: usize,
+    cyl_radius: [f32; 2],
+    radius_scale: f32,
+    graph: RopeGraph,
+) -> Result<Graph<N, R>, Error> {
     const ONE_HOT: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     let mut g = Graph::new(DIMS)?;
     let r = RopeParams::default().radius as f32;
@@ -48,7 +60,7 @@ pub fn rope_graph(m: usize, cyl_radius: [f32; 2], radius_scale: f32) -> Result<G
     for c in cyl_radius {
         g.add_object(&[0.0; 4], &[0.0, 1.0, c * radius_scale], &[0.0; 2])?;
     }
-    for (rv, sd, t) in propnet_scenes::rope::relations(m) {
+    for (rv, sd, t) in propnet_scenes::rope::relations_of(m, graph) {
         g.add_relation(rv, sd, &ONE_HOT[t])?;
     }
     Ok(g)
@@ -174,6 +186,11 @@ pub struct MpcSettings {
     pub adapt_steps: usize,
     /// Adaptation learning rate.
     pub adapt_lr: f32,
+    /// The relations of the model's graph (the one it was trained on).
+    pub graph: RopeGraph,
+    /// Planning horizon: [`HORIZON`] or [`MCU_HORIZON`] (the planner's memory is sized
+    /// by it at compile time).
+    pub horizon: usize,
 }
 
 impl Default for MpcSettings {
@@ -184,22 +201,39 @@ impl Default for MpcSettings {
             radius_scale: 1.0,
             adapt_steps: 0,
             adapt_lr: 0.5,
+            graph: RopeGraph::Full,
+            horizon: HORIZON,
         }
     }
 }
 
-/// The memory of a rope MPC: workspace, planner and gradient scratch.
-pub type MpcMemory<'w> = (
+impl MpcSettings {
+    /// The microcontroller configuration: the chain graph, [`MCU_HORIZON`] steps, one Adam
+    /// iteration per tick of step [`MCU_LR`] (the tick of `models/rope-mcu.pnb` fits 3.3 M
+    /// Cortex-M4F instructions: 50 Hz at 168 MHz).
+    pub fn mcu() -> Self {
+        Self {
+            iters: 1,
+            lr: MCU_LR,
+            graph: RopeGraph::Chain,
+            horizon: MCU_HORIZON,
+            ..Self::default()
+        }
+    }
+}
+
+/// The memory of a rope MPC over `H` steps: workspace, planner and gradient scratch.
+pub type MpcMemory<'w, const H: usize> = (
     &'w mut Workspace<N, R, MPC_F>,
-    &'w mut Planner<N, R, HORIZON>,
+    &'w mut Planner<N, R, H>,
     &'w mut GraphGrad<N, R>,
 );
 
-/// MPC with a learned model: at every tick, shooting over [`HORIZON`] steps towards the goal
+/// MPC with a learned model: at every tick, shooting over `H` steps towards the goal
 /// (every step of the horizon weighted equally), warm-started from the previous plan.
-pub struct RopeMpc<'b, 'w> {
+pub struct RopeMpc<'b, 'w, const H: usize = HORIZON> {
     engine: Engine<'b, 'w, N, R, MPC_F>,
-    planner: &'w mut Planner<N, R, HORIZON>,
+    planner: &'w mut Planner<N, R, H>,
     grad: &'w mut GraphGrad<N, R>,
     g: Graph<N, R>,
     m: usize,
@@ -212,15 +246,21 @@ pub struct RopeMpc<'b, 'w> {
     pub adapted: f32,
 }
 
-impl<'b, 'w> RopeMpc<'b, 'w> {
+impl<'b, 'w, const H: usize> RopeMpc<'b, 'w, H> {
     /// An MPC for episode `ep` with `model`, in the memory `mem` (workspace, planner,
-    /// gradient scratch; statics in firmware). The plan starts at zero.
+    /// gradient scratch; statics in firmware). The plan starts at zero. `settings.horizon`
+    /// must be `H`.
     pub fn new(
         model: Model<'b>,
-        mem: MpcMemory<'w>,
+        mem: MpcMemory<'w, H>,
         ep: &Episode,
         settings: MpcSettings,
     ) -> Result<Self, Error> {
+        if settings.horizon != H {
+            return Err(Error::CallParameter {
+                what: "rope MPC: settings.horizon must be the planner's horizon",
+            });
+        }
         let (ws, planner, grad) = mem;
         let m = ep.init.pos.len();
         let need = model.grad_arena_floats(N, R);
@@ -232,11 +272,11 @@ impl<'b, 'w> RopeMpc<'b, 'w> {
         }
         let engine = Engine::new(model, ws)?;
         let radii = ep.init.cyl_radius.map(|r| r as f32);
-        let g = rope_graph(m, radii, settings.radius_scale)?;
+        let g = rope_graph(m, radii, settings.radius_scale, settings.graph)?;
         let mut goal = GoalL2::<N> {
             goal: [[0.0; 2]; N],
             mask: [false; N],
-            horizon: HORIZON,
+            horizon: H,
             running: 1.0,
         };
         for (k, q) in ep.goal.iter().enumerate() {
@@ -253,7 +293,7 @@ impl<'b, 'w> RopeMpc<'b, 'w> {
             lo: [-IMPULSE_MAX; MAX_ACTION],
             hi: [IMPULSE_MAX; MAX_ACTION],
         };
-        *planner.plan_mut() = [[[0.0; MAX_ACTION]; N]; HORIZON];
+        *planner.plan_mut() = [[[0.0; MAX_ACTION]; N]; H];
         Ok(Self {
             engine,
             planner,
@@ -272,7 +312,7 @@ impl<'b, 'w> RopeMpc<'b, 'w> {
     /// plan and Adam's moments), plus the gradient scratch.
     pub fn memory_bytes() -> usize {
         Workspace::<N, R, MPC_F>::BYTES
-            + Planner::<N, R, HORIZON>::BYTES
+            + Planner::<N, R, H>::BYTES
             + core::mem::size_of::<GraphGrad<N, R>>()
     }
 
@@ -291,7 +331,7 @@ impl<'b, 'w> RopeMpc<'b, 'w> {
     }
 }
 
-impl RopeController for RopeMpc<'_, '_> {
+impl<const H: usize> RopeController for RopeMpc<'_, '_, H> {
     fn act(&mut self, t: usize, states: &[[f32; MAX_STATE]]) -> Result<[[f32; 2]; 2], Error> {
         self.load(states)?;
         if t > 0 {

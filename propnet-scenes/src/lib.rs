@@ -15,4 +15,4 @@ pub mod rope;
 pub use boxes::{BoxParams, BoxScene};
 pub use cradle::{Cradle, CradleParams};
 pub use rng::Rng;
-pub use rope::{Rope, RopeParams};
+pub use rope::{Rope, RopeGraph, RopeParams};

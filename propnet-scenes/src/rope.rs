@@ -363,9 +363,93 @@ pub fn relations(m: usize) -> Vec<(usize, usize, usize)> {
     r
 }
 
+/// Which of the rope's relations a graph holds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RopeGraph {
+    /// The authors' graph: every mass-mass pair (self-pairs included) and every
+    /// mass-cylinder pair as collision candidates, one-hop and two-hop springs
+    /// (`m² + 6m - 6` relations: 309 at 15 masses).
+    #[default]
+    Full,
+    /// The chain: the springs and the mass-cylinder collision candidates only (`6m - 6`
+    /// relations: 84 at 15 masses). Masses three or more apart along the rope never
+    /// interact; a mass touching its one- or two-hop neighbour does so through the spring
+    /// relation of that pair.
+    Chain,
+}
+
+impl RopeGraph {
+    /// Whether this graph holds relation `(receiver, sender, type)` of [`relations`]`(m)`.
+    pub fn keeps(self, _receiver: usize, sender: usize, kind: usize, m: usize) -> bool {
+        match self {
+            RopeGraph::Full => true,
+            RopeGraph::Chain => kind != 0 || sender >= m,
+        }
+    }
+
+    /// The number of relations at `m` masses.
+    pub const fn count(self, m: usize) -> usize {
+        let springs = 2 * (m - 1) + 2 * (m - 2);
+        match self {
+            RopeGraph::Full => 2 * m + m * m + springs,
+            RopeGraph::Chain => 2 * m + springs,
+        }
+    }
+}
+
+impl core::str::FromStr for RopeGraph {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "full" => Ok(RopeGraph::Full),
+            "chain" => Ok(RopeGraph::Chain),
+            _ => Err(format!("rope graph {s:?}: expected full or chain")),
+        }
+    }
+}
+
+impl core::fmt::Display for RopeGraph {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            RopeGraph::Full => "full",
+            RopeGraph::Chain => "chain",
+        })
+    }
+}
+
+/// The relations of `graph` at `m` masses, in the order of [`relations`].
+pub fn relations_of(m: usize, graph: RopeGraph) -> Vec<(usize, usize, usize)> {
+    relations(m)
+        .into_iter()
+        .filter(|&(r, s, t)| graph.keeps(r, s, t, m))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_chain_graph_keeps_springs_and_cylinder_contacts_only() {
+        for m in [3, 10, 15, 20] {
+            let full = relations_of(m, RopeGraph::Full);
+            let chain = relations_of(m, RopeGraph::Chain);
+            assert_eq!(full, relations(m));
+            assert_eq!(full.len(), RopeGraph::Full.count(m));
+            assert_eq!(chain.len(), RopeGraph::Chain.count(m));
+            assert_eq!(chain.len(), 6 * m - 6);
+            // Every chain relation is a spring or a mass-cylinder pair, in the full order.
+            let mut it = full.iter();
+            for c in &chain {
+                assert!(c.2 != 0 || c.1 >= m, "{c:?}");
+                assert!(it.any(|f| f == c), "{c:?} out of order");
+            }
+        }
+        assert_eq!(RopeGraph::Full.count(15), 309);
+        assert_eq!("chain".parse::<RopeGraph>(), Ok(RopeGraph::Chain));
+        assert!("sparse".parse::<RopeGraph>().is_err());
+    }
 
     #[test]
     fn a_rope_at_rest_stays_at_rest_and_the_pin_holds() {

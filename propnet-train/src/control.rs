@@ -355,9 +355,7 @@ fn rope_condition(
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
     bar: &indicatif::ProgressBar,
 ) -> Result<(f64, f64)> {
-    use propnet_firmware_sim::rope::{
-        episode, run_episode, MpcSettings, Pd, RopeMpc, DIMS, HORIZON, MPC_F, N, R,
-    };
+    use propnet_firmware_sim::rope::{episode, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
     let mut total = 0.0;
     let mut time = 0.0;
     let mut frames = frames;
@@ -375,18 +373,27 @@ fn rope_condition(
                 run_episode(&ep, &mut c, frames.take())?
             }
             Some(blob) => {
-                let model = blob.model()?;
-                let mut ws = boxed_workspace::<N, R, MPC_F>();
-                let mut planner = Box::new(Planner::<N, R, HORIZON>::new(DIMS));
-                let mut grad = Box::new(propnet_core::GraphGrad::<N, R>::new());
                 let settings = MpcSettings {
                     radius_scale: cond.1,
                     adapt_steps: cond.2,
                     ..task.mpc.clone()
                 };
-                let mem = (&mut *ws, &mut *planner, &mut *grad);
-                let mut c = RopeMpc::new(model, mem, &ep, settings)?;
-                run_episode(&ep, &mut c, frames.take())?
+                match settings.horizon {
+                    HORIZON => {
+                        rope_mpc_episode::<HORIZON>(blob.model()?, &ep, settings, frames.take())?
+                    }
+                    MCU_HORIZON => rope_mpc_episode::<MCU_HORIZON>(
+                        blob.model()?,
+                        &ep,
+                        settings,
+                        frames.take(),
+                    )?,
+                    h => {
+                        return Err(crate::HostError::Input(format!(
+                            "rope MPC horizon {h}: must be {HORIZON} or {MCU_HORIZON}"
+                        )))
+                    }
+                }
             }
         };
         time += t0.elapsed().as_secs_f64() / propnet_firmware_sim::rope::EPISODE as f64;
@@ -395,6 +402,22 @@ fn rope_condition(
     }
     let k = cond.3.len().max(1) as f64;
     Ok((total / k, time / k))
+}
+
+/// One rope episode under the MPC over `H` steps with `model`; the final goal MSE.
+fn rope_mpc_episode<const H: usize>(
+    model: propnet_core::Model<'_>,
+    ep: &propnet_firmware_sim::rope::Episode,
+    settings: propnet_firmware_sim::rope::MpcSettings,
+    frames: Option<&mut Vec<Vec<[f64; 2]>>>,
+) -> Result<f64> {
+    use propnet_firmware_sim::rope::{run_episode, RopeMpc, DIMS, MPC_F, N, R};
+    let mut ws = boxed_workspace::<N, R, MPC_F>();
+    let mut planner = Box::new(Planner::<N, R, H>::new(DIMS));
+    let mut grad = Box::new(propnet_core::GraphGrad::<N, R>::new());
+    let mem = (&mut *ws, &mut *planner, &mut *grad);
+    let mut c = RopeMpc::<H>::new(model, mem, ep, settings)?;
+    Ok(run_episode(ep, &mut c, frames)?)
 }
 
 /// Runs the rope task: PD and each `(label, blob)` under the four conditions; returns the
@@ -428,7 +451,7 @@ pub fn rope_report(
     s.push_str(&format!(
         "rope: impulses on the two free-end masses to reach a goal made by {} steps of random forces\n\
          episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?}\n\
-         MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}; PD gains kp {} kd {} (tuned on seed {})\n\
+         MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, {} graph; PD gains kp {} kd {} (tuned on seed {})\n\
          Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
          MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
         propnet_firmware_sim::rope::GOAL_STEPS,
@@ -436,14 +459,19 @@ pub fn rope_report(
         task.episodes,
         task.seed,
         task.lengths,
-        propnet_firmware_sim::rope::HORIZON,
+        task.mpc.horizon,
         task.mpc.iters,
         task.mpc.lr,
         propnet_firmware_sim::rope::IMPULSE_MAX,
+        task.mpc.graph,
         pd.0,
         pd.1,
         task.seed + 1,
-        propnet_firmware_sim::rope::RopeMpc::memory_bytes(),
+        if task.mpc.horizon == propnet_firmware_sim::rope::MCU_HORIZON {
+            propnet_firmware_sim::rope::RopeMpc::<{ propnet_firmware_sim::rope::MCU_HORIZON }>::memory_bytes()
+        } else {
+            propnet_firmware_sim::rope::RopeMpc::<{ propnet_firmware_sim::rope::HORIZON }>::memory_bytes()
+        },
     ));
     s.push_str("final goal MSE (mean over masses and coordinates of the squared distance)\n\n");
     s.push_str("| controller | Normal | Bias | Adapt | Generalise | ms / tick |\n|---|---|---|---|---|---|\n");

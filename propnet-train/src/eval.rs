@@ -61,6 +61,7 @@ pub fn eval(
     model: &Model<'_>,
     data: &Path,
     limit: Option<usize>,
+    graph: scene::RopeGraph,
     progress: bool,
 ) -> Result<EvalReport> {
     let scene = scene_of(model)?;
@@ -128,7 +129,7 @@ pub fn eval(
                 })?
             }
             _ => {
-                let mut g = scene::rope_graph(n - 2)?;
+                let mut g = scene::rope_graph(n - 2, graph)?;
                 run::with_engine::<ROPE_N, ROPE_R, { run::ROPE_F }, _>(model.clone(), |e| {
                     run::rollout(e, &mut g, &truth[..n * s], &drive, t_len)
                 })?

@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand};
 use propnet_core::ModelKind;
 use propnet_train::blobio::{encode, write_atomic, AlignedBlob};
-use propnet_train::scene::Scene;
+use propnet_train::scene::{RopeGraph, Scene};
 use propnet_train::{dataset, demo, eval, import, reference, synth, HostError};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -47,6 +47,10 @@ enum Cmd {
         /// Directory holding `<scene>_valid_<i>.safetensors`.
         #[arg(long)]
         valid_dir: PathBuf,
+        /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
+        /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
+        #[arg(long, default_value = "full")]
+        rope_graph: RopeGraph,
         /// End with one JSON line.
         #[arg(long)]
         json: bool,
@@ -66,6 +70,10 @@ enum Cmd {
         /// Box: the first rollout evaluated (e.g. the held-out split's start).
         #[arg(long, default_value_t = 0)]
         from: usize,
+        /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
+        /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
+        #[arg(long, default_value = "full")]
+        rope_graph: RopeGraph,
         /// End with one JSON line.
         #[arg(long)]
         json: bool,
@@ -206,6 +214,10 @@ enum Cmd {
         /// Box: weight λ of the roller's loss in L_encode + λ L_forward / spread.
         #[arg(long, default_value_t = 1.0)]
         forward_weight: f32,
+        /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
+        /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
+        #[arg(long, default_value = "full")]
+        rope_graph: RopeGraph,
         /// Held-out fraction when there is no --valid.
         #[arg(long, default_value_t = 0.1)]
         valid_frac: f64,
@@ -247,6 +259,13 @@ enum Cmd {
         /// Adam learning rate of the rope MPC (impulse units).
         #[arg(long, default_value_t = 5.0)]
         lr_rope: f32,
+        /// Rope: the models' graph (`full`, or `chain` for models trained with
+        /// `--rope-graph chain`).
+        #[arg(long, default_value = "full")]
+        rope_graph: RopeGraph,
+        /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
+        #[arg(long, default_value_t = propnet_firmware_sim::rope::HORIZON)]
+        horizon: usize,
         /// Adam learning rate of the box latent MPC (pusher velocity units).
         #[arg(long, default_value_t = 30.0)]
         lr_box: f32,
@@ -326,11 +345,12 @@ fn run(cli: Cli) -> Result<(), HostError> {
             model,
             scene,
             valid_dir,
+            rope_graph,
             json,
         } => {
             let blob = AlignedBlob::read(&model)?;
             let m = blob.model()?;
-            let report = reference::check(&m, scene, &valid_dir, !json)?;
+            let report = reference::check(&m, scene, &valid_dir, rope_graph, !json)?;
             print!("{}", report.table());
             if json {
                 println!("{}", report.json());
@@ -341,6 +361,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             data,
             limit,
             from,
+            rope_graph,
             json,
         } => {
             let blob = AlignedBlob::read(&model)?;
@@ -360,7 +381,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 }
                 return Ok(());
             }
-            let r = eval::eval(&m, &data, limit, !json)?;
+            let r = eval::eval(&m, &data, limit, rope_graph, !json)?;
             println!(
                 "eval {}: {} rollouts, MSE mean {:.4} median {:.4}",
                 r.scene.name(),
@@ -514,6 +535,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             unroll,
             init,
             forward_weight,
+            rope_graph,
             valid_frac,
             valid_rollouts,
             seed,
@@ -543,6 +565,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 unroll,
                 init,
                 forward_weight,
+                rope_graph,
             };
             let st = propnet_train::train::train(cfg, &out, resume, true)?;
             println!(
@@ -559,6 +582,8 @@ fn run(cli: Cli) -> Result<(), HostError> {
             targets,
             episodes,
             lr_rope,
+            rope_graph,
+            horizon,
             lr_box,
             iters,
             lr,
@@ -594,6 +619,8 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         mpc: propnet_firmware_sim::rope::MpcSettings {
                             iters: iters.unwrap_or(10),
                             lr: lr_rope,
+                            graph: rope_graph,
+                            horizon,
                             ..Default::default()
                         },
                         ..Default::default()

@@ -3,7 +3,7 @@
 
 use crate::error::{HostError, Result};
 use crate::run::{self, median, position_mse, Drive};
-use crate::scene::{self, Scene, BOX_N, BOX_R, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
+use crate::scene::{self, RopeGraph, Scene, BOX_N, BOX_R, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
 use crate::tensors::TensorFile;
 use propnet_core::Model;
 use std::path::Path;
@@ -196,18 +196,24 @@ pub fn valid_files(dir: &Path, scene: Scene) -> Result<Vec<(usize, std::path::Pa
 }
 
 /// Runs the check for `scene` on every validation file of `dir`.
-pub fn check(model: &Model<'_>, scene: Scene, dir: &Path, progress: bool) -> Result<Report> {
+pub fn check(
+    model: &Model<'_>,
+    scene: Scene,
+    dir: &Path,
+    graph: RopeGraph,
+    progress: bool,
+) -> Result<Report> {
     let files = valid_files(dir, scene)?;
     let bar = crate::progress::bar(files.len() as u64, "rollouts", progress);
     let mut rollouts = Vec::new();
     for (index, path) in files {
         let f = TensorFile::read(&path)?;
         let r = match scene {
-            Scene::Cradle => {
-                check_dynamics::<CRADLE_N, CRADLE_R, { run::CRADLE_F }>(model, scene, &f, index)?
-            }
+            Scene::Cradle => check_dynamics::<CRADLE_N, CRADLE_R, { run::CRADLE_F }>(
+                model, scene, &f, index, graph,
+            )?,
             Scene::Rope => {
-                check_dynamics::<ROPE_N, ROPE_R, { run::ROPE_F }>(model, scene, &f, index)?
+                check_dynamics::<ROPE_N, ROPE_R, { run::ROPE_F }>(model, scene, &f, index, graph)?
             }
             Scene::Box => check_box(model, &f, index)?,
         };
@@ -223,6 +229,7 @@ fn check_dynamics<const N: usize, const R: usize, const F: usize>(
     scene: Scene,
     f: &TensorFile,
     index: usize,
+    graph: RopeGraph,
 ) -> Result<RolloutReport> {
     let states = f.get_rank("states_gt", 3)?;
     let (t_len, n, s) = (states.shape[0], states.shape[1], states.shape[2]);
@@ -243,11 +250,14 @@ fn check_dynamics<const N: usize, const R: usize, const F: usize>(
     let dims = scene.dims();
     let mut rels = Vec::new();
     for k in 0..recv.data.len() {
-        rels.push((
-            recv.data[k] as usize,
-            send.data[k] as usize,
-            &ra.data[k * dims.rel_attr..(k + 1) * dims.rel_attr],
-        ));
+        let (r, s) = (recv.data[k] as usize, send.data[k] as usize);
+        let a = &ra.data[k * dims.rel_attr..(k + 1) * dims.rel_attr];
+        // The rope's relation type is its one-hot's hot index; the masses are all objects
+        // but the 2 cylinders.
+        let kind = a.iter().position(|&v| v == 1.0).unwrap_or(0);
+        if scene != Scene::Rope || graph.keeps(r, s, kind, n.saturating_sub(2)) {
+            rels.push((r, s, a));
+        }
     }
     let mut g = scene::graph_with::<N, R>(dims, n, &rels)?;
     let drive = Drive {

@@ -22,17 +22,11 @@ pub const CRADLE_R: usize = 18;
 /// Rope capacities (length up to 20 masses + 2 cylinders).
 pub const ROPE_N: usize = 22;
 /// Relations of the longest rope (20 masses).
-pub const ROPE_R: usize = rope_relations(20);
+pub const ROPE_R: usize = RopeGraph::Full.count(20);
 /// Box capacities: 20 boxes.
 pub const BOX_N: usize = 20;
 /// All ordered pairs of 20 boxes.
 pub const BOX_R: usize = 400;
-
-/// Relations of a rope of `m` masses: mass-cylinder and mass-mass collision candidates,
-/// one-hop and two-hop springs.
-pub const fn rope_relations(m: usize) -> usize {
-    2 * m + m * m + 2 * (m - 1) + 2 * (m - 2)
-}
 
 impl Scene {
     /// Graph dimensions of the scene.
@@ -78,7 +72,8 @@ impl Scene {
 }
 
 pub use propnet_scenes::cradle::relations as cradle_relations;
-pub use propnet_scenes::rope::relations as rope_relations_list;
+pub use propnet_scenes::rope::relations_of as rope_relations_list;
+pub use propnet_scenes::RopeGraph;
 
 /// Builds a graph of `n` objects (zero features) with the given relations.
 pub fn graph_with<const N: usize, const R: usize>(
@@ -107,15 +102,15 @@ pub fn cradle_graph() -> Result<Graph<CRADLE_N, CRADLE_R>> {
     graph_with(Scene::Cradle.dims(), CRADLE_N, &rels)
 }
 
-/// An empty rope graph of `masses` masses plus 2 cylinders.
-pub fn rope_graph(masses: usize) -> Result<Graph<ROPE_N, ROPE_R>> {
+/// An empty rope graph of `masses` masses plus 2 cylinders, with the relations of `graph`.
+pub fn rope_graph(masses: usize, graph: RopeGraph) -> Result<Graph<ROPE_N, ROPE_R>> {
     if !(3..=20).contains(&masses) {
         return Err(HostError::Input(format!(
             "rope length {masses}: must be 3..=20"
         )));
     }
     const ONE_HOT: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let rels: Vec<_> = rope_relations_list(masses)
+    let rels: Vec<_> = rope_relations_list(masses, graph)
         .into_iter()
         .map(|(r, s, t)| (r, s, &ONE_HOT[t][..]))
         .collect();

@@ -36,7 +36,7 @@ fn bench(c: &mut Criterion) {
                 });
             }
             _ => {
-                let mut g = scene::rope_graph(15).unwrap();
+                let mut g = scene::rope_graph(15, scene::RopeGraph::Full).unwrap();
                 for i in 0..g.n_objects() {
                     let s: Vec<f32> = (0..4).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
                     g.set_state(i, &s).unwrap();

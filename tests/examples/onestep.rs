@@ -23,7 +23,7 @@ fn main() {
         .collect();
     eprintln!("norm {:?}", model.spec().norm);
     let (l1, mse, count) = with_engine::<ROPE_N, ROPE_R, ROPE_F, _>(model, |e| {
-        let mut g = scene::rope_graph(n - 2)?;
+        let mut g = scene::rope_graph(n - 2, scene::RopeGraph::Full)?;
         let (mut l1, mut mse, mut count) = (0f64, 0f64, 0usize);
         for b in from..to {
             let drive = Drive {

@@ -41,7 +41,7 @@ fn main() {
                 model.multiply_adds(10, 18),
             )
         } else {
-            let g = scene::rope_graph(15).unwrap();
+            let g = scene::rope_graph(15, scene::RopeGraph::Full).unwrap();
             let mut ws = boxed_workspace::<ROPE_N, ROPE_R, { run::ROPE_F }>();
             let mut e = Engine::new(model.clone(), &mut ws).unwrap();
             (

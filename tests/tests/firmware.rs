@@ -3,7 +3,7 @@
 //! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
 //! without them the test fails loudly unless `PROPNET_ALLOW_NO_QEMU=1`.
 
-use propnet_core::{Engine, Graph, GraphDims, ModelKind, Workspace};
+use propnet_core::{Engine, ModelKind, Workspace};
 use propnet_train::blobio::{encode, write_atomic};
 use propnet_train::scene::Scene;
 use propnet_train::synth::{core_dims, published_spec, random_weights, unit_norm};
@@ -12,60 +12,59 @@ use std::process::Command;
 
 const STEPS: usize = 3;
 
-/// The same graph as propnet-firmware-sim/firmware/src/main.rs builds.
-fn cradle_graph() -> Graph<10, 18> {
-    let mut g: Graph<10, 18> = Graph::new(GraphDims {
-        attr: 2,
-        state: 4,
-        action: 0,
-        rel_attr: 1,
-    })
-    .unwrap();
-    for k in 0..10 {
-        let x = -100.0 + 50.0 * (k % 5) as f32;
-        let (y, attr) = if k < 5 {
-            (-125.0, [1.0, 0.0])
-        } else {
-            (125.0, [0.0, 1.0])
-        };
-        let s = if k == 0 {
-            [-252.30104, -73.25336, 0.0, 0.0]
-        } else {
-            [x, y, 0.0, 0.0]
-        };
-        g.add_object(&s, &attr, &[]).unwrap();
-    }
-    for k in 0..5 {
-        g.add_relation(k, k + 5, &[0.0]).unwrap();
-        g.add_relation(k + 5, k, &[0.0]).unwrap();
-    }
-    for k in 0..4 {
-        g.add_relation(k, k + 1, &[0.0]).unwrap();
-        g.add_relation(k + 1, k, &[0.0]).unwrap();
-    }
-    g
+/// The firmware's fixed inputs, the same file it builds from.
+#[path = "../../propnet-firmware-sim/firmware/src/scenario.rs"]
+mod scenario;
+
+/// Which of the firmware's tasks a build runs (`PROPNET_FW_TASK`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Task {
+    Cradle,
+    /// The chain-graph rope and its MPC tick with this many Adam iterations.
+    Rope(usize),
 }
 
-fn host_states(blob: &[u8]) -> Vec<[u32; 4]> {
-    let model = propnet_core::Model::from_blob(blob).unwrap();
-    let mut ws = Box::new(Workspace::<10, 18, 16_384>::new());
-    let mut e = Engine::new(model, &mut ws).unwrap();
-    let mut g = cradle_graph();
-    for _ in 0..STEPS {
-        e.step(&mut g).unwrap();
-    }
-    (0..10)
-        .map(|i| {
-            let s = g.state(i).unwrap();
-            [
-                s[0].to_bits(),
-                s[1].to_bits(),
-                s[2].to_bits(),
-                s[3].to_bits(),
-            ]
-        })
-        .collect()
+fn bits(g_state: &[f32]) -> [u32; 4] {
+    [
+        g_state[0].to_bits(),
+        g_state[1].to_bits(),
+        g_state[2].to_bits(),
+        g_state[3].to_bits(),
+    ]
 }
+
+fn host_states(blob: &[u8], task: Task) -> Vec<[u32; 4]> {
+    let model = propnet_core::Model::from_blob(blob).unwrap();
+    match task {
+        Task::Cradle => {
+            let mut ws = Box::new(Workspace::<10, 18, 16_384>::new());
+            let mut e = Engine::new(model, &mut ws).unwrap();
+            let mut g = scenario::cradle().unwrap();
+            for _ in 0..STEPS {
+                e.step(&mut g).unwrap();
+            }
+            (0..10).map(|i| bits(g.state(i).unwrap())).collect()
+        }
+        Task::Rope(_) => {
+            let mut ws = Box::new(Workspace::<
+                { scenario::ROPE_N },
+                { scenario::ROPE_R },
+                ROPE_F,
+            >::new());
+            let mut e = Engine::new(model, &mut ws).unwrap();
+            let mut g = scenario::rope().unwrap();
+            for _ in 0..STEPS {
+                e.step(&mut g).unwrap();
+            }
+            (0..scenario::ROPE_N)
+                .map(|i| bits(g.state(i).unwrap()))
+                .collect()
+        }
+    }
+}
+
+/// Workspace floats of the firmware's rope task.
+const ROPE_F: usize = 12_288;
 
 fn tool_missing(what: &str) -> bool {
     let msg = format!(
@@ -82,32 +81,68 @@ fn tool_missing(what: &str) -> bool {
     }
 }
 
-/// The MPC tick the firmware runs, on the host: cost and d cost / d state of ball 0.
-fn host_mpc(blob: &[u8]) -> Option<[u32; 5]> {
+/// The MPC tick the firmware runs, on the host: for the cradle the cost and d cost / d state
+/// of ball 0, for the rope the best cost and the first impulses of the two free-end masses.
+fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
     use propnet_core::control::{Planner, TargetHeight};
     let model = propnet_core::Model::from_blob(blob).unwrap();
-    if model.grad_arena_floats(10, 18) > 16_384 {
-        return None;
+    match task {
+        Task::Cradle => {
+            if model.grad_arena_floats(10, 18) > 16_384 {
+                return None;
+            }
+            let mut ws = Box::new(Workspace::<10, 18, 16_384>::new());
+            let mut e = Engine::new(model, &mut ws).unwrap();
+            let g0 = scenario::cradle().unwrap();
+            let mut p = Box::new(Planner::<10, 18, 20>::new(g0.dims()));
+            let mut obj = TargetHeight::new(4, 1, -100.0);
+            let c = p.cost_and_grad(&mut e, &mut (), &g0, &mut obj).unwrap();
+            let d = p.initial_state_grad()[0];
+            Some([
+                c.to_bits(),
+                d[0].to_bits(),
+                d[1].to_bits(),
+                d[2].to_bits(),
+                d[3].to_bits(),
+            ])
+        }
+        Task::Rope(iters) => {
+            if model.grad_arena_floats(scenario::ROPE_N, scenario::ROPE_R) > ROPE_F {
+                return None;
+            }
+            let mut ws = Box::new(Workspace::<
+                { scenario::ROPE_N },
+                { scenario::ROPE_R },
+                ROPE_F,
+            >::new());
+            let mut e = Engine::new(model, &mut ws).unwrap();
+            let g0 = scenario::rope().unwrap();
+            let mut p = Box::new(Planner::<
+                { scenario::ROPE_N },
+                { scenario::ROPE_R },
+                { scenario::ROPE_H },
+            >::new(scenario::ROPE_DIMS));
+            let mut goal = scenario::rope_goal();
+            p.shift();
+            let rep = p
+                .optimize(&mut e, &mut (), &g0, &mut goal, &scenario::rope_plan(iters))
+                .unwrap();
+            let a = p.first_action();
+            let (i, j) = (scenario::ROPE_M - 2, scenario::ROPE_M - 1);
+            Some([
+                rep.best_cost.to_bits(),
+                a[i][0].to_bits(),
+                a[i][1].to_bits(),
+                a[j][0].to_bits(),
+                a[j][1].to_bits(),
+            ])
+        }
     }
-    let mut ws = Box::new(Workspace::<10, 18, 16_384>::new());
-    let mut e = Engine::new(model, &mut ws).unwrap();
-    let g0 = cradle_graph();
-    let mut p = Box::new(Planner::<10, 18, 20>::new(g0.dims()));
-    let mut obj = TargetHeight::new(4, 1, -100.0);
-    let c = p.cost_and_grad(&mut e, &mut (), &g0, &mut obj).unwrap();
-    let d = p.initial_state_grad()[0];
-    Some([
-        c.to_bits(),
-        d[0].to_bits(),
-        d[1].to_bits(),
-        d[2].to_bits(),
-        d[3].to_bits(),
-    ])
 }
 
 /// Builds and runs the firmware with `blob` embedded; its standard output, or None when the
 /// tools are missing (and allowed to be).
-fn run_firmware(blob: &[u8]) -> Option<String> {
+fn run_firmware(blob: &[u8], task: Task) -> Option<String> {
     if Command::new("qemu-system-arm")
         .arg("--version")
         .output()
@@ -122,6 +157,21 @@ fn run_firmware(blob: &[u8]) -> Option<String> {
         .args(["run", "--release", "-q"])
         .current_dir(&fw)
         .env("PROPNET_FW_STEPS", STEPS.to_string())
+        .env(
+            "PROPNET_FW_TASK",
+            if task == Task::Cradle {
+                "cradle"
+            } else {
+                "rope"
+            },
+        )
+        .env(
+            "PROPNET_FW_ITERS",
+            match task {
+                Task::Rope(k) => k.to_string(),
+                Task::Cradle => "1".into(),
+            },
+        )
         .env_remove("RUSTFLAGS")
         .env_remove("CARGO_TARGET_DIR")
         .output()
@@ -149,8 +199,8 @@ fn hex_fields(line: &str, skip: usize) -> Vec<u32> {
 
 /// Runs the firmware on `blob` and checks its rollout (and MPC tick, when it fits) against
 /// the host bit for bit.
-fn check(name: &str, blob: &[u8]) {
-    let Some(stdout) = run_firmware(blob) else {
+fn check(name: &str, blob: &[u8], task: Task) {
+    let Some(stdout) = run_firmware(blob, task) else {
         return;
     };
     let fw_states: Vec<Vec<u32>> = stdout
@@ -158,8 +208,12 @@ fn check(name: &str, blob: &[u8]) {
         .filter(|l| l.starts_with("state "))
         .map(|l| hex_fields(l, 2))
         .collect();
-    let host = host_states(blob);
-    assert_eq!(fw_states.len(), 10, "{name}: firmware printed:\n{stdout}");
+    let host = host_states(blob, task);
+    assert_eq!(
+        fw_states.len(),
+        host.len(),
+        "{name}: firmware printed:\n{stdout}"
+    );
     for (i, (a, b)) in fw_states.iter().zip(&host).enumerate() {
         assert_eq!(
             &a[..],
@@ -173,7 +227,7 @@ fn check(name: &str, blob: &[u8]) {
             l.starts_with("mpc ") && !l.starts_with("mpc horizon") && !l.starts_with("mpc skipped")
         })
         .map(|l| hex_fields(l, 2));
-    match (host_mpc(blob), fw_mpc) {
+    match (host_mpc(blob, task), fw_mpc) {
         (Some(h), Some(f)) => assert_eq!(
             &f[..],
             &h[..],
@@ -199,9 +253,43 @@ fn firmware_matches_host_bit_for_bit() {
     )
     .unwrap();
     let blob = encode(&spec, &random_weights(&spec, 7)).unwrap();
-    check("published size, random weights", blob.bytes());
+    check("published size, random weights", blob.bytes(), Task::Cradle);
     let mcu = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cradle-mcu.pnb");
     let mcu =
         propnet_train::blobio::AlignedBlob::read(&mcu).expect("models/cradle-mcu.pnb is shipped");
-    check("models/cradle-mcu.pnb", mcu.bytes());
+    check("models/cradle-mcu.pnb", mcu.bytes(), Task::Cradle);
+    // The shipped chain-graph rope model: its rollout, and the rope MPC's tick with one and
+    // with two Adam iterations.
+    let rope = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
+    let rope =
+        propnet_train::blobio::AlignedBlob::read(&rope).expect("models/rope-mcu.pnb is shipped");
+    check(
+        "models/rope-mcu.pnb, 1 iteration",
+        rope.bytes(),
+        Task::Rope(1),
+    );
+    check(
+        "models/rope-mcu.pnb, 2 iterations",
+        rope.bytes(),
+        Task::Rope(2),
+    );
+}
+
+#[test]
+fn the_firmware_rope_graph_is_the_chain_graph_of_the_scenes() {
+    use propnet_firmware_sim::propnet_scenes::rope::relations_of;
+    use propnet_firmware_sim::propnet_scenes::RopeGraph;
+    let g = scenario::rope().unwrap();
+    let want = relations_of(scenario::ROPE_M, RopeGraph::Chain);
+    assert_eq!(g.n_relations(), want.len());
+    for (k, &(r, s, t)) in want.iter().enumerate() {
+        assert_eq!(g.relation(k), Some((r, s)), "relation {k}");
+        let a = g.relation_attr(k).unwrap();
+        assert_eq!(a[t], 1.0, "relation {k} type");
+        assert_eq!(a.iter().sum::<f32>(), 1.0, "relation {k} one-hot");
+    }
+    // Masses: mass 0 pinned; cylinders fixed.
+    assert_eq!(g.attr(0).unwrap()[1], 1.0);
+    assert_eq!(g.attr(scenario::ROPE_M).unwrap()[1], 1.0);
+    assert_eq!(g.attr(1).unwrap()[0], 1.0);
 }

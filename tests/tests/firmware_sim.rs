@@ -108,6 +108,34 @@ fn every_fault_has_its_outcome() {
     go(&Faults::typical());
 }
 
+#[test]
+fn the_microcontroller_rope_configuration_runs_under_faults_and_a_wrong_horizon_is_refused() {
+    // The shipped chain-graph model in its MCU configuration: horizon 3, one iteration.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
+    let blob =
+        propnet_train::blobio::AlignedBlob::read(&path).expect("models/rope-mcu.pnb is shipped");
+    let blob = leak_aligned(blob.bytes());
+    let ep = episode(15, 2019, 1);
+    for f in [Faults::none(), Faults::typical()] {
+        let r = run(blob, &ep, MpcSettings::mcu(), &f, u64::MAX / 4).unwrap();
+        assert!(!r.emitted_non_finite, "{f:?}");
+        assert!(r.metric.is_finite(), "{f:?}: {r:?}");
+        assert_eq!(r.counts.iter().sum::<usize>(), EPISODE);
+    }
+    // Without faults the MCU loop plans every tick and ends nearer the goal than it started.
+    let r = run(blob, &ep, MpcSettings::mcu(), &Faults::none(), u64::MAX / 4).unwrap();
+    assert_eq!(r.counts[0], EPISODE, "{r:?}");
+    let start = propnet_firmware_sim::rope::goal_mse(&ep.init.pos, &ep.goal);
+    assert!(r.metric < start, "final {} vs start {start}", r.metric);
+    // A horizon no static planner has is refused, as is a settings/planner mismatch.
+    let bad = MpcSettings {
+        horizon: 7,
+        ..MpcSettings::mcu()
+    };
+    let err = run(blob, &ep, bad, &Faults::none(), u64::MAX / 4).unwrap_err();
+    assert!(format!("{err}").contains("horizon"), "{err}");
+}
+
 /// A small random latent model with the box loop's latent width and history, in flash.
 fn box_flash() -> &'static [u8] {
     use propnet_core::blob::PropNetShape;

@@ -3,6 +3,7 @@
 //! continues from the checkpoint.
 
 use propnet_train::dataset::{generate_cradle, write_safetensors};
+use propnet_train::scene::RopeGraph;
 use propnet_train::train::{train, Loss, Size, TrainConfig};
 
 #[test]
@@ -35,6 +36,7 @@ fn tiny_training_run_learns_and_resumes() {
         unroll: 2,
         init: None,
         forward_weight: 1.0,
+        rope_graph: RopeGraph::Full,
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);
@@ -85,6 +87,7 @@ fn tiny_box_latent_training_learns_and_resumes() {
         unroll: 1,
         init: None,
         forward_weight: 1.0,
+        rope_graph: RopeGraph::Full,
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);

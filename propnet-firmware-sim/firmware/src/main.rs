@@ -1,18 +1,24 @@
 //! Firmware: propnet-core on a Cortex-M4F. Embeds a blob, binds it to a `static`
-//! workspace, rolls the cradle graph out for `STEPS` steps from a fixed state and prints
-//! every final state as f32 bits over semihosting, then the SysTick count around the
-//! rollout and around a calibration loop of exactly 2,000,000 instructions: with
-//! `-icount shift=0` QEMU's virtual time advances a fixed amount per instruction, so the
-//! ratio gives repeatable instruction counts. Exit code 0 on success, 1 on any error or fault.
+//! workspace, rolls a fixed graph out for `STEPS` steps and prints every final state as f32
+//! bits over semihosting, then the SysTick count around the rollout and around a calibration
+//! loop of exactly 2,000,000 instructions: with `-icount shift=0` QEMU's virtual time
+//! advances a fixed amount per instruction, so the ratio gives repeatable instruction counts.
+//! Then one MPC tick, timed the same way. The task is chosen at build time by
+//! `PROPNET_FW_TASK`: `cradle` (default; the MPC tick is the cost of the right ball's peak
+//! height over 20 steps and its gradient) or `rope` (the chain-graph rope and the rope MPC's
+//! tick: `PROPNET_FW_ITERS` Adam iterations, default 1, over 4 steps). Exit code 0 on
+//! success, 1 on any error or fault.
 #![no_std]
 #![no_main]
+
+mod scenario;
 
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use panic_semihosting as _;
 use propnet_core::control::{Planner, TargetHeight};
-use propnet_core::{include_blob, Engine, Graph, GraphDims, Model, Workspace};
+use propnet_core::{include_blob, Engine, Graph, Model, Workspace};
 
 /// The model, read in place from flash.
 static BLOB: &[u8] = include_blob!("../blob/model.pnb");
@@ -23,16 +29,8 @@ static mut WS: Workspace<10, 18, 16_384> = Workspace::new();
 /// Horizon of the MPC tick.
 const MPC_H: usize = 20;
 
-/// The graph's feature lengths (cradle).
-const DIMS: GraphDims = GraphDims {
-    attr: 2,
-    state: 4,
-    action: 0,
-    rel_attr: 1,
-};
-
 /// The planner's memory: per-step states, plan, Adam moments (fixed at compile time).
-static mut PLANNER: Planner<10, 18, MPC_H> = Planner::new(DIMS);
+static mut PLANNER: Planner<10, 18, MPC_H> = Planner::new(scenario::CRADLE_DIMS);
 
 /// Rollout length (override at build time with `PROPNET_FW_STEPS`).
 const STEPS: usize = match option_env!("PROPNET_FW_STEPS") {
@@ -57,7 +55,9 @@ const fn parse(s: &str) -> usize {
 fn fail(what: &str) -> ! {
     hprintln!("error: {}", what);
     debug::exit(debug::EXIT_FAILURE);
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }
 
 /// Pattern painted over the free RAM between the statics and the stack at boot.
@@ -94,66 +94,56 @@ fn stack_high_water() -> usize {
     top - p
 }
 
-/// The cradle at rest with the left ball raised (the host test builds the same graph).
-fn cradle() -> Graph<10, 18> {
-    let mut g: Graph<10, 18> = Graph::new(DIMS).unwrap_or_else(|_| fail("graph"));
-    for k in 0..10 {
-        let x = -100.0 + 50.0 * (k % 5) as f32;
-        let (y, attr) = if k < 5 {
-            (-125.0, [1.0, 0.0])
-        } else {
-            (125.0, [0.0, 1.0])
-        };
-        let s = if k == 0 {
-            [-252.30104, -73.25336, 0.0, 0.0]
-        } else {
-            [x, y, 0.0, 0.0]
-        };
-        g.add_object(&s, &attr, &[])
-            .unwrap_or_else(|_| fail("object"));
-    }
-    for k in 0..5 {
-        let _ = g.add_relation(k, k + 5, &[0.0]);
-        let _ = g.add_relation(k + 5, k, &[0.0]);
-    }
-    for k in 0..4 {
-        let _ = g.add_relation(k, k + 1, &[0.0]);
-        let _ = g.add_relation(k + 1, k, &[0.0]);
-    }
-    g
+/// The task, from `PROPNET_FW_TASK` at build time.
+const ROPE: bool = match option_env!("PROPNET_FW_TASK") {
+    Some(t) => is_rope(t),
+    None => false,
+};
+
+/// Adam iterations of the rope MPC tick (override with `PROPNET_FW_ITERS`).
+const ROPE_ITERS: usize = match option_env!("PROPNET_FW_ITERS") {
+    Some(s) => parse(s),
+    None => 1,
+};
+
+const fn is_rope(t: &str) -> bool {
+    let b = t.as_bytes();
+    b.len() == 4 && b[0] == b'r' && b[1] == b'o' && b[2] == b'p' && b[3] == b'e'
 }
 
-#[entry]
-fn main() -> ! {
-    paint_stack();
-    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
-    let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
-    // SAFETY: the only reference to WS, taken once at boot.
-    let ws = unsafe { &mut *core::ptr::addr_of_mut!(WS) };
-    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
-    let mut g = cradle();
-    cp.SYST.set_clock_source(SystClkSource::Core);
-    cp.SYST.set_reload(0x00FF_FFFF);
-    cp.SYST.clear_current();
-    cp.SYST.enable_counter();
+/// Workspace floats of the rope task (the chain-graph rope models' gradient calls).
+const ROPE_F: usize = 12_288;
+
+/// Activation memory of the rope task (fixed at compile time).
+static mut ROPE_WS: Workspace<{ scenario::ROPE_N }, { scenario::ROPE_R }, ROPE_F> =
+    Workspace::new();
+
+/// The rope MPC's planner (fixed at compile time).
+static mut ROPE_PLANNER: Planner<{ scenario::ROPE_N }, { scenario::ROPE_R }, { scenario::ROPE_H }> =
+    Planner::new(scenario::ROPE_DIMS);
+
+/// SysTick's 24-bit down-count from `a` to `b`.
+fn ticks(a: u32, b: u32) -> u32 {
+    a.wrapping_sub(b) & 0x00FF_FFFF
+}
+
+/// Steps `g` `STEPS` times; prints the final states and the SysTick count.
+fn rollout<const N: usize, const R: usize, const F: usize>(
+    engine: &mut Engine<'_, '_, N, R, F>,
+    g: &mut Graph<N, R>,
+) {
     let t0 = cortex_m::peripheral::SYST::get_current();
     for _ in 0..STEPS {
-        if engine.step(&mut g).is_err() {
+        if engine.step(g).is_err() {
             fail("step");
         }
     }
     let t1 = cortex_m::peripheral::SYST::get_current();
-    // Calibration: a loop of exactly 2 instructions per iteration (subs + bne).
-    let c0 = cortex_m::peripheral::SYST::get_current();
-    let mut n: u32 = CALIBRATION_ITERS;
-    // SAFETY: a register-only countdown loop.
-    unsafe {
-        core::arch::asm!("2:", "subs {0}, {0}, #1", "bne 2b", inout(reg) n);
-    }
-    let c1 = cortex_m::peripheral::SYST::get_current();
-    let _ = n;
-    for i in 0..10 {
-        let s = g.state(i).unwrap_or(&[]);
+    for i in 0..g.n_objects() {
+        let s = g.state(i).unwrap_or(&[0.0; 4]);
+        if s.len() < 4 {
+            fail("state");
+        }
         hprintln!(
             "state {} {:08x} {:08x} {:08x} {:08x}",
             i,
@@ -163,52 +153,143 @@ fn main() -> ! {
             s[3].to_bits()
         );
     }
-    hprintln!(
-        "steps {} systick {}",
-        STEPS,
-        t0.wrapping_sub(t1) & 0x00FF_FFFF
-    );
+    hprintln!("steps {} systick {}", STEPS, ticks(t0, t1));
+}
+
+/// Prints the SysTick count of exactly 2,000,000 instructions.
+fn calibrate() {
+    // A loop of exactly 2 instructions per iteration (subs + bne).
+    let c0 = cortex_m::peripheral::SYST::get_current();
+    let mut n: u32 = CALIBRATION_ITERS;
+    // SAFETY: a register-only countdown loop.
+    unsafe {
+        core::arch::asm!("2:", "subs {0}, {0}, #1", "bne 2b", inout(reg) n);
+    }
+    let c1 = cortex_m::peripheral::SYST::get_current();
+    let _ = n;
     hprintln!(
         "calibration {} instructions systick {}",
         2 * CALIBRATION_ITERS,
-        c0.wrapping_sub(c1) & 0x00FF_FFFF
+        ticks(c0, c1)
     );
-    // One MPC tick: the cost of the right ball's peak height over MPC_H predicted steps
-    // from the initial state and its gradient with respect to that state (back-propagation
-    // through time, activations recomputed), if the gradient calls fit the workspace.
+}
+
+/// The cradle: rollout, then the MPC tick (cost of the right ball's peak height over MPC_H
+/// predicted steps and its gradient with respect to the initial state, by back-propagation
+/// through time), if the gradient calls fit the workspace.
+fn cradle(model: Model<'static>) {
+    // SAFETY: the only reference to WS, taken once at boot.
+    let ws = unsafe { &mut *core::ptr::addr_of_mut!(WS) };
+    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
+    let mut g = scenario::cradle().unwrap_or_else(|_| fail("graph"));
+    rollout(&mut engine, &mut g);
+    calibrate();
     let need = engine.model().grad_arena_floats(10, 18);
-    if need <= 16_384 {
-        // SAFETY: the only reference to PLANNER, taken once.
-        let planner = unsafe { &mut *core::ptr::addr_of_mut!(PLANNER) };
-        let g0 = cradle();
-        let mut obj = TargetHeight::new(4, 1, -100.0);
-        let m0 = cortex_m::peripheral::SYST::get_current();
-        let cost = planner
-            .cost_and_grad(&mut engine, &mut (), &g0, &mut obj)
-            .unwrap_or_else(|_| fail("mpc tick"));
-        let m1 = cortex_m::peripheral::SYST::get_current();
-        let d = planner.initial_state_grad()[0];
+    if need > 16_384 {
         hprintln!(
-            "mpc {} {:08x} {:08x} {:08x} {:08x} {:08x}",
-            MPC_H,
-            cost.to_bits(),
-            d[0].to_bits(),
-            d[1].to_bits(),
-            d[2].to_bits(),
-            d[3].to_bits()
+            "mpc skipped: the gradient calls need {} floats of workspace",
+            need
         );
-        hprintln!("mpc horizon {} systick {}", MPC_H, m0.wrapping_sub(m1) & 0x00FF_FFFF);
+        return;
+    }
+    // SAFETY: the only reference to PLANNER, taken once.
+    let planner = unsafe { &mut *core::ptr::addr_of_mut!(PLANNER) };
+    let g0 = scenario::cradle().unwrap_or_else(|_| fail("graph"));
+    let mut obj = TargetHeight::new(4, 1, -100.0);
+    let m0 = cortex_m::peripheral::SYST::get_current();
+    let cost = planner
+        .cost_and_grad(&mut engine, &mut (), &g0, &mut obj)
+        .unwrap_or_else(|_| fail("mpc tick"));
+    let m1 = cortex_m::peripheral::SYST::get_current();
+    let d = planner.initial_state_grad()[0];
+    hprintln!(
+        "mpc {} {:08x} {:08x} {:08x} {:08x} {:08x}",
+        MPC_H,
+        cost.to_bits(),
+        d[0].to_bits(),
+        d[1].to_bits(),
+        d[2].to_bits(),
+        d[3].to_bits()
+    );
+    hprintln!("mpc horizon {} systick {}", MPC_H, ticks(m0, m1));
+}
+
+/// The rope (chain graph): rollout with zero impulses, then one tick of the rope MPC: shift
+/// the plan, `ROPE_ITERS` Adam iterations over `ROPE_H` steps towards the goal, keep the best
+/// plan, read the first impulses of the two free-end masses.
+fn rope(model: Model<'static>) {
+    // SAFETY: the only reference to ROPE_WS, taken once at boot.
+    let ws = unsafe { &mut *core::ptr::addr_of_mut!(ROPE_WS) };
+    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
+    let mut g = scenario::rope().unwrap_or_else(|_| fail("graph"));
+    rollout(&mut engine, &mut g);
+    calibrate();
+    let need = engine
+        .model()
+        .grad_arena_floats(scenario::ROPE_N, scenario::ROPE_R);
+    if need > ROPE_F {
+        hprintln!(
+            "mpc skipped: the gradient calls need {} floats of workspace",
+            need
+        );
+        return;
+    }
+    // SAFETY: the only reference to ROPE_PLANNER, taken once.
+    let planner = unsafe { &mut *core::ptr::addr_of_mut!(ROPE_PLANNER) };
+    let g0 = scenario::rope().unwrap_or_else(|_| fail("graph"));
+    let mut goal = scenario::rope_goal();
+    let cfg = scenario::rope_plan(ROPE_ITERS);
+    let m0 = cortex_m::peripheral::SYST::get_current();
+    planner.shift();
+    let rep = planner
+        .optimize(&mut engine, &mut (), &g0, &mut goal, &cfg)
+        .unwrap_or_else(|_| fail("mpc tick"));
+    let a = planner.first_action();
+    let m1 = cortex_m::peripheral::SYST::get_current();
+    let (i, j) = (scenario::ROPE_M - 2, scenario::ROPE_M - 1);
+    hprintln!(
+        "mpc {} {:08x} {:08x} {:08x} {:08x} {:08x}",
+        ROPE_ITERS,
+        rep.best_cost.to_bits(),
+        a[i][0].to_bits(),
+        a[i][1].to_bits(),
+        a[j][0].to_bits(),
+        a[j][1].to_bits()
+    );
+    hprintln!(
+        "mpc horizon {} iterations {} systick {}",
+        scenario::ROPE_H,
+        ROPE_ITERS,
+        ticks(m0, m1)
+    );
+}
+
+#[entry]
+fn main() -> ! {
+    paint_stack();
+    let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
+    let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(0x00FF_FFFF);
+    cp.SYST.clear_current();
+    cp.SYST.enable_counter();
+    if ROPE {
+        rope(model);
     } else {
-        hprintln!("mpc skipped: the gradient calls need {} floats of workspace", need);
+        cradle(model);
     }
     hprintln!("stack high-water {} bytes", stack_high_water());
     debug::exit(debug::EXIT_SUCCESS);
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }
 
 #[exception]
 unsafe fn HardFault(_ef: &ExceptionFrame) -> ! {
     hprintln!("hard fault");
     debug::exit(debug::EXIT_FAILURE);
-    loop {}
+    loop {
+        cortex_m::asm::wfi();
+    }
 }

@@ -185,14 +185,15 @@ impl Rollouts {
         norm
     }
 
-    /// The scene's relations `(receiver, sender, attributes)` for this object count.
-    pub fn relations(&self) -> Result<Vec<(usize, usize, Vec<f32>)>> {
+    /// The scene's relations `(receiver, sender, attributes)` for this object count (`graph`
+    /// chooses the rope's; the cradle has one graph).
+    pub fn relations(&self, graph: scene::RopeGraph) -> Result<Vec<(usize, usize, Vec<f32>)>> {
         Ok(match self.scene {
             Scene::Cradle => scene::cradle_relations()
                 .into_iter()
                 .map(|(r, s)| (r, s, vec![0.0]))
                 .collect(),
-            Scene::Rope => scene::rope_relations_list(self.n - 2)
+            Scene::Rope => scene::rope_relations_list(self.n - 2, graph)
                 .into_iter()
                 .map(|(r, s, t)| {
                     let mut a = vec![0.0; 3];

@@ -12,7 +12,7 @@ use crate::blobio::{encode, write_atomic, AlignedBlob};
 use crate::error::{HostError, Result};
 use crate::plot::{xy_plot, Series};
 use crate::run::{self, position_mse, Drive};
-use crate::scene::{self, Scene, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
+use crate::scene::{self, RopeGraph, Scene, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor};
 use data::{make_batch, Rollouts, Sample};
@@ -105,6 +105,10 @@ pub struct TrainConfig {
     /// Box only: the weight λ of the roller's loss in `L_encode + λ L_forward / spread`.
     #[serde(default = "one_f32")]
     pub forward_weight: f32,
+    /// Rope only: which relations the graph holds (configs written before this field: the
+    /// authors' full graph).
+    #[serde(default)]
+    pub rope_graph: crate::scene::RopeGraph,
 }
 
 fn one() -> usize {
@@ -285,12 +289,14 @@ fn unrolled_input(
     Tensor::cat(parts, 1)
 }
 
-/// Rollout position MSE of `model` on `rollouts` of `data`, `steps` steps each (all cores).
+/// Rollout position MSE of `model` on `rollouts` of `data`, `steps` steps each (all cores);
+/// rope graphs hold the relations of `graph`.
 pub fn rollout_mse(
     model: &Model<'_>,
     data: &Rollouts,
     rollouts: &[usize],
     steps: usize,
+    graph: RopeGraph,
 ) -> Result<Vec<f64>> {
     let bar = indicatif::ProgressBar::hidden();
     let steps = steps.min(data.t);
@@ -312,7 +318,7 @@ pub fn rollout_mse(
                 })?
             }
             _ => {
-                let mut g = scene::rope_graph(data.n - 2)?;
+                let mut g = scene::rope_graph(data.n - 2, graph)?;
                 run::with_engine::<ROPE_N, ROPE_R, { run::ROPE_F }, _>(model.clone(), |e| {
                     run::rollout(e, &mut g, init, &drive, steps)
                 })?
@@ -475,7 +481,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     };
     // Fine-tuning keeps the initial blob's normalisation (its weights were trained for it).
     let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
-    let rels = data.relations()?;
+    let rels = data.relations(cfg.rope_graph)?;
     let device = Device::flex().autodiff();
     let fresh = || match init {
         Some((_, w)) => w,
@@ -535,7 +541,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
                 .collect()
         })
         .collect();
-    let valid_rels = valid_data.relations()?;
+    let valid_rels = valid_data.relations(cfg.rope_graph)?;
     let plain = Device::flex();
     for epoch in state.epoch..cfg.epochs {
         let bar = crate::progress::bar(
@@ -596,7 +602,13 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         let gps = (cfg.iters * cfg.batch) as f64 / t0.elapsed().as_secs_f64();
         let blob = encode(&spec, &net.weights())?;
         let model = blob.model()?;
-        let mses = rollout_mse(&model, &valid_data, &valid_idx, valid_data.t)?;
+        let mses = rollout_mse(
+            &model,
+            &valid_data,
+            &valid_idx,
+            valid_data.t,
+            cfg.rope_graph,
+        )?;
         // A diverged rollout counts as 1e30 (JSON cannot hold infinity).
         let val = (mses.iter().sum::<f64>() / mses.len().max(1) as f64).min(1e30);
         let val = if val.is_nan() { 1e30 } else { val };
@@ -777,9 +789,10 @@ mod tests {
             unroll: 2,
             init: None,
             forward_weight: 1.0,
+            rope_graph: RopeGraph::Full,
         };
         let spec = spec_for(&cfg, norm).unwrap();
-        let rels = data.relations().unwrap();
+        let rels = data.relations(cfg.rope_graph).unwrap();
         let dev = Device::flex();
         let mut rng = Rng::new(1);
         let samples = [(0usize, 100usize), (1, 500)];

@@ -46,11 +46,7 @@ fn host_states(blob: &[u8], task: Task) -> Vec<[u32; 4]> {
             (0..10).map(|i| bits(g.state(i).unwrap())).collect()
         }
         Task::Rope(_) => {
-            let mut ws = Box::new(Workspace::<
-                { scenario::ROPE_N },
-                { scenario::ROPE_R },
-                ROPE_F,
-            >::new());
+            let mut ws = rope_workspace();
             let mut e = Engine::new(model, &mut ws).unwrap();
             let mut g = scenario::rope().unwrap();
             for _ in 0..STEPS {
@@ -65,6 +61,11 @@ fn host_states(blob: &[u8], task: Task) -> Vec<[u32; 4]> {
 
 /// Workspace floats of the firmware's rope task.
 const ROPE_F: usize = 12_288;
+
+/// The rope task's workspace, as the firmware's `static`.
+fn rope_workspace() -> Box<Workspace<{ scenario::ROPE_N }, { scenario::ROPE_R }, ROPE_F>> {
+    Box::new(Workspace::new())
+}
 
 fn tool_missing(what: &str) -> bool {
     let msg = format!(
@@ -110,11 +111,7 @@ fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
             if model.grad_arena_floats(scenario::ROPE_N, scenario::ROPE_R) > ROPE_F {
                 return None;
             }
-            let mut ws = Box::new(Workspace::<
-                { scenario::ROPE_N },
-                { scenario::ROPE_R },
-                ROPE_F,
-            >::new());
+            let mut ws = rope_workspace();
             let mut e = Engine::new(model, &mut ws).unwrap();
             let g0 = scenario::rope().unwrap();
             let mut p = Box::new(Planner::<

@@ -454,7 +454,11 @@ pub struct Report {
 /// The simulated sensor bus, clock and bookkeeping shared by the task loops.
 struct Bench<'f> {
     faults: &'f Faults,
-    rng: Rng,
+    /// Sensor noise: one draw per measured component, so as many as the plant shows rows.
+    noise_rng: Rng,
+    /// Fault draws: the same number every tick, so the fault pattern of a seed does not
+    /// depend on what the plant shows (how many boxes are visible) or on the controller.
+    fault_rng: Rng,
     history: Vec<Reading>,
     last: Option<Reading>,
     rep: Report,
@@ -466,7 +470,8 @@ impl<'f> Bench<'f> {
     fn new(faults: &'f Faults, budget_us: u64) -> Self {
         Self {
             faults,
-            rng: Rng::new(faults.seed),
+            noise_rng: Rng::new(faults.seed),
+            fault_rng: Rng::new(faults.seed ^ 0x9E37_79B9_7F4A_7C15),
             history: Vec::new(),
             last: None,
             rep: Report {
@@ -491,25 +496,24 @@ impl<'f> Bench<'f> {
         };
         for (dst, src) in r.rows.iter_mut().zip(&rows[..n]) {
             for k in 0..width {
-                let mut v = src[k] + f.noise * self.rng.normal() as f32;
+                let mut v = src[k] + f.noise * self.noise_rng.normal() as f32;
                 if f.quant > 0.0 {
                     v = (v / f.quant).round() * f.quant;
                 }
                 dst[k] = v;
             }
         }
-        if self.rng.unit() < f.non_finite && n > 0 {
-            let i = self.rng.below(n);
-            r.rows[i][self.rng.below(width)] = if self.rng.unit() < 0.5 {
-                f32::NAN
-            } else {
-                f32::INFINITY
-            };
+        // Every tick draws the same six fault numbers, whether or not they fire.
+        let u = [(); 6].map(|_| self.fault_rng.unit());
+        if u[0] < f.non_finite && n > 0 {
+            let i = ((u[1] * n as f64) as usize).min(n - 1);
+            let k = ((u[2] * width as f64) as usize).min(width.saturating_sub(1));
+            r.rows[i][k] = if u[3] < 0.5 { f32::NAN } else { f32::INFINITY };
         }
         self.history.push(r);
-        let delivered = if t < f.latency || self.rng.unit() < f.drop {
+        let delivered = if t < f.latency || u[4] < f.drop {
             None
-        } else if self.rng.unit() < f.stale && self.last.is_some() {
+        } else if u[5] < f.stale && self.last.is_some() {
             self.last.clone()
         } else {
             Some(self.history[t - f.latency].clone())

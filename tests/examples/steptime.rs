@@ -1,5 +1,7 @@
 //! Minimum-of-batches timing of one forward step (robust to a noisy machine), for quick
-//! kernel comparisons: `cargo run --release -p propnet-tests --example steptime`.
+//! kernel comparisons: `cargo run --release -p propnet-tests --example steptime` times the
+//! published sizes with random weights; `... --example steptime -- BLOB...` times each blob
+//! on its scene's graph (cradle; rope of 15 masses, full graph).
 
 use propnet_core::{Engine, ModelKind};
 use propnet_train::blobio::encode;
@@ -21,39 +23,59 @@ fn min_time(mut f: impl FnMut(), batch: usize) -> f64 {
     best
 }
 
+/// Seconds per forward step of `model` on its scene's graph, and its multiply-adds.
+fn time_model(model: &propnet_core::Model<'_>, scene: Scene) -> (f64, usize) {
+    if scene == Scene::Cradle {
+        let g = scene::cradle_graph().unwrap();
+        let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, { run::CRADLE_F }>();
+        let mut e = Engine::new(model.clone(), &mut ws).unwrap();
+        (
+            min_time(
+                || {
+                    black_box(e.predict(black_box(&g)).unwrap()[0]);
+                },
+                50,
+            ),
+            model.multiply_adds(10, 18),
+        )
+    } else {
+        let g = scene::rope_graph(15, scene::RopeGraph::Full).unwrap();
+        let mut ws = boxed_workspace::<ROPE_N, ROPE_R, { run::ROPE_F }>();
+        let mut e = Engine::new(model.clone(), &mut ws).unwrap();
+        (
+            min_time(
+                || {
+                    black_box(e.predict(black_box(&g)).unwrap()[0]);
+                },
+                5,
+            ),
+            model.multiply_adds(17, 309),
+        )
+    }
+}
+
 fn main() {
+    let blobs: Vec<String> = std::env::args().skip(1).collect();
+    for path in &blobs {
+        let blob = propnet_train::blobio::AlignedBlob::read(path.as_ref()).expect("blob");
+        let model = blob.model().expect("model");
+        let scene = propnet_train::eval::scene_of(&model).expect("a dynamics scene");
+        let (t, macs) = time_model(&model, scene);
+        println!(
+            "{path}: {:.1} us/step, {macs} multiply-adds, {:.2} G multiply-adds/s",
+            t * 1e6,
+            macs as f64 / t / 1e9
+        );
+    }
+    if !blobs.is_empty() {
+        return;
+    }
     for scene in [Scene::Cradle, Scene::Rope] {
         let spec =
             published_spec(ModelKind::PropNet, scene, 3, unit_norm(core_dims(scene))).unwrap();
         let blob = encode(&spec, &random_weights(&spec, 3)).unwrap();
         let model = blob.model().unwrap();
-        let (t, macs) = if scene == Scene::Cradle {
-            let g = scene::cradle_graph().unwrap();
-            let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, { run::CRADLE_F }>();
-            let mut e = Engine::new(model.clone(), &mut ws).unwrap();
-            (
-                min_time(
-                    || {
-                        black_box(e.predict(black_box(&g)).unwrap()[0]);
-                    },
-                    50,
-                ),
-                model.multiply_adds(10, 18),
-            )
-        } else {
-            let g = scene::rope_graph(15, scene::RopeGraph::Full).unwrap();
-            let mut ws = boxed_workspace::<ROPE_N, ROPE_R, { run::ROPE_F }>();
-            let mut e = Engine::new(model.clone(), &mut ws).unwrap();
-            (
-                min_time(
-                    || {
-                        black_box(e.predict(black_box(&g)).unwrap()[0]);
-                    },
-                    5,
-                ),
-                model.multiply_adds(17, 309),
-            )
-        };
+        let (t, macs) = time_model(&model, scene);
         println!(
             "{}: {:.1} us/step, {:.2} G multiply-adds/s",
             scene.name(),

@@ -3,10 +3,8 @@
 //! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
 //! without them the test fails loudly unless `PROPNET_ALLOW_NO_QEMU=1`.
 
-use propnet_core::{Engine, ModelKind, Workspace};
-use propnet_train::blobio::{encode, write_atomic};
-use propnet_train::scene::Scene;
-use propnet_train::synth::{core_dims, published_spec, random_weights, unit_norm};
+use propnet_core::{Engine, Workspace};
+use propnet_train::blobio::write_atomic;
 use std::path::Path;
 use std::process::Command;
 
@@ -240,26 +238,22 @@ fn check(name: &str, blob: &[u8], task: Task) {
 
 #[test]
 fn firmware_matches_host_bit_for_bit() {
-    // The published cradle size with random weights (flash and instruction counts at the
-    // paper's size), then the shipped microcontroller-size cradle model.
-    let spec = published_spec(
-        ModelKind::PropNet,
-        Scene::Cradle,
-        3,
-        unit_norm(core_dims(Scene::Cradle)),
-    )
-    .unwrap();
-    let blob = encode(&spec, &random_weights(&spec, 7)).unwrap();
-    check("published size, random weights", blob.bytes(), Task::Cradle);
-    let mcu = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cradle-mcu.pnb");
-    let mcu =
-        propnet_train::blobio::AlignedBlob::read(&mcu).expect("models/cradle-mcu.pnb is shipped");
+    // The shipped models: the published-size cradle PropNet (flash and instruction counts at
+    // the paper's size), the microcontroller-size cradle model, then the rope model below.
+    let shipped = |name: &str| {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(name);
+        propnet_train::blobio::AlignedBlob::read(&path)
+            .unwrap_or_else(|e| panic!("models/{name} is shipped: {e}"))
+    };
+    let published = shipped("cradle-propnet.pnb");
+    check("models/cradle-propnet.pnb", published.bytes(), Task::Cradle);
+    let mcu = shipped("cradle-mcu.pnb");
     check("models/cradle-mcu.pnb", mcu.bytes(), Task::Cradle);
     // The shipped chain-graph rope model: its rollout, and the rope MPC's tick with one and
     // with two Adam iterations.
-    let rope = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
-    let rope =
-        propnet_train::blobio::AlignedBlob::read(&rope).expect("models/rope-mcu.pnb is shipped");
+    let rope = shipped("rope-mcu.pnb");
     check(
         "models/rope-mcu.pnb, 1 iteration",
         rope.bytes(),

@@ -138,6 +138,11 @@ fn the_microcontroller_rope_configuration_runs_under_faults_and_a_wrong_horizon_
 
 /// A small random latent model with the box loop's latent width and history, in flash.
 fn box_flash() -> &'static [u8] {
+    box_flash_seeded(5)
+}
+
+/// [`box_flash`] with weights of `seed`.
+fn box_flash_seeded(seed: u64) -> &'static [u8] {
     use propnet_core::blob::PropNetShape;
     let base = small_spec(ModelKind::PartialObs, Scene::Box, 2).unwrap();
     let shape = PropNetShape {
@@ -158,7 +163,7 @@ fn box_flash() -> &'static [u8] {
         &[16],
     )
     .unwrap();
-    let blob = encode(&spec, &random_weights(&spec, 5)).unwrap();
+    let blob = encode(&spec, &random_weights(&spec, seed)).unwrap();
     leak_aligned(blob.bytes())
 }
 
@@ -282,4 +287,37 @@ fn cradle_loop_faults_have_their_outcomes() {
         ..Faults::none()
     };
     assert!(run_cradle(flash, -50.0, 45.0, 0.1, 3, 8, &f, 1).is_err());
+}
+
+#[test]
+fn the_fault_pattern_does_not_depend_on_the_model() {
+    // Two models push the pile differently, so the camera sees different numbers of boxes
+    // (and so draws different amounts of sensor noise); the faults of a seed stay the same.
+    let ep = boxes::episode(2019, 0);
+    let settings = boxes::MpcSettings {
+        iters: 2,
+        ..Default::default()
+    };
+    let f = Faults {
+        drop: 0.2,
+        stale: 0.2,
+        non_finite: 0.2,
+        ..Faults::typical_box()
+    };
+    let a = run_box(box_flash_seeded(5), &ep, &settings, &f, u64::MAX / 4).unwrap();
+    let b = run_box(box_flash_seeded(6), &ep, &settings, &f, u64::MAX / 4).unwrap();
+    assert_ne!(a.metric, b.metric, "the two models should act differently");
+    // dropped, stale, NaN/Inf, overrun
+    for k in [1, 2, 3, 5] {
+        assert_eq!(
+            a.counts[k], b.counts[k],
+            "counts {:?} vs {:?}",
+            a.counts, b.counts
+        );
+    }
+    assert!(
+        a.counts[1] + a.counts[2] + a.counts[3] > 0,
+        "{:?}",
+        a.counts
+    );
 }

@@ -63,7 +63,7 @@ struct Cli {
     /// with `--rope-graph chain`).
     #[arg(long, default_value = "full")]
     rope_graph: RopeGraph,
-    /// Rope: the MPC's horizon, 10 or 4 (the microcontroller configuration).
+    /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
     #[arg(long, default_value_t = rope::HORIZON)]
     horizon: usize,
     /// Compute budget per tick in microseconds (host time; the MCU's is counted under QEMU).

@@ -352,11 +352,11 @@ pub fn relations(m: usize) -> Vec<(usize, usize, usize)> {
             r.push((i, j, 0));
         }
     }
-    for i in 0..m - 1 {
+    for i in 0..m.saturating_sub(1) {
         r.push((i, i + 1, 1));
         r.push((i + 1, i, 1));
     }
-    for i in 0..m - 2 {
+    for i in 0..m.saturating_sub(2) {
         r.push((i, i + 2, 2));
         r.push((i + 2, i, 2));
     }
@@ -390,7 +390,7 @@ impl RopeGraph {
 
     /// The number of relations at `m` masses.
     pub const fn count(self, m: usize) -> usize {
-        let springs = 2 * (m - 1) + 2 * (m - 2);
+        let springs = 2 * m.saturating_sub(1) + 2 * m.saturating_sub(2);
         match self {
             RopeGraph::Full => 2 * m + m * m + springs,
             RopeGraph::Chain => 2 * m + springs,
@@ -447,6 +447,17 @@ mod tests {
             }
         }
         assert_eq!(RopeGraph::Full.count(15), 309);
+        // Degenerate ropes neither panic nor wrap.
+        for m in [0, 1, 2] {
+            assert_eq!(
+                relations_of(m, RopeGraph::Full).len(),
+                RopeGraph::Full.count(m)
+            );
+            assert_eq!(
+                relations_of(m, RopeGraph::Chain).len(),
+                RopeGraph::Chain.count(m)
+            );
+        }
         assert_eq!("chain".parse::<RopeGraph>(), Ok(RopeGraph::Chain));
         assert!("sparse".parse::<RopeGraph>().is_err());
     }

@@ -184,17 +184,14 @@ fn main() -> ExitCode {
                 ..Default::default()
             }
         };
-        let memory = match settings.horizon {
-            rope::HORIZON => rope::RopeMpc::<{ rope::HORIZON }>::memory_bytes(),
-            rope::MCU_HORIZON => rope::RopeMpc::<{ rope::MCU_HORIZON }>::memory_bytes(),
-            h => {
-                eprintln!(
-                    "propnet-firmware-sim: --horizon {h}: must be {} or {}",
-                    rope::HORIZON,
-                    rope::MCU_HORIZON
-                );
-                return ExitCode::from(2);
-            }
+        let Some(memory) = rope::mpc_memory_bytes(settings.horizon) else {
+            eprintln!(
+                "propnet-firmware-sim: --horizon {}: must be {} or {}",
+                settings.horizon,
+                rope::HORIZON,
+                rope::MCU_HORIZON
+            );
+            return ExitCode::from(2);
         };
         println!(
             "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick, budget {} us; static memory {} bytes",

@@ -222,6 +222,16 @@ impl MpcSettings {
     }
 }
 
+/// Bytes of a rope MPC's memory at `horizon` ([`RopeMpc::memory_bytes`]); `None` for a
+/// horizon no static planner has.
+pub fn mpc_memory_bytes(horizon: usize) -> Option<usize> {
+    match horizon {
+        HORIZON => Some(RopeMpc::<HORIZON>::memory_bytes()),
+        MCU_HORIZON => Some(RopeMpc::<MCU_HORIZON>::memory_bytes()),
+        _ => None,
+    }
+}
+
 /// The memory of a rope MPC over `H` steps: workspace, planner and gradient scratch.
 pub type MpcMemory<'w, const H: usize> = (
     &'w mut Workspace<N, R, MPC_F>,

@@ -467,11 +467,9 @@ pub fn rope_report(
         pd.0,
         pd.1,
         task.seed + 1,
-        if task.mpc.horizon == propnet_firmware_sim::rope::MCU_HORIZON {
-            propnet_firmware_sim::rope::RopeMpc::<{ propnet_firmware_sim::rope::MCU_HORIZON }>::memory_bytes()
-        } else {
-            propnet_firmware_sim::rope::RopeMpc::<{ propnet_firmware_sim::rope::HORIZON }>::memory_bytes()
-        },
+        propnet_firmware_sim::rope::mpc_memory_bytes(task.mpc.horizon).unwrap_or_else(
+            propnet_firmware_sim::rope::RopeMpc::<{ propnet_firmware_sim::rope::HORIZON }>::memory_bytes
+        ),
     ));
     s.push_str("final goal MSE (mean over masses and coordinates of the squared distance)\n\n");
     s.push_str("| controller | Normal | Bias | Adapt | Generalise | ms / tick |\n|---|---|---|---|---|---|\n");

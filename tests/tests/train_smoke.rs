@@ -104,3 +104,75 @@ fn tiny_box_latent_training_learns_and_resumes() {
     assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `--resume` continues a run exactly: two epochs, then two more resumed from the
+/// checkpoint, end with the weights of four epochs run straight (Adam's moments and the
+/// sample stream are restored, not started afresh).
+#[test]
+fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
+    let dir = std::env::temp_dir().join(format!("propnet-resume-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("cradle.safetensors");
+    write_safetensors(&data, &generate_cradle(8, 7, false).unwrap()).unwrap();
+    let cfg = TrainConfig {
+        scene: "cradle".into(),
+        model: "propnet".into(),
+        steps: 2,
+        size: Size::Tiny,
+        data: vec![data.clone()],
+        valid: None,
+        valid_frac: 0.25,
+        valid_rollouts: 1,
+        epochs: 4,
+        iters: 30,
+        batch: 4,
+        lr: 3e-3,
+        patience: 1,
+        stop_patience: 100,
+        noise: 0.01,
+        focus: 0.25,
+        event_dv: 50.0,
+        loss: Loss::L1,
+        seed: 5,
+        unroll: 1,
+        init: None,
+        forward_weight: 1.0,
+        rope_graph: RopeGraph::Full,
+    };
+    let weights = |out: &std::path::Path| {
+        let ckpt = propnet_train::train::ckpt_dir(out).join("last.pnb");
+        let blob = propnet_train::blobio::AlignedBlob::read(&ckpt).unwrap();
+        propnet_core::blob::parse(blob.bytes())
+            .unwrap()
+            .weights
+            .to_vec()
+    };
+    let straight = dir.join("straight.pnb");
+    let st = train(cfg.clone(), &straight, false, false).unwrap();
+    let resumed = dir.join("resumed.pnb");
+    train(
+        TrainConfig {
+            epochs: 2,
+            ..cfg.clone()
+        },
+        &resumed,
+        false,
+        false,
+    )
+    .unwrap();
+    let st2 = train(cfg, &resumed, true, false).unwrap();
+    assert_eq!(st2.epoch, 4);
+    let (a, b) = (weights(&straight), weights(&resumed));
+    assert_eq!(a.len(), b.len());
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(
+        worst <= 1e-6,
+        "resumed weights differ from the uninterrupted run's by {worst}"
+    );
+    assert_eq!(st.lr, st2.lr, "the learning-rate schedule resumes too");
+    std::fs::remove_dir_all(&dir).ok();
+}

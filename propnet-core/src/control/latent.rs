@@ -9,7 +9,7 @@
 //! `a_{t+1}, ..., a_{t+T}`, and prediction `k` (0-based) is `z_{t+1+k}`.
 
 use super::adam::adam_update;
-use super::shooting::PlanReport;
+use super::shooting::{shoot, PlanReport};
 use crate::error::{Error, Result};
 use crate::graph::MAX_ACTION;
 use crate::model::Engine;
@@ -416,49 +416,40 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
         self.bound(cfg);
         self.m = [[0.0; MAX_ACTION]; T];
         self.v = [[0.0; MAX_ACTION]; T];
-        let mut initial = f32::NAN;
-        let mut best = f32::INFINITY;
-        for it in 0..cfg.iters {
-            let c = self.cost_and_grad(engine, goal, cfg)?;
-            if it == 0 {
-                initial = c;
-            }
-            if c < best {
-                best = c;
-                self.best = self.plan;
-            }
-            for row in self.dplan.iter_mut() {
-                for (g, on) in row.iter_mut().zip(&cfg.controlled) {
-                    if !*on {
-                        *g = 0.0;
+        shoot(
+            self,
+            cfg.iters,
+            |p, grad| {
+                if grad {
+                    p.cost_and_grad(engine, goal, cfg)
+                } else {
+                    p.cost(engine, goal, cfg)
+                }
+            },
+            |p, it| {
+                for row in p.dplan.iter_mut() {
+                    for (g, on) in row.iter_mut().zip(&cfg.controlled) {
+                        if !*on {
+                            *g = 0.0;
+                        }
                     }
                 }
-            }
-            adam_update(
-                self.plan.as_flattened_mut(),
-                self.dplan.as_flattened(),
-                self.m.as_flattened_mut(),
-                self.v.as_flattened_mut(),
-                (it + 1) as f32,
-                cfg.lr,
-            );
-            self.bound(cfg);
-        }
-        let c = self.cost(engine, goal, cfg)?;
-        if cfg.iters == 0 {
-            initial = c;
-        }
-        if c < best {
-            best = c;
-        } else {
-            self.plan = self.best;
-            self.integrate(cfg);
-        }
-        Ok(PlanReport {
-            initial_cost: initial,
-            best_cost: best,
-            iters: cfg.iters,
-        })
+                adam_update(
+                    p.plan.as_flattened_mut(),
+                    p.dplan.as_flattened(),
+                    p.m.as_flattened_mut(),
+                    p.v.as_flattened_mut(),
+                    it as f32,
+                    cfg.lr,
+                );
+                p.bound(cfg);
+            },
+            |p| p.best = p.plan,
+            |p| {
+                p.plan = p.best;
+                p.integrate(cfg);
+            },
+        )
     }
 
     /// Keeps the controlled components within the bounds (max then min: NaN bounds or

@@ -233,48 +233,37 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         self.clamp(cfg);
         self.m = [[[0.0; MAX_ACTION]; N]; T];
         self.v = [[[0.0; MAX_ACTION]; N]; T];
-        let mut initial = f32::NAN;
-        let mut best = f32::INFINITY;
-        for it in 0..cfg.iters {
-            let c = self.cost_and_grad(engine, rel, g0, obj)?;
-            if it == 0 {
-                initial = c;
-            }
-            if c < best {
-                best = c;
-                self.best = self.plan;
-            }
-            for step in self.dplan.iter_mut() {
-                for (row, on) in step.iter_mut().zip(&cfg.controlled) {
-                    if !*on {
-                        *row = [0.0; MAX_ACTION];
+        shoot(
+            self,
+            cfg.iters,
+            |p, grad| {
+                if grad {
+                    p.cost_and_grad(engine, rel, g0, obj)
+                } else {
+                    p.cost(engine, rel, g0, obj)
+                }
+            },
+            |p, it| {
+                for step in p.dplan.iter_mut() {
+                    for (row, on) in step.iter_mut().zip(&cfg.controlled) {
+                        if !*on {
+                            *row = [0.0; MAX_ACTION];
+                        }
                     }
                 }
-            }
-            adam_update(
-                self.plan.as_flattened_mut().as_flattened_mut(),
-                self.dplan.as_flattened().as_flattened(),
-                self.m.as_flattened_mut().as_flattened_mut(),
-                self.v.as_flattened_mut().as_flattened_mut(),
-                (it + 1) as f32,
-                cfg.lr,
-            );
-            self.clamp(cfg);
-        }
-        let c = self.cost(engine, rel, g0, obj)?;
-        if cfg.iters == 0 {
-            initial = c;
-        }
-        if c < best {
-            best = c;
-        } else {
-            self.plan = self.best;
-        }
-        Ok(PlanReport {
-            initial_cost: initial,
-            best_cost: best,
-            iters: cfg.iters,
-        })
+                adam_update(
+                    p.plan.as_flattened_mut().as_flattened_mut(),
+                    p.dplan.as_flattened().as_flattened(),
+                    p.m.as_flattened_mut().as_flattened_mut(),
+                    p.v.as_flattened_mut().as_flattened_mut(),
+                    it as f32,
+                    cfg.lr,
+                );
+                p.clamp(cfg);
+            },
+            |p| p.best = p.plan,
+            |p| p.plan = p.best,
+        )
     }
 
     fn clamp(&mut self, cfg: &PlanConfig<N>) {
@@ -289,4 +278,46 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
             }
         }
     }
+}
+
+/// The shooting loop shared by the planners: `iters` evaluations with gradient, each
+/// followed by a descent step (`descend(p, t)`, Adam's step count `t` from 1), then one
+/// evaluation without. The best plan evaluated is kept (`keep` after a gradient evaluation
+/// that improved on every earlier one); when the final plan is no better, `restore` goes
+/// back to it. The number of model evaluations is fixed by `iters`.
+pub(crate) fn shoot<P>(
+    p: &mut P,
+    iters: usize,
+    mut evaluate: impl FnMut(&mut P, bool) -> Result<f32>,
+    mut descend: impl FnMut(&mut P, usize),
+    mut keep: impl FnMut(&mut P),
+    mut restore: impl FnMut(&mut P),
+) -> Result<PlanReport> {
+    let mut initial = f32::NAN;
+    let mut best = f32::INFINITY;
+    for it in 0..iters {
+        let c = evaluate(p, true)?;
+        if it == 0 {
+            initial = c;
+        }
+        if c < best {
+            best = c;
+            keep(p);
+        }
+        descend(p, it + 1);
+    }
+    let c = evaluate(p, false)?;
+    if iters == 0 {
+        initial = c;
+    }
+    if c < best {
+        best = c;
+    } else {
+        restore(p);
+    }
+    Ok(PlanReport {
+        initial_cost: initial,
+        best_cost: best,
+        iters,
+    })
 }

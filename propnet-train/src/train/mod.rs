@@ -44,8 +44,75 @@ pub enum Size {
     /// A microcontroller-sized model: one cradle step in about 31 k multiply-adds (one-layer
     /// encoders of 16, effects 16), for real time at dt = 1 ms on a 168 MHz Cortex-M4F.
     Mcu,
+    /// A medium model between compact and published (encoders 64/96, effects 64): about a
+    /// quarter of the published model's multiply-adds.
+    Medium,
     /// A tiny model for CI smoke runs.
     Tiny,
+}
+
+impl Size {
+    /// The PropNet (and Vanilla PropNet encoder) widths of this size.
+    pub fn propnet_shape(self) -> PropNetShape<'static> {
+        match self {
+            Size::Published => PropNetShape::PUBLISHED,
+            Size::Medium => PropNetShape {
+                obj_enc: &[64, 64],
+                rel_enc: &[96, 96],
+                effect: 64,
+                predictor: &[64],
+            },
+            Size::Compact => PropNetShape {
+                obj_enc: &[32, 32],
+                rel_enc: &[48, 48],
+                effect: 32,
+                predictor: &[32],
+            },
+            Size::Mcu => PropNetShape {
+                obj_enc: &[16],
+                rel_enc: &[16],
+                effect: 16,
+                predictor: &[16],
+            },
+            Size::Tiny => PropNetShape {
+                obj_enc: &[8],
+                rel_enc: &[8],
+                effect: 8,
+                predictor: &[8],
+            },
+        }
+    }
+
+    /// The Vanilla PropNet and Interaction Network widths of this size.
+    pub fn vanilla_shape(self) -> VanillaShape<'static> {
+        match self {
+            Size::Published => VanillaShape {
+                relation: &[150, 150, 150, 100],
+                object: &[100, 100],
+                predictor: &[100],
+            },
+            Size::Medium => VanillaShape {
+                relation: &[96, 96, 64],
+                object: &[64, 64],
+                predictor: &[64],
+            },
+            Size::Compact => VanillaShape {
+                relation: &[48, 48, 32],
+                object: &[32, 32],
+                predictor: &[32],
+            },
+            Size::Mcu => VanillaShape {
+                relation: &[16],
+                object: &[16],
+                predictor: &[16],
+            },
+            Size::Tiny => VanillaShape {
+                relation: &[8],
+                object: &[8],
+                predictor: &[8],
+            },
+        }
+    }
 }
 
 /// Everything that defines a training run; saved as `config.json` in the checkpoint directory.
@@ -194,55 +261,7 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
         rel_attr: d.rel_attr as u8,
         pos: 2,
     };
-    let (p, v) = match cfg.size {
-        Size::Published => (
-            PropNetShape::PUBLISHED,
-            VanillaShape {
-                relation: &[150, 150, 150, 100][..],
-                object: &[100, 100][..],
-                predictor: &[100][..],
-            },
-        ),
-        Size::Compact => (
-            PropNetShape {
-                obj_enc: &[32, 32],
-                rel_enc: &[48, 48],
-                effect: 32,
-                predictor: &[32],
-            },
-            VanillaShape {
-                relation: &[48, 48, 32][..],
-                object: &[32, 32][..],
-                predictor: &[32][..],
-            },
-        ),
-        Size::Mcu => (
-            PropNetShape {
-                obj_enc: &[16],
-                rel_enc: &[16],
-                effect: 16,
-                predictor: &[16],
-            },
-            VanillaShape {
-                relation: &[16][..],
-                object: &[16][..],
-                predictor: &[16][..],
-            },
-        ),
-        Size::Tiny => (
-            PropNetShape {
-                obj_enc: &[8],
-                rel_enc: &[8],
-                effect: 8,
-                predictor: &[8],
-            },
-            VanillaShape {
-                relation: &[8][..],
-                object: &[8][..],
-                predictor: &[8][..],
-            },
-        ),
-    };
+    let (p, v) = (cfg.size.propnet_shape(), cfg.size.vanilla_shape());
     Ok(match cfg.model.as_str() {
         "propnet" => ModelSpec::propnet(dims, norm, scene.dt(), cfg.steps, &p)?,
         "vanilla" => ModelSpec::vanilla(dims, norm, scene.dt(), cfg.steps, &v)?,
@@ -489,7 +508,6 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     };
     let (mut net, mut state, mut optim) = start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
 
-    let mut rng = Rng::for_rollout(cfg.seed, state.epoch as u64);
     let unroll = cfg.unroll.max(1);
     if unroll >= data.t {
         return Err(HostError::Input(format!(
@@ -544,6 +562,8 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     let valid_rels = valid_data.relations(cfg.rope_graph)?;
     let plain = Device::flex();
     for epoch in state.epoch..cfg.epochs {
+        // One sample stream per epoch: a resumed run draws what an uninterrupted one would.
+        let mut rng = Rng::for_rollout(cfg.seed, epoch as u64);
         let bar = crate::progress::bar(
             cfg.iters as u64,
             &format!("epoch {}/{}", epoch + 1, cfg.epochs),

@@ -5,10 +5,17 @@
 //! object layers concatenate.
 
 use crate::error::{HostError, Result};
-use burn::module::{Module, Param};
+use burn::module::{Module, Param, ParamId};
 use burn::nn::Linear;
 use burn::tensor::{activation::relu, Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use propnet_core::{ModelKind, ModelSpec};
+
+/// A trainable parameter with a fixed id.
+fn param<const D: usize>(id: u64, value: Tensor<D>) -> Param<Tensor<D>> {
+    let mut p = Param::from_tensor(value);
+    p.id = ParamId::from(id);
+    p
+}
 
 /// The trainable parameters: every layer of the spec's table, in order.
 #[derive(Module, Debug)]
@@ -24,13 +31,16 @@ impl Net {
         Self::from_weights(spec, &crate::synth::random_weights(spec, seed), device)
     }
 
-    /// Layers from blob-ordered weights (`W (in, out)` then `b (out)` per layer).
+    /// Layers from blob-ordered weights (`W (in, out)` then `b (out)` per layer). The
+    /// parameter ids are fixed by position (layer `k`: weight `2k`, bias `2k + 1`), so Adam's
+    /// state saved by one run finds its parameters again in a net rebuilt on `--resume`.
     pub fn from_weights(spec: &ModelSpec, weights: &[f32], device: &Device) -> Self {
         let mut off = 0;
         let layers = spec
             .layers
             .iter()
-            .map(|l| {
+            .enumerate()
+            .map(|(k, l)| {
                 let (i, o) = (l.n_in as usize, l.n_out as usize);
                 let w = Tensor::<2>::from_data(
                     TensorData::new(weights[off..off + i * o].to_vec(), [i, o]),
@@ -42,8 +52,8 @@ impl Net {
                 );
                 off += i * o + o;
                 Linear {
-                    weight: Param::from_tensor(w),
-                    bias: Some(Param::from_tensor(b)),
+                    weight: param(2 * k as u64, w),
+                    bias: Some(param(2 * k as u64 + 1, b)),
                 }
             })
             .collect();

@@ -15,7 +15,7 @@ use crate::error::{HostError, Result};
 use crate::tensors::TensorFile;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
-use propnet_core::blob::{Norm, PropNetShape, Stat};
+use propnet_core::blob::{Norm, Stat};
 use propnet_core::ModelSpec;
 use propnet_scenes::Rng;
 use std::path::Path;
@@ -170,29 +170,10 @@ impl BoxRollouts {
 
 /// The spec of a latent model for `cfg` (`propnet`: encoder L = `cfg.steps`; `in`: L = 1).
 pub fn partial_spec(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
-    let shape = match cfg.size {
-        Size::Published => PropNetShape::PUBLISHED,
-        Size::Compact => PropNetShape {
-            obj_enc: &[32, 32],
-            rel_enc: &[48, 48],
-            effect: 32,
-            predictor: &[32],
-        },
-        Size::Mcu => PropNetShape {
-            obj_enc: &[16],
-            rel_enc: &[16],
-            effect: 16,
-            predictor: &[16],
-        },
-        Size::Tiny => PropNetShape {
-            obj_enc: &[8],
-            rel_enc: &[8],
-            effect: 8,
-            predictor: &[8],
-        },
-    };
+    let shape = cfg.size.propnet_shape();
     let (latent, hidden): (u16, u16) = match cfg.size {
         Size::Published => (LATENT, 100),
+        Size::Medium => (64, 64),
         Size::Compact => (32, 32),
         Size::Mcu | Size::Tiny => (8, 8),
     };
@@ -416,7 +397,6 @@ pub fn train_partial(
     let (mut net, mut state, mut optim) =
         super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
     let lambda = cfg.forward_weight;
-    let mut rng = Rng::for_rollout(cfg.seed, state.epoch as u64);
     // Fixed validation samples (the selection criterion's).
     let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
     let valid_batches: Vec<Vec<(usize, usize)>> = (0..16)
@@ -433,6 +413,8 @@ pub fn train_partial(
         .collect();
     let plain = Device::flex();
     for epoch in state.epoch..cfg.epochs {
+        // One sample stream per epoch: a resumed run draws what an uninterrupted one would.
+        let mut rng = Rng::for_rollout(cfg.seed, epoch as u64);
         let bar = crate::progress::bar(
             cfg.iters as u64,
             &format!("epoch {}/{}", epoch + 1, cfg.epochs),

@@ -312,6 +312,30 @@ impl Rope {
                 ]);
                 ang += rng.uniform(-params.bend, params.bend);
             }
+            let Some(mut rope) =
+                Self::with_cylinders(params, pos, vec![[0.0; 2]; params.masses], rng, 1)
+            else {
+                continue;
+            };
+            for _ in 0..warmup {
+                let a = rope.random_impulses(rng);
+                rope.step(&a);
+            }
+            return rope;
+        }
+    }
+
+    /// A rope at the given positions and velocities with two cylinders drawn at
+    /// U(150, 450)^2 with radii U(30, 60), redrawn until neither touches the rope; `None`
+    /// when `tries` draws all touched it.
+    pub fn with_cylinders(
+        params: RopeParams,
+        pos: Vec<[f64; 2]>,
+        vel: Vec<[f64; 2]>,
+        rng: &mut Rng,
+        tries: usize,
+    ) -> Option<Self> {
+        for _ in 0..tries {
             let cylinders = [
                 [rng.uniform(150.0, 450.0), rng.uniform(150.0, 450.0)],
                 [rng.uniform(150.0, 450.0), rng.uniform(150.0, 450.0)],
@@ -320,22 +344,11 @@ impl Rope {
             let clear = pos.iter().all(|q| {
                 (0..2).all(|c| norm(sub(*q, cylinders[c])) > cyl_radius[c] + params.radius)
             });
-            if !clear {
-                continue;
+            if clear {
+                return Some(Self::new(params, pos, vel, cylinders, cyl_radius));
             }
-            let mut rope = Self::new(
-                params,
-                pos,
-                vec![[0.0; 2]; params.masses],
-                cylinders,
-                cyl_radius,
-            );
-            for _ in 0..warmup {
-                let a = rope.random_impulses(rng);
-                rope.step(&a);
-            }
-            return rope;
         }
+        None
     }
 }
 

@@ -170,10 +170,95 @@ pub fn rope_rollout(
 ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let mut rng = Rng::for_rollout(seed, i as u64);
     let mut rope = Rope::random(params, &mut rng, ROPE_WARMUP);
-    let m = params.masses;
     // The recorded velocity of the state the rollout starts from: one more warmup step.
     let a = rope.random_impulses(&mut rng);
-    let mut vel = rope.step(&a);
+    let vel = rope.step(&a);
+    record_rope(rope, vel, &mut rng, steps)
+}
+
+/// First states of recorded rope rollouts (masses only), to start generated rollouts from.
+#[derive(Debug, Clone)]
+pub struct RopeStarts {
+    /// Per rollout: the masses' `[x, y, vx, vy]` at its first step.
+    pub states: Vec<Vec<[f64; 4]>>,
+}
+
+impl RopeStarts {
+    /// The first state of the first `limit` rollouts (all without) of a dataset in the
+    /// `rope_train` layout, whose ropes must have `masses` masses (and 2 cylinders).
+    pub fn load(path: &Path, masses: usize, limit: Option<usize>) -> Result<Self> {
+        let f = TensorFile::read(path)?;
+        let s = f.get_rank("states", 4)?;
+        let (t, n) = (s.shape[1], s.shape[2]);
+        let b = limit.unwrap_or(s.shape[0]).min(s.shape[0]);
+        if n != masses + 2 || s.shape[3] != 4 || b == 0 || t == 0 {
+            return Err(HostError::Tensors {
+                path: f.path.clone(),
+                what: format!(
+                    "states {:?}: not rollouts of {masses} masses and 2 cylinders",
+                    s.shape
+                ),
+            });
+        }
+        let states = (0..b)
+            .map(|r| {
+                (0..masses)
+                    .map(|i| {
+                        let o = (r * t * n + i) * 4;
+                        let v = &s.data[o..o + 4];
+                        [v[0] as f64, v[1] as f64, v[2] as f64, v[3] as f64]
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect::<Vec<_>>();
+        if let Some(r) = states
+            .iter()
+            .position(|st| st.iter().flatten().any(|v| !v.is_finite()))
+        {
+            return Err(HostError::Tensors {
+                path: f.path.clone(),
+                what: format!("rollout {r}'s first state is not finite"),
+            });
+        }
+        Ok(Self { states })
+    }
+}
+
+/// Cylinder draws tried before a rollout's start is given up for another one.
+const CYLINDER_TRIES: usize = 1000;
+
+/// A recorded rope rollout that starts from a recorded first state: rollout `i` takes the
+/// masses of a start drawn from `starts` (positions and velocities; mass 0 stays pinned
+/// where it is), draws new cylinders clear of the rope and new impulses.
+pub fn rope_rollout_from(
+    params: RopeParams,
+    starts: &RopeStarts,
+    seed: u64,
+    i: usize,
+    steps: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut rng = Rng::for_rollout(seed, i as u64);
+    loop {
+        let start = &starts.states[rng.below(starts.states.len())];
+        let pos = start.iter().map(|s| [s[0], s[1]]).collect::<Vec<_>>();
+        let mut vel = start.iter().map(|s| [s[2], s[3]]).collect::<Vec<_>>();
+        vel[0] = [0.0; 2];
+        if let Some(rope) = Rope::with_cylinders(params, pos, vel.clone(), &mut rng, CYLINDER_TRIES)
+        {
+            return record_rope(rope, vel, &mut rng, steps);
+        }
+    }
+}
+
+/// Records `steps` states of `rope` (the first with velocity `vel`) under random impulses.
+fn record_rope(
+    mut rope: Rope,
+    mut vel: Vec<[f64; 2]>,
+    rng: &mut Rng,
+    steps: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let params = rope.params;
+    let m = params.masses;
     let (mut states, mut actions) = (Vec::new(), Vec::new());
     for _ in 0..steps {
         for (q, v) in rope.pos.iter().zip(&vel) {
@@ -182,7 +267,7 @@ pub fn rope_rollout(
         for c in rope.cylinders {
             states.extend_from_slice(&[c[0] as f32, c[1] as f32, 0.0, 0.0]);
         }
-        let a = rope.random_impulses(&mut rng);
+        let a = rope.random_impulses(rng);
         for q in &a {
             actions.extend_from_slice(&[q[0] as f32, q[1] as f32]);
         }
@@ -204,10 +289,15 @@ pub fn rope_rollout(
 }
 
 /// Generates `rollouts` rope rollouts of `masses` masses in the `rope_train` layout.
+///
+/// With `starts`, every rollout begins at the first state of one of those rollouts (drawn
+/// per rollout) instead of a random rope: the recorded data's initial distribution, with
+/// new cylinders and impulses.
 pub fn generate_rope(
     rollouts: usize,
     seed: u64,
     masses: usize,
+    starts: Option<&RopeStarts>,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
     if !(10..=20).contains(&masses) {
@@ -220,8 +310,9 @@ pub fn generate_rope(
         ..RopeParams::default()
     };
     let bar = crate::progress::bar(rollouts as u64, "rope rollouts", progress);
-    let res = parallel_map(rollouts, &bar, |i| {
-        rope_rollout(params, seed, i, ROPE_STEPS)
+    let res = parallel_map(rollouts, &bar, |i| match starts {
+        Some(st) => rope_rollout_from(params, st, seed, i, ROPE_STEPS),
+        None => rope_rollout(params, seed, i, ROPE_STEPS),
     });
     bar.finish_and_clear();
     let n = masses + 2;
@@ -288,17 +379,32 @@ pub fn generate_box(rollouts: usize, seed: u64, progress: bool) -> Result<Vec<Ou
     ])
 }
 
-/// Generates a dataset of `scene`.
+/// Generates a dataset of `scene`; `rope_starts` (rope only) is a dataset whose first
+/// states (of its first `start_limit` rollouts, all without) the rollouts start from
+/// ([`generate_rope`]).
 pub fn generate(
     scene: Scene,
     rollouts: usize,
     seed: u64,
     rope_length: usize,
+    rope_starts: Option<&Path>,
+    start_limit: Option<usize>,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
+    if rope_starts.is_some() && scene != Scene::Rope {
+        return Err(HostError::Input(
+            "--start-from is for the rope scene only".into(),
+        ));
+    }
     match scene {
         Scene::Cradle => generate_cradle(rollouts, seed, progress),
-        Scene::Rope => generate_rope(rollouts, seed, rope_length, progress),
+        Scene::Rope => {
+            let starts = match rope_starts {
+                Some(p) => Some(RopeStarts::load(p, rope_length, start_limit)?),
+                None => None,
+            };
+            generate_rope(rollouts, seed, rope_length, starts.as_ref(), progress)
+        }
         Scene::Box => generate_box(rollouts, seed, progress),
     }
 }
@@ -605,4 +711,56 @@ pub fn box_stats(data: &Path, limit: Option<usize>) -> Result<serde_json::Value>
         "final_pusher_x": mean(&|r| a.data[(r * t + last) * 2] as f64),
         "min_pusher_box_gap": gap_min,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn states_of(t: &[OutTensor]) -> Vec<f32> {
+        let s = t.iter().find(|x| x.name == "states").unwrap();
+        s.bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    }
+
+    /// Rollouts started from a dataset begin at one of its first states (mass 0 at rest),
+    /// reproducibly; a file of another rope length, or a start file for another scene, is
+    /// refused.
+    #[test]
+    fn rope_rollouts_started_from_a_dataset_begin_at_its_first_states() {
+        let dir = std::env::temp_dir().join(format!("propnet-starts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let src = dir.join("src.safetensors");
+        write_safetensors(&src, &generate_rope(3, 1, 15, None, false).unwrap()).unwrap();
+        let starts = RopeStarts::load(&src, 15, None).unwrap();
+        assert_eq!(starts.states.len(), 3);
+        assert_eq!(RopeStarts::load(&src, 15, Some(2)).unwrap().states.len(), 2);
+        let a = generate_rope(4, 2, 15, Some(&starts), false).unwrap();
+        assert_eq!(
+            states_of(&a),
+            states_of(&generate_rope(4, 2, 15, Some(&starts), false).unwrap())
+        );
+        let s = states_of(&a);
+        let (t, n) = (ROPE_STEPS, 17);
+        for r in 0..4 {
+            let first = &s[r * t * n * 4..(r * t * n + 15) * 4];
+            let hit = starts.states.iter().any(|st| {
+                st.iter().enumerate().all(|(i, v)| {
+                    let w = &first[i * 4..i * 4 + 4];
+                    w[0] == v[0] as f32
+                        && w[1] == v[1] as f32
+                        && (i == 0 || (w[2] == v[2] as f32 && w[3] == v[3] as f32))
+                })
+            });
+            assert!(hit, "rollout {r} does not start at a recorded first state");
+            assert_eq!(&first[2..4], &[0.0, 0.0], "the pinned mass starts at rest");
+        }
+        let short = dir.join("short.safetensors");
+        write_safetensors(&short, &generate_rope(1, 1, 10, None, false).unwrap()).unwrap();
+        assert!(RopeStarts::load(&short, 15, None).is_err());
+        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), None, false).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

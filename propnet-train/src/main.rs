@@ -127,6 +127,15 @@ enum Cmd {
         /// Rope length in masses (10..=20).
         #[arg(long, default_value_t = 15)]
         rope_length: usize,
+        /// Rope: start each rollout from the first state of a rollout drawn from this
+        /// dataset (`rope_train` layout, same rope length) instead of a random rope; the
+        /// cylinders and impulses are drawn anew.
+        #[arg(long)]
+        start_from: Option<PathBuf>,
+        /// With `--start-from`: only its first N rollouts (e.g. to keep a validation
+        /// split's starts out).
+        #[arg(long, requires = "start_from")]
+        start_limit: Option<usize>,
         /// Output file.
         #[arg(long)]
         out: PathBuf,
@@ -459,9 +468,19 @@ fn run(cli: Cli) -> Result<(), HostError> {
             rollouts,
             seed,
             rope_length,
+            start_from,
+            start_limit,
             out,
         } => {
-            let t = dataset::generate(scene, rollouts, seed, rope_length, true)?;
+            let t = dataset::generate(
+                scene,
+                rollouts,
+                seed,
+                rope_length,
+                start_from.as_deref(),
+                start_limit,
+                true,
+            )?;
             dataset::write_safetensors(&out, &t)?;
             println!(
                 "wrote {} ({} rollouts of {})",

@@ -56,10 +56,11 @@ pub fn scene_of(model: &Model<'_>) -> Result<Scene> {
     }
 }
 
-/// Evaluates `model` on the first `limit` rollouts of `data`.
+/// Evaluates `model` on rollouts `from..from + limit` of `data` (to the end without a limit).
 pub fn eval(
     model: &Model<'_>,
     data: &Path,
+    from: usize,
     limit: Option<usize>,
     graph: scene::RopeGraph,
     progress: bool,
@@ -101,11 +102,17 @@ pub fn eval(
     } else {
         None
     };
-    let count = limit.unwrap_or(b).min(b);
+    if from >= b {
+        return Err(HostError::Input(format!(
+            "--from {from}: the dataset has {b} rollouts"
+        )));
+    }
+    let count = limit.unwrap_or(b - from).min(b - from);
     let bar = crate::progress::bar(count as u64, "rollouts", progress);
     let mut mse = Vec::with_capacity(count);
     let per = t_len * n * s;
-    let run_one = |i: usize| -> Result<f64> {
+    let run_one = |k: usize| -> Result<f64> {
+        let i = from + k;
         let truth = &states.data[i * per..(i + 1) * per];
         let a = if attr_batched {
             &attrs.data[i * n * attr_dim..(i + 1) * n * attr_dim]
@@ -278,4 +285,35 @@ pub fn eval_box(
         roll1_rel: sums.1 / k,
         roll10_rel: sums.2 / k,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::{generate_cradle, write_safetensors};
+    use crate::synth::{random_weights, small_spec};
+
+    /// `from` selects the rollouts: from 1 gives the last two of three, each as when
+    /// evaluated from 0; a start past the end is refused.
+    #[test]
+    fn eval_from_skips_the_first_rollouts() {
+        let dir = std::env::temp_dir().join(format!("propnet-eval-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let data = dir.join("cradle.safetensors");
+        write_safetensors(&data, &generate_cradle(3, 4, false).unwrap()).unwrap();
+        let spec = small_spec(ModelKind::PropNet, Scene::Cradle, 2).unwrap();
+        let blob = crate::blobio::encode(&spec, &random_weights(&spec, 9)).unwrap();
+        let m = blob.model().unwrap();
+        let g = scene::RopeGraph::Full;
+        let all = eval(&m, &data, 0, None, g, false).unwrap();
+        let tail = eval(&m, &data, 1, None, g, false).unwrap();
+        assert_eq!(all.mse.len(), 3);
+        assert_eq!(tail.mse, all.mse[1..].to_vec());
+        assert_eq!(
+            eval(&m, &data, 1, Some(1), g, false).unwrap().mse,
+            all.mse[1..2].to_vec()
+        );
+        assert!(eval(&m, &data, 3, None, g, false).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

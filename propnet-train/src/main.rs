@@ -67,7 +67,7 @@ enum Cmd {
         /// Evaluate only N rollouts.
         #[arg(long)]
         limit: Option<usize>,
-        /// Box: the first rollout evaluated (e.g. the held-out split's start).
+        /// The first rollout evaluated (e.g. the held-out split's start).
         #[arg(long, default_value_t = 0)]
         from: usize,
         /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
@@ -390,9 +390,9 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 }
                 return Ok(());
             }
-            let r = eval::eval(&m, &data, limit, rope_graph, !json)?;
+            let r = eval::eval(&m, &data, from, limit, rope_graph, !json)?;
             println!(
-                "eval {}: {} rollouts, MSE mean {:.4} median {:.4}",
+                "eval {}: {} rollouts from {from}, MSE mean {:.4} median {:.4}",
                 r.scene.name(),
                 r.mse.len(),
                 r.mean(),

@@ -19,6 +19,15 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// The rope-graph option of the subcommands that run rope models.
+#[derive(clap::Args, Debug, Clone, Copy)]
+struct GraphArg {
+    /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
+    /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
+    #[arg(long, default_value = "full")]
+    rope_graph: RopeGraph,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Convert a published PropNet checkpoint (safetensors) into a blob.
@@ -47,10 +56,8 @@ enum Cmd {
         /// Directory holding `<scene>_valid_<i>.safetensors`.
         #[arg(long)]
         valid_dir: PathBuf,
-        /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
-        /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
-        #[arg(long, default_value = "full")]
-        rope_graph: RopeGraph,
+        #[command(flatten)]
+        graph: GraphArg,
         /// End with one JSON line.
         #[arg(long)]
         json: bool,
@@ -70,10 +77,8 @@ enum Cmd {
         /// The first rollout evaluated (e.g. the held-out split's start).
         #[arg(long, default_value_t = 0)]
         from: usize,
-        /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
-        /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
-        #[arg(long, default_value = "full")]
-        rope_graph: RopeGraph,
+        #[command(flatten)]
+        graph: GraphArg,
         /// End with one JSON line.
         #[arg(long)]
         json: bool,
@@ -223,10 +228,8 @@ enum Cmd {
         /// Box: weight λ of the roller's loss in L_encode + λ L_forward / spread.
         #[arg(long, default_value_t = 1.0)]
         forward_weight: f32,
-        /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
-        /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
-        #[arg(long, default_value = "full")]
-        rope_graph: RopeGraph,
+        #[command(flatten)]
+        graph: GraphArg,
         /// Held-out fraction when there is no --valid.
         #[arg(long, default_value_t = 0.1)]
         valid_frac: f64,
@@ -268,10 +271,8 @@ enum Cmd {
         /// Adam learning rate of the rope MPC (impulse units).
         #[arg(long, default_value_t = 5.0)]
         lr_rope: f32,
-        /// Rope: the models' graph (`full`, or `chain` for models trained with
-        /// `--rope-graph chain`).
-        #[arg(long, default_value = "full")]
-        rope_graph: RopeGraph,
+        #[command(flatten)]
+        graph: GraphArg,
         /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
         #[arg(long, default_value_t = propnet_firmware_sim::rope::HORIZON)]
         horizon: usize,
@@ -354,7 +355,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             model,
             scene,
             valid_dir,
-            rope_graph,
+            graph: GraphArg { rope_graph },
             json,
         } => {
             let blob = AlignedBlob::read(&model)?;
@@ -370,7 +371,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             data,
             limit,
             from,
-            rope_graph,
+            graph: GraphArg { rope_graph },
             json,
         } => {
             let blob = AlignedBlob::read(&model)?;
@@ -554,7 +555,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             unroll,
             init,
             forward_weight,
-            rope_graph,
+            graph: GraphArg { rope_graph },
             valid_frac,
             valid_rollouts,
             seed,
@@ -601,7 +602,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             targets,
             episodes,
             lr_rope,
-            rope_graph,
+            graph: GraphArg { rope_graph },
             horizon,
             lr_box,
             iters,

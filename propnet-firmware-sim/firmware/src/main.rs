@@ -140,17 +140,16 @@ fn rollout<const N: usize, const R: usize, const F: usize>(
     }
     let t1 = cortex_m::peripheral::SYST::get_current();
     for i in 0..g.n_objects() {
-        let s = g.state(i).unwrap_or(&[0.0; 4]);
-        if s.len() < 4 {
+        let Some(&[x, y, vx, vy, ..]) = g.state(i) else {
             fail("state");
-        }
+        };
         hprintln!(
             "state {} {:08x} {:08x} {:08x} {:08x}",
             i,
-            s[0].to_bits(),
-            s[1].to_bits(),
-            s[2].to_bits(),
-            s[3].to_bits()
+            x.to_bits(),
+            y.to_bits(),
+            vx.to_bits(),
+            vy.to_bits()
         );
     }
     hprintln!("steps {} systick {}", STEPS, ticks(t0, t1));

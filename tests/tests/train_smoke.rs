@@ -6,19 +6,14 @@ use propnet_train::dataset::{generate_cradle, write_safetensors};
 use propnet_train::scene::RopeGraph;
 use propnet_train::train::{train, Loss, Size, TrainConfig};
 
-#[test]
-fn tiny_training_run_learns_and_resumes() {
-    let dir = std::env::temp_dir().join(format!("propnet-smoke-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("cradle.safetensors");
-    write_safetensors(&data, &generate_cradle(10, 5, false).unwrap()).unwrap();
-    let out = dir.join("tiny.pnb");
-    let cfg = TrainConfig {
-        scene: "cradle".into(),
+/// A tiny PropNet run on `data` (the fields the tests below change are set by each).
+fn tiny(scene: &str, data: &std::path::Path) -> TrainConfig {
+    TrainConfig {
+        scene: scene.into(),
         model: "propnet".into(),
         steps: 2,
         size: Size::Tiny,
-        data: vec![data.clone()],
+        data: vec![data.to_path_buf()],
         valid: None,
         valid_frac: 0.2,
         valid_rollouts: 2,
@@ -37,7 +32,17 @@ fn tiny_training_run_learns_and_resumes() {
         init: None,
         forward_weight: 1.0,
         rope_graph: RopeGraph::Full,
-    };
+    }
+}
+
+#[test]
+fn tiny_training_run_learns_and_resumes() {
+    let dir = std::env::temp_dir().join(format!("propnet-smoke-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("cradle.safetensors");
+    write_safetensors(&data, &generate_cradle(10, 5, false).unwrap()).unwrap();
+    let out = dir.join("tiny.pnb");
+    let cfg = tiny("cradle", &data);
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);
     let (first, last) = (st.history[0].1, st.history[2].1);
@@ -65,29 +70,13 @@ fn tiny_box_latent_training_learns_and_resumes() {
     write_safetensors(&data, &generate_box(4, 11, false).unwrap()).unwrap();
     let out = dir.join("tiny-box.pnb");
     let cfg = TrainConfig {
-        scene: "box".into(),
-        model: "propnet".into(),
-        steps: 2,
-        size: Size::Tiny,
-        data: vec![data.clone()],
-        valid: None,
         valid_frac: 0.25,
         valid_rollouts: 1,
-        epochs: 3,
         iters: 40,
         batch: 4,
-        lr: 3e-3,
-        patience: 3,
-        stop_patience: 100,
-        noise: 0.0,
         focus: 0.0,
-        event_dv: 50.0,
-        loss: Loss::L1,
-        seed: 3,
         unroll: 1,
-        init: None,
-        forward_weight: 1.0,
-        rope_graph: RopeGraph::Full,
+        ..tiny("box", &data)
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);
@@ -115,29 +104,16 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     let data = dir.join("cradle.safetensors");
     write_safetensors(&data, &generate_cradle(8, 7, false).unwrap()).unwrap();
     let cfg = TrainConfig {
-        scene: "cradle".into(),
-        model: "propnet".into(),
-        steps: 2,
-        size: Size::Tiny,
-        data: vec![data.clone()],
-        valid: None,
         valid_frac: 0.25,
         valid_rollouts: 1,
         epochs: 4,
         iters: 30,
         batch: 4,
-        lr: 3e-3,
         patience: 1,
-        stop_patience: 100,
         noise: 0.01,
-        focus: 0.25,
-        event_dv: 50.0,
-        loss: Loss::L1,
         seed: 5,
         unroll: 1,
-        init: None,
-        forward_weight: 1.0,
-        rope_graph: RopeGraph::Full,
+        ..tiny("cradle", &data)
     };
     let weights = |out: &std::path::Path| {
         let ckpt = propnet_train::train::ckpt_dir(out).join("last.pnb");

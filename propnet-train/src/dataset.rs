@@ -224,30 +224,36 @@ impl RopeStarts {
     }
 }
 
-/// Cylinder draws tried before a rollout's start is given up for another one.
+/// Cylinder draws tried per start before another start is drawn.
 const CYLINDER_TRIES: usize = 1000;
+/// Starts drawn before a rollout is given up.
+const START_TRIES: usize = 100;
 
 /// A recorded rope rollout that starts from a recorded first state: rollout `i` takes the
 /// masses of a start drawn from `starts` (positions and velocities; mass 0 stays pinned
-/// where it is), draws new cylinders clear of the rope and new impulses.
+/// where it is), draws new cylinders clear of the rope and new impulses. An error if no
+/// cylinders clear of the rope were found for [`START_TRIES`] starts.
 pub fn rope_rollout_from(
     params: RopeParams,
     starts: &RopeStarts,
     seed: u64,
     i: usize,
     steps: usize,
-) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
     let mut rng = Rng::for_rollout(seed, i as u64);
-    loop {
+    for _ in 0..START_TRIES {
         let start = &starts.states[rng.below(starts.states.len())];
         let pos = start.iter().map(|s| [s[0], s[1]]).collect::<Vec<_>>();
         let mut vel = start.iter().map(|s| [s[2], s[3]]).collect::<Vec<_>>();
         vel[0] = [0.0; 2];
         if let Some(rope) = Rope::with_cylinders(params, pos, vel.clone(), &mut rng, CYLINDER_TRIES)
         {
-            return record_rope(rope, vel, &mut rng, steps);
+            return Ok(record_rope(rope, vel, &mut rng, steps));
         }
     }
+    Err(HostError::Input(format!(
+        "rope rollout {i}: no cylinders clear of the rope for {START_TRIES} starts"
+    )))
 }
 
 /// Records `steps` states of `rope` (the first with velocity `vel`) under random impulses.
@@ -312,12 +318,13 @@ pub fn generate_rope(
     let bar = crate::progress::bar(rollouts as u64, "rope rollouts", progress);
     let res = parallel_map(rollouts, &bar, |i| match starts {
         Some(st) => rope_rollout_from(params, st, seed, i, ROPE_STEPS),
-        None => rope_rollout(params, seed, i, ROPE_STEPS),
+        None => Ok(rope_rollout(params, seed, i, ROPE_STEPS)),
     });
     bar.finish_and_clear();
     let n = masses + 2;
     let (mut s, mut a, mut at) = (Vec::new(), Vec::new(), Vec::new());
-    for (x, y, z) in res {
+    for r in res {
+        let (x, y, z) = r?;
         s.extend(x);
         a.extend(y);
         at.extend(z);

@@ -39,20 +39,19 @@ pub enum Loss {
 pub enum Size {
     /// The published widths (encoders 100/150, effects 100).
     Published,
+    /// A medium model between published and compact (encoders 64/96, effects 64).
+    Medium,
     /// A compact model for real time on a Cortex-M4F (encoders 32/48, effects 32).
     Compact,
     /// A microcontroller-sized model: one cradle step in about 31 k multiply-adds (one-layer
     /// encoders of 16, effects 16), for real time at dt = 1 ms on a 168 MHz Cortex-M4F.
     Mcu,
-    /// A medium model between compact and published (encoders 64/96, effects 64): about a
-    /// quarter of the published model's multiply-adds.
-    Medium,
     /// A tiny model for CI smoke runs.
     Tiny,
 }
 
 impl Size {
-    /// The PropNet (and Vanilla PropNet encoder) widths of this size.
+    /// The PropNet widths of this size (also those of the latent model's encoder and decoder).
     pub fn propnet_shape(self) -> PropNetShape<'static> {
         match self {
             Size::Published => PropNetShape::PUBLISHED,

@@ -232,7 +232,7 @@ const START_TRIES: usize = 100;
 /// A recorded rope rollout that starts from a recorded first state: rollout `i` takes the
 /// masses of a start drawn from `starts` (positions and velocities; mass 0 stays pinned
 /// where it is), draws new cylinders clear of the rope and new impulses. An error if no
-/// cylinders clear of the rope were found for [`START_TRIES`] starts.
+/// cylinders clear of the rope were found for 100 starts (`START_TRIES`).
 pub fn rope_rollout_from(
     params: RopeParams,
     starts: &RopeStarts,

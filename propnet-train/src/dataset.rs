@@ -426,6 +426,10 @@ pub struct RopeValidation {
     pub speed_scale: f64,
     /// Statistics of the first recorded state: (end-to-end distance, mean speed) per rollout.
     pub initial: Vec<(f64, f64)>,
+    /// Where the ropes lie, at the first, middle and last recorded steps: (step, mean x of
+    /// the moving masses relative to the pinned one, mean distance between neighbouring
+    /// masses, mean vx of the moving masses), averaged over the rollouts.
+    pub layout: Vec<(usize, f64, f64, f64)>,
 }
 
 impl RopeValidation {
@@ -458,6 +462,9 @@ impl RopeValidation {
             "speed_scale": self.speed_scale,
             "initial_end_to_end_median": self.initial_end_to_end(),
             "initial_mean_speed_median": self.initial_speed(),
+            "layout": self.layout.iter().map(|&(step, rel_x, spring, vx)| serde_json::json!({
+                "step": step, "rel_x": rel_x, "spring": spring, "vx": vx,
+            })).collect::<Vec<_>>(),
         })
     }
 }
@@ -469,6 +476,12 @@ pub fn validate_rope(data: &Path, limit: Option<usize>) -> Result<RopeValidation
     let a = f.get_rank("actions", 4)?;
     let at = f.get_rank("attrs", 3)?;
     let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
+    if t < 2 || n < 4 || s.shape[3] != 4 {
+        return Err(HostError::Tensors {
+            path: f.path.clone(),
+            what: format!("states {:?}: not rope rollouts of 2 steps or more", s.shape),
+        });
+    }
     let m = n - 2;
     let params = RopeParams {
         masses: m,
@@ -528,10 +541,28 @@ pub fn validate_rope(data: &Path, limit: Option<usize>) -> Result<RopeValidation
             errors.push(worst);
         }
     }
+    let layout = [0, t / 2, t - 1]
+        .iter()
+        .map(|&tt| {
+            let (mut rel_x, mut spring, mut vx) = (0f64, 0f64, 0f64);
+            for r in 0..count {
+                let pin = st(r, tt, 0);
+                for i in 1..m {
+                    let (p, q) = (st(r, tt, i), st(r, tt, i - 1));
+                    rel_x += p[0] - pin[0];
+                    spring += (p[0] - q[0]).hypot(p[1] - q[1]);
+                    vx += p[2];
+                }
+            }
+            let k = (count * (m - 1)).max(1) as f64;
+            (tt, rel_x / k, spring / k, vx / k)
+        })
+        .collect();
     Ok(RopeValidation {
         errors,
         speed_scale: speed / cnt.max(1.0),
         initial,
+        layout,
     })
 }
 

@@ -510,6 +510,11 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     v.initial_end_to_end(),
                     v.initial_speed()
                 );
+                for (step, rel_x, spring, vx) in &v.layout {
+                    println!(
+                        "  step {step}: moving masses' mean x relative to the pin {rel_x:.1}, neighbour distance {spring:.2}, mean vx {vx:.1}"
+                    );
+                }
                 if json {
                     println!("{}", v.json());
                 }

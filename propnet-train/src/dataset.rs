@@ -755,12 +755,15 @@ pub fn box_stats(data: &Path, limit: Option<usize>) -> Result<serde_json::Value>
 mod tests {
     use super::*;
 
-    fn states_of(t: &[OutTensor]) -> Vec<f32> {
-        let s = t.iter().find(|x| x.name == "states").unwrap();
-        s.bytes
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect()
+    /// The `states` of a generated dataset, written and read back as a user would.
+    fn states_of(t: &[OutTensor], path: &Path) -> Vec<f32> {
+        write_safetensors(path, t).unwrap();
+        TensorFile::read(path)
+            .unwrap()
+            .get("states")
+            .unwrap()
+            .data
+            .clone()
     }
 
     /// Rollouts started from a dataset begin at one of its first states (mass 0 at rest),
@@ -775,12 +778,18 @@ mod tests {
         let starts = RopeStarts::load(&src, 15, None).unwrap();
         assert_eq!(starts.states.len(), 3);
         assert_eq!(RopeStarts::load(&src, 15, Some(2)).unwrap().states.len(), 2);
-        let a = generate_rope(4, 2, 15, Some(&starts), false).unwrap();
-        assert_eq!(
-            states_of(&a),
-            states_of(&generate_rope(4, 2, 15, Some(&starts), false).unwrap())
+        let out = dir.join("out.safetensors");
+        let s = states_of(
+            &generate_rope(4, 2, 15, Some(&starts), false).unwrap(),
+            &out,
         );
-        let s = states_of(&a);
+        assert_eq!(
+            s,
+            states_of(
+                &generate_rope(4, 2, 15, Some(&starts), false).unwrap(),
+                &out
+            )
+        );
         let (t, n) = (ROPE_STEPS, 17);
         for r in 0..4 {
             let first = &s[r * t * n * 4..(r * t * n + 15) * 4];

@@ -47,9 +47,18 @@ struct Cli {
     /// Corrupt a byte of the blob before boot (the controller must refuse to start).
     #[arg(long)]
     corrupt_blob: bool,
-    /// Episodes (seed 2019; rope of 15 masses).
+    /// Episodes (rope of 15 masses).
     #[arg(long, default_value_t = 2)]
     episodes: usize,
+    /// Seed of the episodes: initial states, goals and cradle targets are drawn per episode
+    /// from it (the fault pattern has its own fixed seed). The reported figures use 2019;
+    /// tune settings on another.
+    #[arg(long, default_value_t = 2019)]
+    seed: u64,
+    /// Adam learning rate of the plan (default: rope 5, rope `--mcu` 40, box 30 on the
+    /// pusher velocity, cradle 0.1 rad on the release angle). Must be finite and positive.
+    #[arg(long)]
+    lr: Option<f32>,
     /// Adam iterations per tick (default: rope 5, box 20); cradle: planning ticks before
     /// release (one Adam step each; default 50).
     #[arg(long)]
@@ -82,6 +91,13 @@ type Outcome = Result<firmware::Report, propnet_firmware_sim::propnet_core::Erro
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(lr) = cli.lr {
+        if !(lr.is_finite() && lr > 0.0) {
+            eprintln!("propnet-firmware-sim: --lr {lr}: must be finite and positive");
+            return ExitCode::from(2);
+        }
+    }
+    let seed = cli.seed;
     let is_box = matches!(cli.task, Task::Box);
     let is_cradle = matches!(cli.task, Task::Cradle);
     let model = cli.model.clone().unwrap_or_else(|| {
@@ -108,8 +124,9 @@ fn main() -> ExitCode {
     faults.corrupt_blob = cli.corrupt_blob;
     let (task, metric, episode): (&str, &str, Box<dyn Fn(usize) -> Outcome>) = if is_cradle {
         let iters = cli.iters.unwrap_or(50);
+        let lr = cli.lr.unwrap_or(0.1);
         println!(
-            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr 0.1 rad) on the release angle per tick through a {}-step rollout, release after {} planning ticks (at most {} ticks), start 45 deg, budget {} us; static memory {} bytes",
+            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr {lr} rad) on the release angle per tick through a {}-step rollout, release after {} planning ticks (at most {} ticks), start 45 deg, budget {} us, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
             cradle::HORIZON,
@@ -125,14 +142,14 @@ fn main() -> ExitCode {
             Box::new(move |e| {
                 // The host task's targets: the peak of a true angle U(15, 75), seeded per episode.
                 let true_deg =
-                    propnet_firmware_sim::propnet_scenes::Rng::for_rollout(2019, e as u64)
+                    propnet_firmware_sim::propnet_scenes::Rng::for_rollout(seed, e as u64)
                         .uniform(15.0, 75.0);
                 let target = cradle::true_peak(true_deg, cradle::HORIZON) as f32;
                 let (r, run) = firmware::run_cradle(
                     blob,
                     target,
                     45.0,
-                    0.1,
+                    lr,
                     iters,
                     iters + CRADLE_SPARE_TICKS,
                     &f,
@@ -150,15 +167,17 @@ fn main() -> ExitCode {
     } else if is_box {
         let settings = boxes::MpcSettings {
             iters: cli.iters.unwrap_or(20),
+            lr: cli.lr.unwrap_or(boxes::MpcSettings::default().lr),
             ..Default::default()
         };
         println!(
-            "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), {} Adam iterations per tick, budget {} us; static memory {} bytes",
+            "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), {} Adam iterations per tick (lr {}), budget {} us, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
             (1.0 / 0.02) as u32,
             boxes::EPISODE,
             settings.iters,
+            settings.lr,
             cli.budget_us,
             boxes::BoxMpc::memory_bytes()
         );
@@ -167,18 +186,20 @@ fn main() -> ExitCode {
             "box",
             "Chamfer",
             Box::new(move |e| {
-                firmware::run_box(blob, &boxes::episode(2019, e as u64), &settings, &f, b)
+                firmware::run_box(blob, &boxes::episode(seed, e as u64), &settings, &f, b)
             }),
         )
     } else {
         let settings = if cli.mcu {
             MpcSettings {
                 iters: cli.iters.unwrap_or(1),
+                lr: cli.lr.unwrap_or(rope::MCU_LR),
                 ..MpcSettings::mcu()
             }
         } else {
             MpcSettings {
                 iters: cli.iters.unwrap_or(5),
+                lr: cli.lr.unwrap_or(MpcSettings::default().lr),
                 graph: cli.rope_graph,
                 horizon: cli.horizon,
                 ..Default::default()
@@ -194,13 +215,14 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         };
         println!(
-            "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick, budget {} us; static memory {} bytes",
+            "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick (lr {}), budget {} us, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
             settings.graph,
             (1.0 / 0.02) as u32,
             settings.horizon,
             settings.iters,
+            settings.lr,
             cli.budget_us,
             memory
         );
@@ -211,7 +233,7 @@ fn main() -> ExitCode {
             Box::new(move |e| {
                 firmware::run(
                     blob,
-                    &rope::episode(15, 2019, e as u64),
+                    &rope::episode(15, seed, e as u64),
                     settings.clone(),
                     &f,
                     b,

@@ -1,0 +1,58 @@
+//! The `propnet-firmware-sim` command line: `--seed` and `--lr` reach the loop, and a bad
+//! learning rate is refused before boot.
+
+use std::process::{Command, Output};
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_propnet-firmware-sim"))
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .args(args)
+        .output()
+        .expect("run propnet-firmware-sim")
+}
+
+/// The goal MSE of one microcontroller-configuration rope episode (fast: chain graph,
+/// horizon 3, one Adam iteration per tick).
+fn mcu_metric(extra: &[&str]) -> f64 {
+    let mut args = vec![
+        "--task",
+        "rope",
+        "--mcu",
+        "--episodes",
+        "1",
+        "--faults",
+        "none",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    let out = run(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().expect("a JSON line");
+    let v: serde_json::Value = serde_json::from_str(last).expect("JSON");
+    v["episodes"][0]["metric"].as_f64().expect("metric")
+}
+
+#[test]
+fn a_bad_learning_rate_is_refused() {
+    for lr in ["0", "-1", "NaN", "inf"] {
+        let flag = format!("--lr={lr}");
+        let out = run(&["--task", "rope", "--mcu", "--episodes", "1", &flag]);
+        assert_eq!(out.status.code(), Some(2), "--lr {lr}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--lr"), "--lr {lr}: {err}");
+    }
+}
+
+#[test]
+fn seed_and_learning_rate_reach_the_rope_loop() {
+    let default = mcu_metric(&[]);
+    // The defaults are the ones the flags name.
+    assert_eq!(default, mcu_metric(&["--seed", "2019", "--lr", "40"]));
+    assert_ne!(default, mcu_metric(&["--seed", "2020"]));
+    assert_ne!(default, mcu_metric(&["--lr", "10"]));
+}

@@ -17,12 +17,12 @@ pub enum Error {
     },
     /// The blob does not start with [`crate::blob::MAGIC`]: it is not a PropNet blob.
     BlobBadMagic,
-    /// The blob was written by another format version. Re-export it with a matching
-    /// `propnet export` / `propnet import-authors`.
+    /// The blob was written by a format version this build does not read (older than
+    /// [`crate::blob::OLDEST_VERSION`] or newer than [`crate::blob::FORMAT_VERSION`]).
     BlobVersion {
         /// Version in the blob.
         found: u32,
-        /// Version this build reads.
+        /// Newest version this build reads.
         supported: u32,
     },
     /// The postcard header failed to decode or its CRC32 did not match (corruption).
@@ -105,6 +105,14 @@ pub enum Error {
         /// Length given.
         found: usize,
     },
+    /// The host builds graphs of another relation layout than the model was trained on
+    /// ([`crate::Model::check_relations`]).
+    GraphRelations {
+        /// The layout the blob records.
+        trained: crate::blob::Relations,
+        /// The layout the host builds.
+        built: crate::blob::Relations,
+    },
     /// The workspace arena is too small for this model at the workspace's capacities.
     WorkspaceTooSmall {
         /// Bytes the model needs.
@@ -155,7 +163,7 @@ impl fmt::Display for Error {
             Error::BlobBadMagic => write!(f, "not a PropNet blob (bad magic)"),
             Error::BlobVersion { found, supported } => write!(
                 f,
-                "blob format version {found}, this build reads version {supported}: re-export the model with this version of `propnet`"
+                "blob format version {found}, this build reads versions {} to {supported}: re-export the model with this version of `propnet`", crate::blob::OLDEST_VERSION
             ),
             Error::BlobHeaderCorrupt => write!(f, "blob header corrupt (decode or CRC32 failure)"),
             Error::BlobTrailingBytes { expected, found } => {
@@ -191,6 +199,10 @@ impl fmt::Display for Error {
             Error::GraphDims { what, expected, found } => {
                 write!(f, "{what}: length {found}, expected {expected}")
             }
+            Error::GraphRelations { trained, built } => write!(
+                f,
+                "the model was trained on the {trained} graph, the host builds the {built} graph"
+            ),
             Error::WorkspaceTooSmall { need_bytes, have_bytes } => write!(
                 f,
                 "workspace too small: need {need_bytes} bytes, have {have_bytes}"

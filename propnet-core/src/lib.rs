@@ -39,8 +39,10 @@
 //! | `W` | `4 n` | `n = header.n_weights` f32: for each layer of `spec.layers`, `W (n_in, n_out)` row-major then `b (n_out)` |
 //!
 //! The blob ends right after the weights. The header carries the [`blob::ModelSpec`] (kind,
-//! L, input layout, normalisation statistics, MLP layer counts, the layer table) and the
-//! CRC32 of the weight section. [`Model::from_blob`] checks, in order: length, magic,
+//! L, input layout, normalisation statistics, MLP layer counts, the layer table, and from
+//! version 2 the relation layout of the training graphs, [`blob::Relations`]) and the
+//! CRC32 of the weight section. Version 1 blobs (no layout) still load, as
+//! [`blob::Relations::Unrecorded`]. [`Model::from_blob`] checks, in order: length, magic,
 //! version, header CRC and decoding, exact total length, weight CRC, the spec's internal
 //! consistency (every width the kind wires together), weight count, alignment of the
 //! weight section (4 bytes; embed with [`include_blob!`]) and finiteness. Any failure is a

@@ -69,9 +69,10 @@ struct Cli {
     #[arg(long)]
     mcu: bool,
     /// Rope: the relations of the model's graph (`full`, or `chain` for a model trained
-    /// with `--rope-graph chain`).
-    #[arg(long, default_value = "full")]
-    rope_graph: RopeGraph,
+    /// with `--rope-graph chain`); default: the layout the blob records (`full` if it
+    /// records none). A layout the blob contradicts is refused at boot.
+    #[arg(long)]
+    rope_graph: Option<RopeGraph>,
     /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
     #[arg(long, default_value_t = rope::HORIZON)]
     horizon: usize,
@@ -197,10 +198,23 @@ fn main() -> ExitCode {
                 ..MpcSettings::mcu()
             }
         } else {
+            // The blob's own layout unless --rope-graph names one; a blob that does not
+            // parse is refused at boot below, with its error.
+            let graph = propnet_firmware_sim::propnet_core::Model::from_blob(blob)
+                .map_or(Ok(cli.rope_graph.unwrap_or_default()), |m| {
+                    rope::graph_for(&m, cli.rope_graph)
+                });
+            let graph = match graph {
+                Ok(g) => g,
+                Err(e) => {
+                    eprintln!("propnet-firmware-sim: {}: {e}", model.display());
+                    return ExitCode::from(2);
+                }
+            };
             MpcSettings {
                 iters: cli.iters.unwrap_or(5),
                 lr: cli.lr.unwrap_or(MpcSettings::default().lr),
-                graph: cli.rope_graph,
+                graph,
                 horizon: cli.horizon,
                 ..Default::default()
             }

@@ -4,6 +4,7 @@
 //! Adam over a receding horizon, warm-started, with optional online adaptation of the
 //! attributes).
 
+use propnet_core::blob::Relations;
 use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, PlanReport, Planner};
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
 use propnet_core::{Engine, Error, Graph, GraphDims, GraphGrad, Model, Workspace};
@@ -40,6 +41,25 @@ pub const DIMS: GraphDims = GraphDims {
     action: 2,
     rel_attr: 3,
 };
+
+/// The relation layout of `graph` as a blob records it.
+pub const fn relations(graph: RopeGraph) -> Relations {
+    match graph {
+        RopeGraph::Full => Relations::Full,
+        RopeGraph::Chain => Relations::Chain,
+    }
+}
+
+/// The rope graph to build for `model`: `flag` when given (refused with
+/// [`Error::GraphRelations`] if the blob records another layout), else the layout the blob
+/// records ([`RopeGraph::Full`] for a blob that records none).
+pub fn graph_for(model: &Model<'_>, flag: Option<RopeGraph>) -> Result<RopeGraph, Error> {
+    match (flag, model.spec().relations) {
+        (Some(g), _) => model.check_relations(relations(g)).map(|()| g),
+        (None, Relations::Chain) => Ok(RopeGraph::Chain),
+        (None, Relations::Full | Relations::Unrecorded) => Ok(RopeGraph::Full),
+    }
+}
 
 /// The core graph of a rope of `m` masses (mass 0 pinned) and two cylinders of radii
 /// `cyl_radius`, every radius attribute multiplied by `radius_scale`, with the relations of
@@ -186,7 +206,8 @@ pub struct MpcSettings {
     pub adapt_steps: usize,
     /// Adaptation learning rate.
     pub adapt_lr: f32,
-    /// The relations of the model's graph (the one it was trained on).
+    /// The relations of the model's graph: the one it was trained on ([`RopeMpc::new`]
+    /// refuses another layout than the blob records; [`graph_for`] picks the blob's).
     pub graph: RopeGraph,
     /// Planning horizon: [`HORIZON`] or [`MCU_HORIZON`] (the planner's memory is sized
     /// by it at compile time).
@@ -271,6 +292,7 @@ impl<'b, 'w, const H: usize> RopeMpc<'b, 'w, H> {
                 what: "rope MPC: settings.horizon must be the planner's horizon",
             });
         }
+        model.check_relations(relations(settings.graph))?;
         let (ws, planner, grad) = mem;
         let m = ep.init.pos.len();
         let need = model.grad_arena_floats(N, R);

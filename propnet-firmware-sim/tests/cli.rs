@@ -56,3 +56,61 @@ fn seed_and_learning_rate_reach_the_rope_loop() {
     assert_ne!(default, mcu_metric(&["--seed", "2020"]));
     assert_ne!(default, mcu_metric(&["--lr", "10"]));
 }
+
+#[test]
+fn the_rope_graph_is_the_one_the_blob_records() {
+    // models/rope-mcu.pnb records the chain layout: without --rope-graph or --mcu the loop
+    // builds the chain graph (at the microcontroller horizon); --rope-graph full is refused.
+    let chain = [
+        "--task",
+        "rope",
+        "--model",
+        "models/rope-mcu.pnb",
+        "--horizon",
+        "3",
+        "--iters",
+        "1",
+        "--lr",
+        "40",
+        "--episodes",
+        "1",
+        "--faults",
+        "none",
+        "--json",
+    ];
+    let out = run(&chain);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("chain graph"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(
+        v["episodes"][0]["metric"].as_f64().unwrap(),
+        mcu_metric(&[])
+    );
+    let mut full = chain.to_vec();
+    full.extend_from_slice(&["--rope-graph", "full"]);
+    let out = run(&full);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("trained on the chain graph"), "{err}");
+    // The microcontroller configuration (chain) with a full-graph model: refused at boot.
+    let out = run(&[
+        "--task",
+        "rope",
+        "--mcu",
+        "--model",
+        "models/rope-propnet.pnb",
+        "--episodes",
+        "1",
+    ]);
+    assert_eq!(out.status.code(), Some(3));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("boot refused") && stdout.contains("full graph"),
+        "{stdout}"
+    );
+}

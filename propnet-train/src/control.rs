@@ -288,8 +288,12 @@ pub fn cradle_report(
 pub struct RopeTask {
     /// Episodes per condition (at 15 masses).
     pub episodes: usize,
-    /// MPC settings (iterations, learning rate).
+    /// MPC settings (iterations, learning rate); its `graph` is set per model from
+    /// [`RopeTask::graph`].
     pub mpc: propnet_firmware_sim::rope::MpcSettings,
+    /// The rope graph of every model's MPC; `None`: the layout each blob records (`full`
+    /// if it records none). A layout a blob contradicts is refused.
+    pub graph: Option<crate::scene::RopeGraph>,
     /// Seed of the evaluation episodes (PD is tuned on `seed + 1`).
     pub seed: u64,
     /// Rope lengths of the Generalise condition.
@@ -301,6 +305,7 @@ impl Default for RopeTask {
         Self {
             episodes: 5,
             mpc: Default::default(),
+            graph: None,
             seed: 2019,
             lengths: vec![10, 12, 14, 16, 18, 20],
         }
@@ -376,6 +381,7 @@ fn rope_condition(
                 let settings = MpcSettings {
                     radius_scale: cond.1,
                     adapt_steps: cond.2,
+                    graph: propnet_firmware_sim::rope::graph_for(&blob.model()?, task.graph)?,
                     ..task.mpc.clone()
                 };
                 match settings.horizon {
@@ -451,7 +457,7 @@ pub fn rope_report(
     s.push_str(&format!(
         "rope: impulses on the two free-end masses to reach a goal made by {} steps of random forces\n\
          episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?}\n\
-         MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, {} graph; PD gains kp {} kd {} (tuned on seed {})\n\
+         MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
          Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
          MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
         propnet_firmware_sim::rope::GOAL_STEPS,
@@ -463,7 +469,8 @@ pub fn rope_report(
         task.mpc.iters,
         task.mpc.lr,
         propnet_firmware_sim::rope::IMPULSE_MAX,
-        task.mpc.graph,
+        task.graph
+            .map_or_else(|| "each blob's own".to_string(), |g| g.to_string()),
         pd.0,
         pd.1,
         task.seed + 1,

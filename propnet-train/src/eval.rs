@@ -57,15 +57,21 @@ pub fn scene_of(model: &Model<'_>) -> Result<Scene> {
 }
 
 /// Evaluates `model` on rollouts `from..from + limit` of `data` (to the end without a limit).
+/// Rope: on graphs of `graph`, by default the layout the blob records (refused if the blob
+/// records another).
 pub fn eval(
     model: &Model<'_>,
     data: &Path,
     from: usize,
     limit: Option<usize>,
-    graph: scene::RopeGraph,
+    graph: Option<scene::RopeGraph>,
     progress: bool,
 ) -> Result<EvalReport> {
     let scene = scene_of(model)?;
+    let graph = match scene {
+        Scene::Rope => propnet_firmware_sim::rope::graph_for(model, graph)?,
+        _ => scene::RopeGraph::Full,
+    };
     if scene == Scene::Box {
         return Err(HostError::Input(
             "eval measures dynamics rollouts; box is partially observed".into(),
@@ -290,8 +296,9 @@ pub fn eval_box(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{generate_cradle, write_safetensors};
+    use crate::dataset::{generate_cradle, generate_rope, write_safetensors};
     use crate::synth::{random_weights, small_spec};
+    use propnet_core::blob::Relations;
 
     /// `from` selects the rollouts: from 1 gives the last two of three, each as when
     /// evaluated from 0; a start past the end is refused.
@@ -304,7 +311,7 @@ mod tests {
         let spec = small_spec(ModelKind::PropNet, Scene::Cradle, 2).unwrap();
         let blob = crate::blobio::encode(&spec, &random_weights(&spec, 9)).unwrap();
         let m = blob.model().unwrap();
-        let g = scene::RopeGraph::Full;
+        let g = None;
         let all = eval(&m, &data, 0, None, g, false).unwrap();
         let tail = eval(&m, &data, 1, None, g, false).unwrap();
         assert_eq!(all.mse.len(), 3);
@@ -314,6 +321,36 @@ mod tests {
             all.mse[1..2].to_vec()
         );
         assert!(eval(&m, &data, 3, None, g, false).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A rope model runs on the graph its blob records by default, and a contradicting
+    /// `--rope-graph` is refused.
+    #[test]
+    fn rope_eval_builds_the_recorded_graph() {
+        let dir = std::env::temp_dir().join(format!("propnet-eval-rope-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let data = dir.join("rope.safetensors");
+        write_safetensors(&data, &generate_rope(1, 5, 12, None, false).unwrap()).unwrap();
+        let spec = small_spec(ModelKind::PropNet, Scene::Rope, 2).unwrap();
+        let w = random_weights(&spec, 4);
+        let (full, chain, unrecorded) = (
+            crate::blobio::encode(&spec, &w).unwrap(),
+            crate::blobio::encode(&spec.clone().with_relations(Relations::Chain), &w).unwrap(),
+            crate::blobio::encode(&spec.clone().with_relations(Relations::Unrecorded), &w).unwrap(),
+        );
+        let run = |b: &crate::blobio::AlignedBlob, g| {
+            eval(&b.model().unwrap(), &data, 0, None, g, false).map(|r| r.mse)
+        };
+        let (f, c) = (Some(scene::RopeGraph::Full), Some(scene::RopeGraph::Chain));
+        assert_eq!(run(&full, None).unwrap(), run(&full, f).unwrap());
+        assert_eq!(run(&chain, None).unwrap(), run(&chain, c).unwrap());
+        assert_ne!(run(&chain, None).unwrap(), run(&full, None).unwrap());
+        assert_eq!(run(&unrecorded, None).unwrap(), run(&full, None).unwrap());
+        assert_eq!(run(&unrecorded, c).unwrap(), run(&chain, None).unwrap());
+        let err = run(&chain, f).expect_err("refused").to_string();
+        assert!(err.contains("chain") && err.contains("full"), "{err}");
+        assert!(run(&full, c).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -23,9 +23,11 @@ struct Cli {
 #[derive(clap::Args, Debug, Clone, Copy)]
 struct GraphArg {
     /// Rope: the graph's relations (`full`: the authors' 309 at 15 masses; `chain`: springs
-    /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on.
-    #[arg(long, default_value = "full")]
-    rope_graph: RopeGraph,
+    /// and mass-cylinder contacts only, 84). A model runs on the graph it was trained on:
+    /// by default the layout its blob records (`full` if it records none; `train`: `full`),
+    /// and a layout the blob contradicts is refused.
+    #[arg(long)]
+    rope_graph: Option<RopeGraph>,
 }
 
 #[derive(Subcommand)]
@@ -94,6 +96,30 @@ enum Cmd {
         /// Relation capacity to size the workspace for.
         #[arg(long, default_value_t = 18)]
         relations: usize,
+    },
+    /// Average the weights of checkpoints of one run (weight averaging: the mean of the
+    /// last epochs' weights often rolls out better than any one of them).
+    Average {
+        /// The blobs (same spec: one run's checkpoints), e.g. `--model snap/*.pnb`.
+        #[arg(long = "model", num_args = 1.., required = true)]
+        models: Vec<PathBuf>,
+        /// Output blob.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Rewrite a blob in this build's format version, recording the relation layout its
+    /// graphs had in training (blobs of format version 1 record none); weights unchanged.
+    UpgradeBlob {
+        /// The blob.
+        #[arg(long)]
+        model: PathBuf,
+        /// The layout of its training graphs: `full` (cradle, box, the authors' rope graph)
+        /// or `chain` (a rope model trained with `--rope-graph chain`).
+        #[arg(long, value_enum)]
+        layout: LayoutArg,
+        /// Output blob (may be the input; written atomically).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Write a blob of any model kind with seeded random weights (for benchmarks, fuzz
     /// seeds and tests; not a trained model).
@@ -308,6 +334,15 @@ enum TaskArg {
     Box,
 }
 
+/// Relation layouts on the command line.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LayoutArg {
+    /// The scene's full relation set.
+    Full,
+    /// The rope's chain: springs and mass-cylinder collision candidates.
+    Chain,
+}
+
 /// Model kinds on the command line.
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum KindArg {
@@ -411,6 +446,12 @@ fn run(cli: Cli) -> Result<(), HostError> {
             let blob = AlignedBlob::read(&model)?;
             let m = blob.model()?;
             let s = m.spec();
+            let b = blob.bytes();
+            println!(
+                "format version {}, relation layout of the training graphs: {}",
+                u32::from_le_bytes([b[8], b[9], b[10], b[11]]),
+                s.relations
+            );
             println!(
                 "kind {:?}, L = {}, decoder L = {}, history {}",
                 s.kind, s.steps, s.decoder_steps, s.history
@@ -435,6 +476,33 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 "gradient calls (backward, MPC) at {objects} objects / {relations} relations: {} floats ({} bytes)",
                 m.grad_arena_floats(objects, relations),
                 4 * m.grad_arena_floats(objects, relations)
+            );
+        }
+        Cmd::Average { models, out } => {
+            let blobs = models
+                .iter()
+                .map(|p| AlignedBlob::read(p))
+                .collect::<std::result::Result<Vec<_>, _>>()?;
+            let avg = propnet_train::blobio::average(&blobs)?;
+            write_atomic(&out, avg.bytes())?;
+            println!(
+                "wrote {} (the mean of {} blobs' weights)",
+                out.display(),
+                blobs.len()
+            );
+        }
+        Cmd::UpgradeBlob { model, layout, out } => {
+            let layout = match layout {
+                LayoutArg::Full => propnet_core::blob::Relations::Full,
+                LayoutArg::Chain => propnet_core::blob::Relations::Chain,
+            };
+            let blob = propnet_train::blobio::upgrade(&AlignedBlob::read(&model)?, layout)?;
+            write_atomic(&out, blob.bytes())?;
+            println!(
+                "wrote {} ({} bytes, format version {}, {layout} relation layout)",
+                out.display(),
+                blob.bytes().len(),
+                propnet_core::blob::FORMAT_VERSION
             );
         }
         Cmd::Synth {
@@ -590,7 +658,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 unroll,
                 init,
                 forward_weight,
-                rope_graph,
+                rope_graph: rope_graph.unwrap_or_default(),
             };
             let st = propnet_train::train::train(cfg, &out, resume, true)?;
             println!(
@@ -644,10 +712,10 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         mpc: propnet_firmware_sim::rope::MpcSettings {
                             iters: iters.unwrap_or(10),
                             lr: lr_rope,
-                            graph: rope_graph,
                             horizon,
                             ..Default::default()
                         },
+                        graph: rope_graph,
                         ..Default::default()
                     };
                     print!(

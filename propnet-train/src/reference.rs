@@ -195,14 +195,19 @@ pub fn valid_files(dir: &Path, scene: Scene) -> Result<Vec<(usize, std::path::Pa
     Ok(v)
 }
 
-/// Runs the check for `scene` on every validation file of `dir`.
+/// Runs the check for `scene` on every validation file of `dir`. Rope: the relations of
+/// `graph`, by default the layout the blob records (refused if the blob records another).
 pub fn check(
     model: &Model<'_>,
     scene: Scene,
     dir: &Path,
-    graph: RopeGraph,
+    graph: Option<RopeGraph>,
     progress: bool,
 ) -> Result<Report> {
+    let graph = match scene {
+        Scene::Rope => propnet_firmware_sim::rope::graph_for(model, graph)?,
+        _ => RopeGraph::Full,
+    };
     let files = valid_files(dir, scene)?;
     let bar = crate::progress::bar(files.len() as u64, "rollouts", progress);
     let mut rollouts = Vec::new();

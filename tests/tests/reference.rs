@@ -5,7 +5,7 @@ use propnet_tests::require_reference;
 use propnet_train::blobio::AlignedBlob;
 use propnet_train::import::import_authors;
 use propnet_train::reference::{check, Report, PARITY_TOL};
-use propnet_train::scene::{RopeGraph, Scene};
+use propnet_train::scene::Scene;
 
 fn run(scene: Scene) -> Option<Report> {
     let root = require_reference(&format!("reference parity ({})", scene.name()))?;
@@ -20,7 +20,7 @@ fn run(scene: Scene) -> Option<Report> {
     // Round-trip through bytes as a file would.
     let blob = AlignedBlob::from_bytes(blob.bytes());
     let model = blob.model().expect("blob loads");
-    let report = check(&model, scene, &a, RopeGraph::Full, false).expect("check runs");
+    let report = check(&model, scene, &a, None, false).expect("check runs");
     eprint!("{}", report.table());
     assert_eq!(
         report.rollouts.len(),

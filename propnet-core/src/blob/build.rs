@@ -1,7 +1,7 @@
 //! Constructors of [`ModelSpec`] for each kind from a few widths: the architecture
 //! vocabulary the training host and the tests share.
 
-use super::spec::{Dims, LayerSpec, ModelKind, ModelSpec, Norm, MAX_LAYERS, MAX_MLPS};
+use super::spec::{Dims, LayerSpec, ModelKind, ModelSpec, Norm, Relations, MAX_LAYERS, MAX_MLPS};
 use crate::error::{Error, Result};
 use heapless::Vec;
 
@@ -126,6 +126,7 @@ impl Builder {
             norm,
             mlps: self.mlps,
             layers: self.layers,
+            relations: Relations::Full,
         };
         spec.validate()?;
         Ok(spec)
@@ -142,6 +143,13 @@ fn with_out<'v>(w: &[u16], out: u16, buf: &'v mut Vec<u16, 16>) -> Result<&'v [u
 }
 
 impl ModelSpec {
+    /// The same spec with the relation layout of its training graphs set to `relations`
+    /// (the constructors below record [`Relations::Full`]).
+    pub fn with_relations(mut self, relations: Relations) -> Self {
+        self.relations = relations;
+        self
+    }
+
     /// A PropNet dynamics model (eq. 5) with `steps` propagation steps.
     pub fn propnet(
         dims: Dims,

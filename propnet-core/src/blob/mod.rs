@@ -9,15 +9,18 @@ pub mod spec;
 
 pub use build::{PropNetShape, VanillaShape};
 
-pub use spec::{Dims, LayerSpec, ModelKind, ModelSpec, Norm, Stat};
+pub use spec::{Dims, LayerSpec, ModelKind, ModelSpec, Norm, Relations, Stat};
 
 use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 
 /// First 8 bytes of every blob.
 pub const MAGIC: [u8; 8] = *b"PROPNETB";
-/// The format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format version this build writes. Version 2 added [`ModelSpec::relations`].
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest format version this build reads (version 1 blobs load with
+/// [`Relations::Unrecorded`]).
+pub const OLDEST_VERSION: u32 = 1;
 /// Bytes before the postcard header: magic, version (u32 LE), header length (u32 LE).
 pub const PREFIX_LEN: usize = 16;
 /// The weight section starts at a multiple of this many bytes from the blob start.
@@ -35,6 +38,52 @@ pub struct Header {
     pub n_weights: u32,
     /// CRC32 of the weight section's bytes.
     pub weights_crc: u32,
+}
+
+/// The header of format version 1: [`Header`] before [`ModelSpec::relations`].
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct HeaderV1 {
+    spec: SpecV1,
+    n_weights: u32,
+    weights_crc: u32,
+}
+
+/// [`ModelSpec`] of format version 1, field for field.
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct SpecV1 {
+    kind: ModelKind,
+    steps: u8,
+    decoder_steps: u8,
+    history: u8,
+    dims: Dims,
+    dt: f32,
+    norm: Norm,
+    mlps: heapless::Vec<u8, { spec::MAX_MLPS }>,
+    layers: heapless::Vec<LayerSpec, { spec::MAX_LAYERS }>,
+}
+
+impl From<HeaderV1> for Header {
+    fn from(h: HeaderV1) -> Self {
+        let s = h.spec;
+        Header {
+            spec: ModelSpec {
+                kind: s.kind,
+                steps: s.steps,
+                decoder_steps: s.decoder_steps,
+                history: s.history,
+                dims: s.dims,
+                dt: s.dt,
+                norm: s.norm,
+                mlps: s.mlps,
+                layers: s.layers,
+                relations: Relations::Unrecorded,
+            },
+            n_weights: h.n_weights,
+            weights_crc: h.weights_crc,
+        }
+    }
 }
 
 /// Rounds `x` up to a multiple of [`WEIGHTS_ALIGN`].
@@ -121,8 +170,8 @@ pub struct Parsed<'a> {
     pub weights: &'a [f32],
 }
 
-/// Checks magic, version, header CRC, length, weight CRC, alignment and the spec; never
-/// panics, whatever the bytes.
+/// Checks magic, version ([`OLDEST_VERSION`] to [`FORMAT_VERSION`]), header CRC, length,
+/// weight CRC, alignment and the spec; never panics, whatever the bytes.
 pub fn parse(bytes: &[u8]) -> Result<Parsed<'_>> {
     if bytes.len() < PREFIX_LEN {
         return Err(Error::BlobTooShort {
@@ -135,7 +184,7 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed<'_>> {
     }
     let word = |i: usize| u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
     let version = word(8);
-    if version != FORMAT_VERSION {
+    if !(OLDEST_VERSION..=FORMAT_VERSION).contains(&version) {
         return Err(Error::BlobVersion {
             found: version,
             supported: FORMAT_VERSION,
@@ -149,8 +198,13 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed<'_>> {
             have: bytes.len(),
         });
     }
-    let header: Header = postcard::from_bytes_crc32(&bytes[PREFIX_LEN..hend], CRC.digest())
-        .map_err(|_| Error::BlobHeaderCorrupt)?;
+    let hbytes = &bytes[PREFIX_LEN..hend];
+    let header: Header = if version == 1 {
+        postcard::from_bytes_crc32::<HeaderV1>(hbytes, CRC.digest()).map(Header::from)
+    } else {
+        postcard::from_bytes_crc32(hbytes, CRC.digest())
+    }
+    .map_err(|_| Error::BlobHeaderCorrupt)?;
     let off = align_up(hend);
     let need = (header.n_weights as usize)
         .checked_mul(4)
@@ -314,6 +368,80 @@ mod tests {
             let len = write_blob(&spec, &w[..n], &mut buf.0[..need]).unwrap();
             assert!(len <= need);
             assert!(parse(&buf.0[..len]).is_ok());
+        }
+    }
+
+    /// A version 1 blob of `tiny_spec` (as the version 1 writer made them).
+    fn tiny_blob_v1(buf: &mut Buf) -> usize {
+        let len = tiny_blob(buf);
+        let v2 = parse(&buf.0[..len]).unwrap();
+        let (n, weights): (usize, HVec<f32, 512>) =
+            (v2.weights.len(), HVec::from_slice(v2.weights).unwrap());
+        let s = v2.header.spec.clone();
+        let h = HeaderV1 {
+            spec: SpecV1 {
+                kind: s.kind,
+                steps: s.steps,
+                decoder_steps: s.decoder_steps,
+                history: s.history,
+                dims: s.dims,
+                dt: s.dt,
+                norm: s.norm,
+                mlps: s.mlps,
+                layers: s.layers,
+            },
+            n_weights: n as u32,
+            weights_crc: v2.header.weights_crc,
+        };
+        buf.0.fill(0);
+        let hl = postcard::to_slice_crc32(&h, &mut buf.0[PREFIX_LEN..], CRC.digest())
+            .unwrap()
+            .len();
+        let off = align_up(PREFIX_LEN + hl);
+        buf.0[..8].copy_from_slice(&MAGIC);
+        buf.0[8..12].copy_from_slice(&1u32.to_le_bytes());
+        buf.0[12..16].copy_from_slice(&(hl as u32).to_le_bytes());
+        for (dst, w) in buf.0[off..off + 4 * n].chunks_exact_mut(4).zip(&weights) {
+            dst.copy_from_slice(&w.to_le_bytes());
+        }
+        off + 4 * n
+    }
+
+    #[test]
+    fn version_1_blobs_load_with_unrecorded_relations() {
+        let mut v2 = Buf([0; 4096]);
+        let len2 = tiny_blob(&mut v2);
+        let mut v1 = Buf([0; 4096]);
+        let len1 = tiny_blob_v1(&mut v1);
+        assert_eq!(v1.0[8], 1);
+        let (a, b) = (parse(&v1.0[..len1]).unwrap(), parse(&v2.0[..len2]).unwrap());
+        assert_eq!(a.header.spec.relations, Relations::Unrecorded);
+        assert_eq!(b.header.spec.relations, Relations::Full);
+        assert_eq!(a.weights, b.weights);
+        assert_eq!(
+            a.header.spec.clone().with_relations(Relations::Full),
+            b.header.spec
+        );
+        // A version 2 header read as version 1 (and the reverse) is corrupt, not misread.
+        v1.0[8] = 2;
+        assert_eq!(parse(&v1.0[..len1]).unwrap_err(), Error::BlobHeaderCorrupt);
+        v2.0[8] = 1;
+        assert_eq!(parse(&v2.0[..len2]).unwrap_err(), Error::BlobHeaderCorrupt);
+        v2.0[8] = 0;
+        assert!(matches!(
+            parse(&v2.0[..len2]),
+            Err(Error::BlobVersion { found: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn the_relation_layout_round_trips() {
+        for r in [Relations::Unrecorded, Relations::Full, Relations::Chain] {
+            let spec = tiny_spec().with_relations(r);
+            let n = spec.validate().unwrap();
+            let mut buf = Buf([0; 4096]);
+            let len = write_blob(&spec, &[0.5; 512][..n], &mut buf.0).unwrap();
+            assert_eq!(parse(&buf.0[..len]).unwrap().header.spec.relations, r);
         }
     }
 

@@ -83,6 +83,37 @@ pub struct LayerSpec {
     pub relu: bool,
 }
 
+/// Which relations of its scene the model's graphs held in training. The core runs any
+/// graph it is given; a host builds the layout this names, and refuses to run the model on
+/// graphs of another (a model trained on one layout predicts nonsense on the other).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Relations {
+    /// Not recorded: every blob of format version 1. The host chooses.
+    Unrecorded,
+    /// The scene's full relation set, as the authors' graphs have it (rope: every
+    /// mass-mass and mass-cylinder pair, and the one- and two-hop springs).
+    Full,
+    /// The rope's chain: its springs and mass-cylinder collision candidates only.
+    Chain,
+}
+
+impl Relations {
+    /// The layout's name as the command lines spell it (`unrecorded`, `full`, `chain`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Relations::Unrecorded => "unrecorded",
+            Relations::Full => "full",
+            Relations::Chain => "chain",
+        }
+    }
+}
+
+impl core::fmt::Display for Relations {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Everything a blob says about its model besides the weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelSpec {
@@ -104,6 +135,9 @@ pub struct ModelSpec {
     pub mlps: Vec<u8, MAX_MLPS>,
     /// Every layer, MLP after MLP.
     pub layers: Vec<LayerSpec, MAX_LAYERS>,
+    /// The relation layout of the training graphs (format version 2; version 1 blobs
+    /// read as [`Relations::Unrecorded`]).
+    pub relations: Relations,
 }
 
 /// The widths a PropNet module's wiring fixes, derived during validation.

@@ -10,8 +10,8 @@ pub use engine::{Engine, Workspace};
 pub use grad::GraphGrad;
 
 use crate::blob::spec::{ModelSpec, MAX_LAYERS, MAX_MLPS};
-use crate::blob::{parse, ModelKind};
-use crate::error::Result;
+use crate::blob::{parse, ModelKind, Relations};
+use crate::error::{Error, Result};
 use crate::nn::Linear;
 use heapless::Vec;
 
@@ -59,6 +59,19 @@ impl<'a> Model<'a> {
     /// The spec the blob carries.
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
+    }
+
+    /// Checks that graphs of the `built` relation layout are the ones this model was
+    /// trained on: `Ok` if they are, or if the blob does not record its layout
+    /// ([`Relations::Unrecorded`], format version 1); [`Error::GraphRelations`] otherwise.
+    /// Hosts call it once, when they decide which graphs to build.
+    pub fn check_relations(&self, built: Relations) -> Result<()> {
+        let trained = self.spec.relations;
+        if trained == Relations::Unrecorded || trained == built {
+            Ok(())
+        } else {
+            Err(Error::GraphRelations { trained, built })
+        }
     }
 
     /// The model kind.

@@ -18,6 +18,7 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use panic_semihosting as _;
 use propnet_core::control::{Planner, TargetHeight};
+use propnet_core::blob::Relations;
 use propnet_core::{include_blob, Engine, Graph, Model, Workspace};
 
 /// The model, read in place from flash.
@@ -268,6 +269,15 @@ fn main() -> ! {
     paint_stack();
     let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
     let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
+    // The graphs built here: the rope's chain, or the cradle's full relation set.
+    let layout = if ROPE {
+        Relations::Chain
+    } else {
+        Relations::Full
+    };
+    model
+        .check_relations(layout)
+        .unwrap_or_else(|_| fail("blob trained on another relation layout"));
     cp.SYST.set_clock_source(SystClkSource::Core);
     cp.SYST.set_reload(0x00FF_FFFF);
     cp.SYST.clear_current();

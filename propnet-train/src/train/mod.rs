@@ -18,7 +18,7 @@ use burn::tensor::{Device, Tensor};
 use data::{make_batch, Rollouts, Sample};
 use model::{forward, Batch, Net};
 use plotters::style::RGBColor;
-use propnet_core::blob::{Dims, Norm, PropNetShape, VanillaShape};
+use propnet_core::blob::{Dims, Norm, PropNetShape, Relations, VanillaShape};
 use propnet_core::{Model, ModelKind, ModelSpec};
 use propnet_scenes::Rng;
 use serde::{Deserialize, Serialize};
@@ -261,7 +261,7 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
         pos: 2,
     };
     let (p, v) = (cfg.size.propnet_shape(), cfg.size.vanilla_shape());
-    Ok(match cfg.model.as_str() {
+    let spec = match cfg.model.as_str() {
         "propnet" => ModelSpec::propnet(dims, norm, scene.dt(), cfg.steps, &p)?,
         "vanilla" => ModelSpec::vanilla(dims, norm, scene.dt(), cfg.steps, &v)?,
         "in" => ModelSpec::interaction(dims, norm, scene.dt(), &v)?,
@@ -270,7 +270,16 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
                 "unknown model {m} (in, vanilla, propnet)"
             )))
         }
-    })
+    };
+    Ok(spec.with_relations(relations_of(cfg, scene)))
+}
+
+/// The relation layout of the graphs `cfg` trains on (recorded in the blob).
+fn relations_of(cfg: &TrainConfig, scene: Scene) -> Relations {
+    match scene {
+        Scene::Rope => propnet_firmware_sim::rope::relations(cfg.rope_graph),
+        _ => Relations::Full,
+    }
 }
 
 /// The next input of an unrolled step: the previous input `x` `(rows, attr + state +
@@ -419,7 +428,12 @@ pub(crate) fn start_run(
         let st: TrainState = read_json(&dir.join("state.json"))?;
         let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
         let m = blob.model()?;
-        if m.spec() != spec {
+        // A checkpoint of format version 1 does not record its relation layout.
+        let mut saved = m.spec().clone();
+        if saved.relations == Relations::Unrecorded {
+            saved.relations = spec.relations;
+        }
+        if saved != *spec {
             return Err(HostError::Input(
                 "checkpoint spec differs from the config's".into(),
             ));
@@ -493,6 +507,14 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
                     s.layers.len()
                 )));
             }
+            m.check_relations(spec.relations).map_err(|e| {
+                HostError::Input(format!(
+                    "--init {}: {e}: pass --rope-graph {}",
+                    p.display(),
+                    s.relations
+                ))
+            })?;
+            let s = s.with_relations(spec.relations);
             let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
             Some((s, w))
         }

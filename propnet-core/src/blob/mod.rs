@@ -86,6 +86,22 @@ impl From<HeaderV1> for Header {
     }
 }
 
+/// Decodes a header of this format version. Each version's decoding is a function of its
+/// own (never inlined): measured on the Cortex-M4F build, this gave the lowest stack
+/// high-water mark over the firmware configurations.
+#[inline(never)]
+fn decode(hbytes: &[u8]) -> Option<Header> {
+    postcard::from_bytes_crc32(hbytes, CRC.digest()).ok()
+}
+
+/// Decodes a header of format version 1.
+#[inline(never)]
+fn decode_v1(hbytes: &[u8]) -> Option<Header> {
+    postcard::from_bytes_crc32::<HeaderV1>(hbytes, CRC.digest())
+        .ok()
+        .map(Header::from)
+}
+
 /// Rounds `x` up to a multiple of [`WEIGHTS_ALIGN`].
 const fn align_up(x: usize) -> usize {
     x.div_ceil(WEIGHTS_ALIGN) * WEIGHTS_ALIGN
@@ -199,12 +215,12 @@ pub fn parse(bytes: &[u8]) -> Result<Parsed<'_>> {
         });
     }
     let hbytes = &bytes[PREFIX_LEN..hend];
-    let header: Header = if version == 1 {
-        postcard::from_bytes_crc32::<HeaderV1>(hbytes, CRC.digest()).map(Header::from)
+    let header = if version == 1 {
+        decode_v1(hbytes)
     } else {
-        postcard::from_bytes_crc32(hbytes, CRC.digest())
+        decode(hbytes)
     }
-    .map_err(|_| Error::BlobHeaderCorrupt)?;
+    .ok_or(Error::BlobHeaderCorrupt)?;
     let off = align_up(hend);
     let need = (header.n_weights as usize)
         .checked_mul(4)

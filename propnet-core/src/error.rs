@@ -163,7 +163,7 @@ impl fmt::Display for Error {
             Error::BlobBadMagic => write!(f, "not a PropNet blob (bad magic)"),
             Error::BlobVersion { found, supported } => write!(
                 f,
-                "blob format version {found}, this build reads versions {} to {supported}: re-export the model with this version of `propnet`", crate::blob::OLDEST_VERSION
+                "blob format version {found}, this build reads versions {} to {supported}", crate::blob::OLDEST_VERSION
             ),
             Error::BlobHeaderCorrupt => write!(f, "blob header corrupt (decode or CRC32 failure)"),
             Error::BlobTrailingBytes { expected, found } => {

@@ -97,8 +97,8 @@ enum Cmd {
         #[arg(long, default_value_t = 18)]
         relations: usize,
     },
-    /// Average the weights of checkpoints of one run (weight averaging: the mean of the
-    /// last epochs' weights often rolls out better than any one of them).
+    /// Average the weights of checkpoints of one run (weight averaging over its last
+    /// epochs; evaluate the result like any blob).
     Average {
         /// The blobs (same spec: one run's checkpoints), e.g. `--model snap/*.pnb`.
         #[arg(long = "model", num_args = 1.., required = true)]

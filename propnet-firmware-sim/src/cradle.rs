@@ -135,6 +135,31 @@ impl<'b, 'w> AnglePlanner<'b, 'w> {
         Ok(c)
     }
 
+    /// Rolls the model out from each of `angles` (radians; forward only) and moves the
+    /// current angle to the one of lowest model cost, counted in the best kept: a coarse
+    /// scan before the Adam steps, so that they start in the basin of the target's swing
+    /// (the cost, a maximum over the horizon, is piecewise and its gradient can point away).
+    pub fn scan(&mut self, angles: &[f32]) -> Result<(), Error> {
+        let mut best = (f32::INFINITY, self.theta);
+        for &a in angles {
+            let a = a.clamp(0.0, core::f32::consts::FRAC_PI_2);
+            let (g, _) = start_graph(a as f64)?;
+            let c = self
+                .planner
+                .cost(&mut self.engine, &mut (), &g, &mut self.obj)?;
+            if c < best.0 {
+                best = (c, a);
+            }
+        }
+        if best.0 < self.best.0 {
+            self.best = best;
+        }
+        if best.0.is_finite() {
+            self.theta = best.1;
+        }
+        Ok(())
+    }
+
     /// The model cost at the current angle (a rollout), counted in the best kept.
     pub fn evaluate(&mut self) -> Result<f32, Error> {
         let (g, _) = start_graph(self.theta as f64)?;

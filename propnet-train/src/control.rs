@@ -5,7 +5,8 @@
 //! highest point reaches a target height. The model is rolled out for `horizon` steps
 //! from the angle, the cost is `(max_t y_right - target)^2`, and its gradient with respect
 //! to the initial states (back-propagated through the whole rollout by the core) is
-//! chained to the angle; Adam (lr 0.1 on the angle in radians) runs 50 iterations from 45°.
+//! chained to the angle; Adam (lr 0.1 on the angle in radians) runs 50 iterations from the
+//! best of a coarse scan (8 forward rollouts from 10° to 80°; without it, from 45°).
 //! Targets are the peak heights the ground-truth simulator gives from angles drawn
 //! uniformly in [15°, 75°]; the metric is the MSE in degrees² between the found and the
 //! true angles.
@@ -44,6 +45,9 @@ pub struct CradleTask {
     pub lr: f32,
     /// Initial angle (degrees).
     pub start_deg: f64,
+    /// Angles of the coarse scan before the Adam iterations: this many, evenly from 10° to
+    /// 80° (0: none; Adam starts at `start_deg`). Each costs one forward rollout.
+    pub scan: usize,
     /// Seed of the target angles.
     pub seed: u64,
 }
@@ -55,6 +59,7 @@ impl Default for CradleTask {
             iters: 50,
             lr: 0.1,
             start_deg: 45.0,
+            scan: 8,
             seed: 2019,
         }
     }
@@ -108,6 +113,7 @@ pub fn run_cradle(
             start,
             task.lr,
         )?;
+        p.scan(&scan_angles(task.scan))?;
         for _ in 0..task.iters {
             p.iterate()?;
             iters += 1;
@@ -125,6 +131,17 @@ pub fn run_cradle(
         progress.inc(1);
     }
     Ok((out, t0.elapsed().as_secs_f64() / iters.max(1) as f64))
+}
+
+/// `n` angles evenly from 10° to 80° (radians; one at 45° for `n` = 1).
+pub fn scan_angles(n: usize) -> Vec<f32> {
+    match n {
+        0 => Vec::new(),
+        1 => vec![45f32.to_radians()],
+        _ => (0..n)
+            .map(|k| (10.0 + 70.0 * k as f64 / (n - 1) as f64).to_radians() as f32)
+            .collect(),
+    }
 }
 
 /// The targets: true angles U(15°, 75°) (seeded per target) and the peak heights the
@@ -206,8 +223,17 @@ pub fn cradle_report(
     let mut s = String::new();
     s.push_str(&format!(
         "cradle: choose the initial angle so the right ball peaks at a target height\n\
-         {} targets (true angles U(15, 75) deg, seed {}), {} Adam iterations (lr {} rad) from {} deg, horizon {} steps\n\n",
-        task.targets, task.seed, task.iters, task.lr, task.start_deg, CRADLE_HORIZON
+         {} targets (true angles U(15, 75) deg, seed {}), {} Adam iterations (lr {} rad) from {}, horizon {} steps\n\n",
+        task.targets,
+        task.seed,
+        task.iters,
+        task.lr,
+        if task.scan == 0 {
+            format!("{} deg", task.start_deg)
+        } else {
+            format!("the best of a scan of {} angles from 10 to 80 deg", task.scan)
+        },
+        CRADLE_HORIZON
     ));
     s.push_str(&format!(
         "memory per planner: workspace {} bytes (Workspace<{CRADLE_N}, {CRADLE_R}, {CRADLE_GRAD_F}>) + planner {} bytes (Planner<{CRADLE_N}, {CRADLE_R}, {CRADLE_HORIZON}>: the {CRADLE_HORIZON} predicted states, plan, Adam moments)\n",

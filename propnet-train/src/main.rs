@@ -291,6 +291,10 @@ enum Cmd {
         /// Number of targets (cradle).
         #[arg(long, default_value_t = 20)]
         targets: usize,
+        /// Cradle: angles of the coarse scan (forward rollouts, evenly from 10° to 80°) whose
+        /// best starts the Adam iterations; 0: start at 45°.
+        #[arg(long, default_value_t = 8)]
+        scan: usize,
         /// Episodes per condition (rope; default 5), or episodes (box; default 10).
         #[arg(long)]
         episodes: Option<usize>,
@@ -673,6 +677,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             task,
             models,
             targets,
+            scan,
             episodes,
             lr_rope,
             graph: GraphArg { rope_graph },
@@ -695,6 +700,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 TaskArg::Cradle => {
                     let t = propnet_train::control::CradleTask {
                         targets,
+                        scan,
                         iters: iters.unwrap_or(50),
                         lr,
                         seed,

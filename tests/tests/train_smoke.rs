@@ -152,3 +152,57 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     assert_eq!(st.lr, st2.lr, "the learning-rate schedule resumes too");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A rope model records the graph it was trained on; fine-tuning it on another graph is
+/// refused (`--init`), on the same graph accepted.
+#[test]
+fn a_trained_rope_blob_records_its_graph() {
+    use propnet_core::blob::Relations;
+    use propnet_train::dataset::generate_rope;
+    let dir = std::env::temp_dir().join(format!("propnet-graph-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("rope.safetensors");
+    write_safetensors(&data, &generate_rope(3, 9, 15, None, false).unwrap()).unwrap();
+    let cfg = TrainConfig {
+        valid_frac: 0.34,
+        valid_rollouts: 1,
+        epochs: 1,
+        iters: 4,
+        batch: 2,
+        focus: 0.0,
+        unroll: 1,
+        rope_graph: RopeGraph::Chain,
+        ..tiny("rope", &data)
+    };
+    let chain = dir.join("chain.pnb");
+    train(cfg.clone(), &chain, false, false).unwrap();
+    let blob = propnet_train::blobio::AlignedBlob::read(&chain).unwrap();
+    assert_eq!(blob.model().unwrap().spec().relations, Relations::Chain);
+    let refused = train(
+        TrainConfig {
+            init: Some(chain.clone()),
+            rope_graph: RopeGraph::Full,
+            ..cfg.clone()
+        },
+        &dir.join("full.pnb"),
+        false,
+        false,
+    )
+    .err()
+    .expect("a chain model fine-tuned on the full graph is refused");
+    assert!(
+        refused.to_string().contains("--rope-graph chain"),
+        "{refused}"
+    );
+    train(
+        TrainConfig {
+            init: Some(chain.clone()),
+            ..cfg
+        },
+        &dir.join("chain2.pnb"),
+        false,
+        false,
+    )
+    .unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -188,8 +188,7 @@ fn a_trained_rope_blob_records_its_graph() {
         false,
         false,
     )
-    .err()
-    .expect("a chain model fine-tuned on the full graph is refused");
+    .expect_err("a chain model fine-tuned on the full graph is refused");
     assert!(
         refused.to_string().contains("--rope-graph chain"),
         "{refused}"

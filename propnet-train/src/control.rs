@@ -5,8 +5,8 @@
 //! highest point reaches a target height. The model is rolled out for `horizon` steps
 //! from the angle, the cost is `(max_t y_right - target)^2`, and its gradient with respect
 //! to the initial states (back-propagated through the whole rollout by the core) is
-//! chained to the angle; Adam (lr 0.1 on the angle in radians) runs 50 iterations from the
-//! best of a coarse scan (8 forward rollouts from 10° to 80°; without it, from 45°).
+//! chained to the angle; Adam (lr 0.1 on the angle in radians) runs 50 iterations from 45°,
+//! or from the best of a coarse scan of forward rollouts (`scan`).
 //! Targets are the peak heights the ground-truth simulator gives from angles drawn
 //! uniformly in [15°, 75°]; the metric is the MSE in degrees² between the found and the
 //! true angles.
@@ -59,7 +59,7 @@ impl Default for CradleTask {
             iters: 50,
             lr: 0.1,
             start_deg: 45.0,
-            scan: 8,
+            scan: 0,
             seed: 2019,
         }
     }

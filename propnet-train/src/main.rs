@@ -291,9 +291,9 @@ enum Cmd {
         /// Number of targets (cradle).
         #[arg(long, default_value_t = 20)]
         targets: usize,
-        /// Cradle: angles of the coarse scan (forward rollouts, evenly from 10° to 80°) whose
+        /// Cradle: angles of a coarse scan (forward rollouts, evenly from 10° to 80°) whose
         /// best starts the Adam iterations; 0: start at 45°.
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 0)]
         scan: usize,
         /// Episodes per condition (rope; default 5), or episodes (box; default 10).
         #[arg(long)]

@@ -17,8 +17,8 @@ use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use panic_semihosting as _;
-use propnet_core::control::{Planner, TargetHeight};
 use propnet_core::blob::Relations;
+use propnet_core::control::{Planner, TargetHeight};
 use propnet_core::{include_blob, Engine, Graph, Model, Workspace};
 
 /// The model, read in place from flash.

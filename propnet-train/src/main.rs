@@ -8,6 +8,36 @@ use propnet_train::{dataset, demo, eval, import, reference, synth, HostError};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// `print!` to stdout, ending the process quietly (success) when stdout was closed early
+/// (`propnet ... | head`) instead of panicking as `print!` does.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = write!(std::io::stdout(), $($arg)*) {
+            stdout_failed(e);
+        }
+    }};
+}
+
+/// `println!` to stdout, as [`out!`].
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($arg)*) {
+            stdout_failed(e);
+        }
+    }};
+}
+
+/// Ends the process after a failed write to stdout: quietly for a closed pipe.
+fn stdout_failed(e: std::io::Error) -> ! {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("propnet: writing to stdout: {e}");
+    std::process::exit(1);
+}
+
 #[derive(Parser)]
 #[command(
     name = "propnet",
@@ -382,7 +412,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             let blob = import::import_authors(scene, &weights, &stat)?;
             write_atomic(&out, blob.bytes())?;
             let m = blob.model()?;
-            println!(
+            outln!(
                 "wrote {} ({} bytes, {:?}, {} layers)",
                 out.display(),
                 blob.bytes().len(),
@@ -400,9 +430,9 @@ fn run(cli: Cli) -> Result<(), HostError> {
             let blob = AlignedBlob::read(&model)?;
             let m = blob.model()?;
             let report = reference::check(&m, scene, &valid_dir, rope_graph, !json)?;
-            print!("{}", report.table());
+            out!("{}", report.table());
             if json {
-                println!("{}", report.json());
+                outln!("{}", report.json());
             }
         }
         Cmd::Eval {
@@ -417,7 +447,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             let m = blob.model()?;
             if m.kind() == propnet_core::ModelKind::PartialObs {
                 let r = eval::eval_box(&m, &data, from, limit, !json)?;
-                println!(
+                outln!(
                     "eval box: {} rollouts from {from}, decoded position MAE {:.4}, roller error / latent spread: one step {:.4}, {} steps {:.4}",
                     r.rollouts,
                     r.decode_pos_mae,
@@ -426,12 +456,12 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     r.roll10_rel
                 );
                 if json {
-                    println!("{}", r.json());
+                    outln!("{}", r.json());
                 }
                 return Ok(());
             }
             let r = eval::eval(&m, &data, from, limit, rope_graph, !json)?;
-            println!(
+            outln!(
                 "eval {}: {} rollouts from {from}, MSE mean {:.4} median {:.4}",
                 r.scene.name(),
                 r.mse.len(),
@@ -439,7 +469,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 r.median()
             );
             if json {
-                println!("{}", r.json());
+                outln!("{}", r.json());
             }
         }
         Cmd::Info {
@@ -451,32 +481,35 @@ fn run(cli: Cli) -> Result<(), HostError> {
             let m = blob.model()?;
             let s = m.spec();
             let b = blob.bytes();
-            println!(
+            outln!(
                 "format version {}, relation layout of the training graphs: {}",
                 u32::from_le_bytes([b[8], b[9], b[10], b[11]]),
                 s.relations
             );
-            println!(
+            outln!(
                 "kind {:?}, L = {}, decoder L = {}, history {}",
-                s.kind, s.steps, s.decoder_steps, s.history
+                s.kind,
+                s.steps,
+                s.decoder_steps,
+                s.history
             );
-            println!("dims {:?}, dt {}", s.dims, s.dt);
-            println!("layers:");
+            outln!("dims {:?}, dt {}", s.dims, s.dt);
+            outln!("layers:");
             for (i, l) in s.layers.iter().enumerate() {
-                println!(
+                outln!(
                     "  {i:2}: {:4} -> {:4}{}",
                     l.n_in,
                     l.n_out,
                     if l.relu { " relu" } else { "" }
                 );
             }
-            println!(
+            outln!(
                 "arena at {objects} objects / {relations} relations: {} floats ({} bytes); {} multiply-adds per step",
                 m.arena_floats(objects, relations),
                 m.arena_bytes(objects, relations),
                 m.multiply_adds(objects, relations)
             );
-            println!(
+            outln!(
                 "gradient calls (backward, MPC) at {objects} objects / {relations} relations: {} floats ({} bytes)",
                 m.grad_arena_floats(objects, relations),
                 4 * m.grad_arena_floats(objects, relations)
@@ -489,7 +522,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 .collect::<std::result::Result<Vec<_>, _>>()?;
             let avg = propnet_train::blobio::average(&blobs)?;
             write_atomic(&out, avg.bytes())?;
-            println!(
+            outln!(
                 "wrote {} (the mean of {} blobs' weights)",
                 out.display(),
                 blobs.len()
@@ -502,7 +535,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             };
             let blob = propnet_train::blobio::upgrade(&AlignedBlob::read(&model)?, layout)?;
             write_atomic(&out, blob.bytes())?;
-            println!(
+            outln!(
                 "wrote {} ({} bytes, format version {}, {layout} relation layout)",
                 out.display(),
                 blob.bytes().len(),
@@ -529,7 +562,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             };
             let blob = encode(&spec, &synth::random_weights(&spec, seed))?;
             write_atomic(&out, blob.bytes())?;
-            println!(
+            outln!(
                 "wrote {} ({} bytes, {:?})",
                 out.display(),
                 blob.bytes().len(),
@@ -555,7 +588,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 true,
             )?;
             dataset::write_safetensors(&out, &t)?;
-            println!(
+            outln!(
                 "wrote {} ({} rollouts of {})",
                 out.display(),
                 rollouts,
@@ -571,7 +604,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
         } => {
             if scene == Scene::Rope {
                 let v = dataset::validate_rope(&data, limit)?;
-                println!(
+                outln!(
                     "rope vs {}: {} steps; one-step velocity error (max over masses) median {:.4} p90 {:.3} p99 {:.3} (mean speed {:.1}); first state: end-to-end median {:.1}, mean speed median {:.1}",
                     data.display(),
                     v.errors.len(),
@@ -583,22 +616,22 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     v.initial_speed()
                 );
                 for (step, rel_x, spring, vx) in &v.layout {
-                    println!(
+                    outln!(
                         "  step {step}: moving masses' mean x relative to the pin {rel_x:.1}, neighbour distance {spring:.2}, mean vx {vx:.1}"
                     );
                 }
                 if json {
-                    println!("{}", v.json());
+                    outln!("{}", v.json());
                 }
                 return Ok(());
             }
             if scene == Scene::Box {
                 let v = dataset::box_stats(&data, limit)?;
-                println!("box statistics of {}: {v}", data.display());
+                outln!("box statistics of {}: {v}", data.display());
                 return Ok(());
             }
             let v = dataset::validate_cradle(&data, limit, plot.as_deref(), !json)?;
-            println!(
+            outln!(
                 "cradle vs {}: {} rollouts, position MSE mean {:.4} max {:.4}; right-ball peak |diff| mean {:.3} max {:.3}",
                 data.display(),
                 v.rows.len(),
@@ -608,7 +641,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 v.peak_abs_diff_max()
             );
             if json {
-                println!("{}", v.json());
+                outln!("{}", v.json());
             }
         }
         Cmd::Train {
@@ -665,14 +698,14 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 rope_graph: rope_graph.unwrap_or_default(),
             };
             let st = propnet_train::train::train(cfg, &out, resume, true)?;
-            println!(
+            outln!(
                 "trained {} epochs; best validation criterion (rollout MSE; box: L_encode + λ L_forward / spread) {:.4}; wrote {}",
                 st.epoch,
                 st.best.unwrap_or(f64::NAN),
                 out.display()
             );
         }
-        Cmd::Demo { model, theta } => print!("{}", demo::demo(&model, theta)?),
+        Cmd::Demo { model, theta } => out!("{}", demo::demo(&model, theta)?),
         Cmd::Control {
             task,
             models,
@@ -706,7 +739,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         seed,
                         ..Default::default()
                     };
-                    print!(
+                    out!(
                         "{}",
                         propnet_train::control::cradle_report(&t, &models, json, Some(&gif))?
                     );
@@ -724,7 +757,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         graph: rope_graph,
                         ..Default::default()
                     };
-                    print!(
+                    out!(
                         "{}",
                         propnet_train::control::rope_report(&t, &models, json, Some(&gif))?
                     );
@@ -740,7 +773,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         },
                         seed,
                     };
-                    print!(
+                    out!(
                         "{}",
                         propnet_train::control::box_report(&t, &models, json, Some(&gif))?
                     );

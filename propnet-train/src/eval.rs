@@ -68,10 +68,7 @@ pub fn eval(
     progress: bool,
 ) -> Result<EvalReport> {
     let scene = scene_of(model)?;
-    let graph = match scene {
-        Scene::Rope => propnet_firmware_sim::rope::graph_for(model, graph)?,
-        _ => scene::RopeGraph::Full,
-    };
+    let graph = scene::rope_graph_for(model, scene, graph)?;
     if scene == Scene::Box {
         return Err(HostError::Input(
             "eval measures dynamics rollouts; box is partially observed".into(),

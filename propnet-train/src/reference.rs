@@ -204,10 +204,7 @@ pub fn check(
     graph: Option<RopeGraph>,
     progress: bool,
 ) -> Result<Report> {
-    let graph = match scene {
-        Scene::Rope => propnet_firmware_sim::rope::graph_for(model, graph)?,
-        _ => RopeGraph::Full,
-    };
+    let graph = scene::rope_graph_for(model, scene, graph)?;
     let files = valid_files(dir, scene)?;
     let bar = crate::progress::bar(files.len() as u64, "rollouts", progress);
     let mut rollouts = Vec::new();

@@ -102,6 +102,20 @@ pub fn cradle_graph() -> Result<Graph<CRADLE_N, CRADLE_R>> {
     graph_with(Scene::Cradle.dims(), CRADLE_N, &rels)
 }
 
+/// The rope graph to build for `model` in `scene`: for the rope, `flag` or the layout the
+/// blob records (`propnet_firmware_sim::rope::graph_for`, which refuses a contradiction);
+/// other scenes have one layout, and `flag` does not apply.
+pub fn rope_graph_for(
+    model: &propnet_core::Model<'_>,
+    scene: Scene,
+    flag: Option<RopeGraph>,
+) -> Result<RopeGraph> {
+    Ok(match scene {
+        Scene::Rope => propnet_firmware_sim::rope::graph_for(model, flag)?,
+        _ => RopeGraph::Full,
+    })
+}
+
 /// An empty rope graph of `masses` masses plus 2 cylinders, with the relations of `graph`.
 pub fn rope_graph(masses: usize, graph: RopeGraph) -> Result<Graph<ROPE_N, ROPE_R>> {
     if !(3..=20).contains(&masses) {

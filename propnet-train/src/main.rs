@@ -145,8 +145,8 @@ enum Cmd {
         model: PathBuf,
         /// The layout of its training graphs: `full` (cradle, box, the authors' rope graph)
         /// or `chain` (a rope model trained with `--rope-graph chain`).
-        #[arg(long, value_enum)]
-        layout: LayoutArg,
+        #[arg(long)]
+        layout: RopeGraph,
         /// Output blob (may be the input; written atomically).
         #[arg(long)]
         out: PathBuf,
@@ -368,15 +368,6 @@ enum TaskArg {
     Box,
 }
 
-/// Relation layouts on the command line.
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum LayoutArg {
-    /// The scene's full relation set.
-    Full,
-    /// The rope's chain: springs and mass-cylinder collision candidates.
-    Chain,
-}
-
 /// Model kinds on the command line.
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum KindArg {
@@ -529,10 +520,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             );
         }
         Cmd::UpgradeBlob { model, layout, out } => {
-            let layout = match layout {
-                LayoutArg::Full => propnet_core::blob::Relations::Full,
-                LayoutArg::Chain => propnet_core::blob::Relations::Chain,
-            };
+            let layout = propnet_firmware_sim::rope::relations(layout);
             let blob = propnet_train::blobio::upgrade(&AlignedBlob::read(&model)?, layout)?;
             write_atomic(&out, blob.bytes())?;
             outln!(

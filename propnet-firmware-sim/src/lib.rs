@@ -12,12 +12,15 @@
 //!   truth's peak height, and gradient descent on the release angle.
 //! - [`firmware`]: the firmware-shaped controller (static memory, boot from a blob, one
 //!   call per tick, a defined outcome for every fault) and the fault-injecting simulator.
+//! - [`stdout`]: [`out!`] and [`outln!`], printing for the host binaries that exits quietly on a
+//!   closed pipe.
 #![deny(missing_docs)]
 
 pub mod boxes;
 pub mod cradle;
 pub mod firmware;
 pub mod rope;
+pub mod stdout;
 
 pub use propnet_core;
 pub use propnet_scenes;

@@ -6,7 +6,7 @@ use clap::Parser;
 use propnet_firmware_sim::firmware::{self, Faults};
 use propnet_firmware_sim::propnet_scenes::RopeGraph;
 use propnet_firmware_sim::rope::{self, MpcSettings};
-use propnet_firmware_sim::{boxes, cradle};
+use propnet_firmware_sim::{boxes, cradle, outln};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -126,7 +126,7 @@ fn main() -> ExitCode {
     let (task, metric, episode): (&str, &str, Box<dyn Fn(usize) -> Outcome>) = if is_cradle {
         let iters = cli.iters.unwrap_or(50);
         let lr = cli.lr.unwrap_or(0.1);
-        println!(
+        outln!(
             "cradle firmware loop: {} (flash {} bytes), one Adam step (lr {lr} rad) on the release angle per tick through a {}-step rollout, release after {} planning ticks (at most {} ticks), start 45 deg, budget {} us, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
@@ -156,7 +156,7 @@ fn main() -> ExitCode {
                     &f,
                     b,
                 )?;
-                println!(
+                outln!(
                     "episode {e}: true angle {true_deg:.2} deg, target {target:.2}; released at {} -> peak {:.2}",
                     run.released_deg
                         .map_or("never (no usable readings)".to_string(), |d| format!("{d:.2} deg")),
@@ -171,7 +171,7 @@ fn main() -> ExitCode {
             lr: cli.lr.unwrap_or(boxes::MpcSettings::default().lr),
             ..Default::default()
         };
-        println!(
+        outln!(
             "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), {} Adam iterations per tick (lr {}), budget {} us, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
@@ -228,7 +228,7 @@ fn main() -> ExitCode {
             );
             return ExitCode::from(2);
         };
-        println!(
+        outln!(
             "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick (lr {}), budget {} us, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
@@ -255,15 +255,15 @@ fn main() -> ExitCode {
             }),
         )
     };
-    println!("faults: {faults:?}");
-    println!("\n| episode | {metric} | tick us min / mean / max | normal | dropped | stale | NaN/Inf | plan failed | overrun | NaN out | saturated |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    outln!("faults: {faults:?}");
+    outln!("\n| episode | {metric} | tick us min / mean / max | normal | dropped | stale | NaN/Inf | plan failed | overrun | NaN out | saturated |");
+    outln!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut js = Vec::new();
     for e in 0..cli.episodes {
         match episode(e) {
             Ok(r) => {
                 let c = r.counts;
-                println!(
+                outln!(
                     "| {e} | {:.2} | {} / {:.0} / {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                     r.metric,
                     r.tick_us.0,
@@ -288,16 +288,16 @@ fn main() -> ExitCode {
                 }));
             }
             Err(err) => {
-                println!("boot refused: {err}");
+                outln!("boot refused: {err}");
                 if cli.json {
-                    println!("{}", serde_json::json!({ "boot_refused": err.to_string() }));
+                    outln!("{}", serde_json::json!({ "boot_refused": err.to_string() }));
                 }
                 return ExitCode::from(3);
             }
         }
     }
     if cli.json {
-        println!(
+        outln!(
             "{}",
             serde_json::json!({ "task": task, "metric": metric, "episodes": js })
         );

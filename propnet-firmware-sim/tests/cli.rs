@@ -1,5 +1,5 @@
 //! The `propnet-firmware-sim` command line: `--seed` and `--lr` reach the loop, and a bad
-//! learning rate is refused before boot.
+//! learning rate is refused before boot; a closed stdout ends the run quietly.
 
 use std::process::{Command, Output};
 
@@ -113,4 +113,32 @@ fn the_rope_graph_is_the_one_the_blob_records() {
         stdout.contains("boot refused") && stdout.contains("full graph"),
         "{stdout}"
     );
+}
+
+#[test]
+fn a_closed_stdout_ends_the_run_quietly() {
+    // The reader goes away at once (as `| head -1` does after one line); twenty episodes
+    // print long after that, so their writes meet a closed pipe.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_propnet-firmware-sim"))
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .args([
+            "--task",
+            "rope",
+            "--mcu",
+            "--episodes",
+            "20",
+            "--faults",
+            "none",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn propnet-firmware-sim");
+    drop(child.stdout.take());
+    let out = child
+        .wait_with_output()
+        .expect("wait for propnet-firmware-sim");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(0), "{err}");
 }

@@ -2,41 +2,12 @@
 
 use clap::{Parser, Subcommand};
 use propnet_core::ModelKind;
+use propnet_firmware_sim::{out, outln};
 use propnet_train::blobio::{encode, write_atomic, AlignedBlob};
 use propnet_train::scene::{RopeGraph, Scene};
 use propnet_train::{dataset, demo, eval, import, reference, synth, HostError};
 use std::path::PathBuf;
 use std::process::ExitCode;
-
-/// `print!` to stdout, ending the process quietly (success) when stdout was closed early
-/// (`propnet ... | head`) instead of panicking as `print!` does.
-macro_rules! out {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        if let Err(e) = write!(std::io::stdout(), $($arg)*) {
-            stdout_failed(e);
-        }
-    }};
-}
-
-/// `println!` to stdout, as [`out!`].
-macro_rules! outln {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        if let Err(e) = writeln!(std::io::stdout(), $($arg)*) {
-            stdout_failed(e);
-        }
-    }};
-}
-
-/// Ends the process after a failed write to stdout: quietly for a closed pipe.
-fn stdout_failed(e: std::io::Error) -> ! {
-    if e.kind() == std::io::ErrorKind::BrokenPipe {
-        std::process::exit(0);
-    }
-    eprintln!("propnet: writing to stdout: {e}");
-    std::process::exit(1);
-}
 
 #[derive(Parser)]
 #[command(

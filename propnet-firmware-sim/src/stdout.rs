@@ -33,13 +33,10 @@ macro_rules! out {
 /// `println!` to stdout, as [`out!`](crate::out).
 #[macro_export]
 macro_rules! outln {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        if let Err(e) = writeln!(std::io::stdout(), $($arg)*) {
-            $crate::stdout::failed(
-                option_env!("CARGO_BIN_NAME").unwrap_or(env!("CARGO_CRATE_NAME")),
-                e,
-            );
-        }
-    }};
+    () => {
+        $crate::out!("\n")
+    };
+    ($($arg:tt)*) => {
+        $crate::out!("{}\n", format_args!($($arg)*))
+    };
 }

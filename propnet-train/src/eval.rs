@@ -30,13 +30,15 @@ impl EvalReport {
         median(&self.mse)
     }
 
-    /// JSON summary: `rollouts`, `mse_mean`, `mse_median`.
+    /// JSON summary: `scene`, `rollouts`, `mse_mean`, `mse_median`, and `mse`, each
+    /// rollout's MSE in dataset order.
     pub fn json(&self) -> serde_json::Value {
         serde_json::json!({
             "scene": self.scene.name(),
             "rollouts": self.mse.len(),
             "mse_mean": self.mean(),
             "mse_median": self.median(),
+            "mse": self.mse,
         })
     }
 }

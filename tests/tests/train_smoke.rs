@@ -154,7 +154,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
 }
 
 /// A rope model records the graph it was trained on; fine-tuning it on another graph is
-/// refused (`--init`), on the same graph accepted.
+/// refused (`--init`), on the same graph accepted. `eval` reports each rollout's MSE.
 #[test]
 fn a_trained_rope_blob_records_its_graph() {
     use propnet_core::blob::Relations;
@@ -178,6 +178,25 @@ fn a_trained_rope_blob_records_its_graph() {
     train(cfg.clone(), &chain, false, false).unwrap();
     let blob = propnet_train::blobio::AlignedBlob::read(&chain).unwrap();
     assert_eq!(blob.model().unwrap().spec().relations, Relations::Chain);
+    // `propnet eval --json` gives each rollout's MSE, and the mean and median of those.
+    let report =
+        propnet_train::eval::eval(&blob.model().unwrap(), &data, 0, None, None, false).unwrap();
+    let json = report.json();
+    let each: Vec<f64> = json["mse"]
+        .as_array()
+        .expect("`mse` lists each rollout's MSE")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(each.len(), 3);
+    assert_eq!(json["rollouts"], 3);
+    assert_eq!(
+        json["mse_mean"].as_f64().unwrap(),
+        each.iter().sum::<f64>() / 3.0
+    );
+    let mut sorted = each.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert_eq!(json["mse_median"].as_f64().unwrap(), sorted[1]);
     let refused = train(
         TrainConfig {
             init: Some(chain.clone()),

@@ -184,14 +184,14 @@ pub struct RopeStarts {
 }
 
 impl RopeStarts {
-    /// The first state of the first `limit` rollouts (all without) of a dataset in the
-    /// `rope_train` layout, whose ropes must have `masses` masses (and 2 cylinders).
-    pub fn load(path: &Path, masses: usize, limit: Option<usize>) -> Result<Self> {
+    /// The first state of rollouts `skip..skip + limit` (to the end without a limit) of a
+    /// dataset in the `rope_train` layout, whose ropes must have `masses` masses (and 2
+    /// cylinders); an error if that range holds no rollout.
+    pub fn load(path: &Path, masses: usize, skip: usize, limit: Option<usize>) -> Result<Self> {
         let f = TensorFile::read(path)?;
         let s = f.get_rank("states", 4)?;
         let (t, n) = (s.shape[1], s.shape[2]);
-        let b = limit.unwrap_or(s.shape[0]).min(s.shape[0]);
-        if n != masses + 2 || s.shape[3] != 4 || b == 0 || t == 0 {
+        if n != masses + 2 || s.shape[3] != 4 || t == 0 {
             return Err(HostError::Tensors {
                 path: f.path.clone(),
                 what: format!(
@@ -200,7 +200,17 @@ impl RopeStarts {
                 ),
             });
         }
-        let states = (0..b)
+        let end = limit.map_or(s.shape[0], |l| skip.saturating_add(l).min(s.shape[0]));
+        if skip >= end {
+            return Err(HostError::Tensors {
+                path: f.path.clone(),
+                what: format!(
+                    "no start in rollouts {skip}..{end} of {} (--start-skip, --start-limit)",
+                    s.shape[0]
+                ),
+            });
+        }
+        let states = (skip..end)
             .map(|r| {
                 (0..masses)
                     .map(|i| {
@@ -387,14 +397,16 @@ pub fn generate_box(rollouts: usize, seed: u64, progress: bool) -> Result<Vec<Ou
 }
 
 /// Generates a dataset of `scene`; `rope_starts` (rope only) is a dataset whose first
-/// states (of its first `start_limit` rollouts, all without) the rollouts start from
-/// ([`generate_rope`]).
+/// states (of its rollouts `start_skip..start_skip + start_limit`, to the end without a
+/// limit) the rollouts start from ([`generate_rope`]).
+#[allow(clippy::too_many_arguments)]
 pub fn generate(
     scene: Scene,
     rollouts: usize,
     seed: u64,
     rope_length: usize,
     rope_starts: Option<&Path>,
+    start_skip: usize,
     start_limit: Option<usize>,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
@@ -407,7 +419,7 @@ pub fn generate(
         Scene::Cradle => generate_cradle(rollouts, seed, progress),
         Scene::Rope => {
             let starts = match rope_starts {
-                Some(p) => Some(RopeStarts::load(p, rope_length, start_limit)?),
+                Some(p) => Some(RopeStarts::load(p, rope_length, start_skip, start_limit)?),
                 None => None,
             };
             generate_rope(rollouts, seed, rope_length, starts.as_ref(), progress)
@@ -563,6 +575,150 @@ pub fn validate_rope(data: &Path, limit: Option<usize>) -> Result<RopeValidation
         speed_scale: speed / cnt.max(1.0),
         initial,
         layout,
+    })
+}
+
+/// Perturbed starts drawn per rollout and size in [`rope_sensitivity`].
+pub const SENSITIVITY_DRAWS: u64 = 4;
+
+/// How far whole rope rollouts can be predicted: our simulator re-runs each rollout of a
+/// dataset from its first recorded state with its recorded impulses, as a model is rolled
+/// out, and the same from starts whose moving masses were moved a little. Every MSE is the
+/// models' rollout metric: squared position error averaged over all steps (the first
+/// included), all objects (cylinders too) and both coordinates.
+#[derive(Debug, Clone)]
+pub struct RopeSensitivity {
+    /// Per rollout: our re-simulation against the recorded positions.
+    pub resim: Vec<f64>,
+    /// The perturbation sizes: the std of the N(0, eps²) offset added to each coordinate of
+    /// every moving mass's first position.
+    pub eps: Vec<f64>,
+    /// Per size (as `eps`), per rollout: the perturbed re-simulation against the unperturbed
+    /// one, averaged over [`SENSITIVITY_DRAWS`] draws.
+    pub perturbed: Vec<Vec<f64>>,
+}
+
+impl RopeSensitivity {
+    /// JSON summary: `rollouts`, `resim_mse_mean`, `resim_mse_median`, and per size
+    /// `perturbed`: `eps`, `mse_mean`, `mse_median`.
+    pub fn json(&self) -> serde_json::Value {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        serde_json::json!({
+            "rollouts": self.resim.len(),
+            "resim_mse_mean": mean(&self.resim),
+            "resim_mse_median": crate::run::median(&self.resim),
+            "perturbed": self.eps.iter().zip(&self.perturbed).map(|(e, v)| serde_json::json!({
+                "eps": e, "mse_mean": mean(v), "mse_median": crate::run::median(v),
+            })).collect::<Vec<_>>(),
+        })
+    }
+}
+
+/// Runs [`RopeSensitivity`] on (the first `limit` rollouts of) a dataset in the
+/// `rope_train` layout, with perturbations of the sizes in `eps` (finite, not negative),
+/// drawn from `seed`.
+pub fn rope_sensitivity(
+    data: &Path,
+    limit: Option<usize>,
+    eps: &[f64],
+    seed: u64,
+) -> Result<RopeSensitivity> {
+    if let Some(e) = eps.iter().find(|e| !e.is_finite() || **e < 0.0) {
+        return Err(HostError::Input(format!(
+            "perturbation size {e}: must be finite and not negative"
+        )));
+    }
+    let f = TensorFile::read(data)?;
+    let s = f.get_rank("states", 4)?;
+    let a = f.get_rank("actions", 4)?;
+    let at = f.get_rank("attrs", 3)?;
+    let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
+    if t < 1 || n < 4 || s.shape[3] != 4 || a.shape[..3] != s.shape[..3] || at.shape[1] != n {
+        return Err(HostError::Tensors {
+            path: f.path.clone(),
+            what: format!(
+                "states {:?}, actions {:?}, attrs {:?}: not rope rollouts",
+                s.shape, a.shape, at.shape
+            ),
+        });
+    }
+    let m = n - 2;
+    let params = RopeParams {
+        masses: m,
+        ..RopeParams::default()
+    };
+    let count = limit.unwrap_or(b).min(b);
+    let st =
+        |r: usize, tt: usize, i: usize, c: usize| s.data[((r * t + tt) * n + i) * 4 + c] as f64;
+    let mse = |x: &[[f64; 2]], y: &[[f64; 2]]| -> f64 {
+        let sq: f64 = x
+            .iter()
+            .zip(y)
+            .map(|(p, q)| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2))
+            .sum();
+        sq / (t * n * 2) as f64
+    };
+    let mut resim = Vec::with_capacity(count);
+    let mut perturbed = vec![Vec::with_capacity(count); eps.len()];
+    for r in 0..count {
+        let cyl = [
+            [st(r, 0, m, 0), st(r, 0, m, 1)],
+            [st(r, 0, m + 1, 0), st(r, 0, m + 1, 1)],
+        ];
+        let rad = [
+            at.data[(r * n + m) * 3 + 2] as f64,
+            at.data[(r * n + m + 1) * 3 + 2] as f64,
+        ];
+        // Positions (T·n, masses then the two fixed cylinders) from the first state with
+        // every moving mass moved by N(0, e²) per coordinate.
+        let roll = |e: f64, rng: &mut Rng| -> Vec<[f64; 2]> {
+            let mut pos: Vec<[f64; 2]> = (0..m).map(|i| [st(r, 0, i, 0), st(r, 0, i, 1)]).collect();
+            for q in pos.iter_mut().skip(1) {
+                q[0] += e * rng.normal();
+                q[1] += e * rng.normal();
+            }
+            let vel = (0..m)
+                .map(|i| {
+                    if i == 0 {
+                        [0.0; 2]
+                    } else {
+                        [st(r, 0, i, 2), st(r, 0, i, 3)]
+                    }
+                })
+                .collect();
+            let mut rope = Rope::new(params, pos, vel, cyl, rad);
+            let mut out = Vec::with_capacity(t * n);
+            for tt in 0..t {
+                out.extend_from_slice(&rope.pos);
+                out.extend_from_slice(&cyl);
+                let imp: Vec<[f64; 2]> = (0..m)
+                    .map(|i| {
+                        let o = ((r * t + tt) * n + i) * 2;
+                        [a.data[o] as f64, a.data[o + 1] as f64]
+                    })
+                    .collect();
+                rope.step(&imp);
+            }
+            out
+        };
+        let base = roll(0.0, &mut Rng::new(0));
+        let recorded: Vec<[f64; 2]> = (0..t)
+            .flat_map(|tt| (0..n).map(move |i| (tt, i)))
+            .map(|(tt, i)| [st(r, tt, i, 0), st(r, tt, i, 1)])
+            .collect();
+        resim.push(mse(&base, &recorded));
+        for (k, &e) in eps.iter().enumerate() {
+            let mut rng = Rng::for_rollout(seed, (r * eps.len() + k) as u64);
+            let total: f64 = (0..SENSITIVITY_DRAWS)
+                .map(|_| mse(&roll(e, &mut rng), &base))
+                .sum();
+            perturbed[k].push(total / SENSITIVITY_DRAWS as f64);
+        }
+    }
+    Ok(RopeSensitivity {
+        resim,
+        eps: eps.to_vec(),
+        perturbed,
     })
 }
 
@@ -775,9 +931,26 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let src = dir.join("src.safetensors");
         write_safetensors(&src, &generate_rope(3, 1, 15, None, false).unwrap()).unwrap();
-        let starts = RopeStarts::load(&src, 15, None).unwrap();
+        let starts = RopeStarts::load(&src, 15, 0, None).unwrap();
         assert_eq!(starts.states.len(), 3);
-        assert_eq!(RopeStarts::load(&src, 15, Some(2)).unwrap().states.len(), 2);
+        assert_eq!(
+            RopeStarts::load(&src, 15, 0, Some(2)).unwrap().states.len(),
+            2
+        );
+        let last = RopeStarts::load(&src, 15, 2, None).unwrap();
+        assert_eq!(last.states, starts.states[2..]);
+        assert_eq!(
+            RopeStarts::load(&src, 15, 1, Some(5)).unwrap().states,
+            starts.states[1..]
+        );
+        assert!(
+            RopeStarts::load(&src, 15, 3, None).is_err(),
+            "no start left"
+        );
+        assert!(
+            RopeStarts::load(&src, 15, 1, Some(0)).is_err(),
+            "no start asked for"
+        );
         let out = dir.join("out.safetensors");
         let s = states_of(
             &generate_rope(4, 2, 15, Some(&starts), false).unwrap(),
@@ -806,8 +979,48 @@ mod tests {
         }
         let short = dir.join("short.safetensors");
         write_safetensors(&short, &generate_rope(1, 1, 10, None, false).unwrap()).unwrap();
-        assert!(RopeStarts::load(&short, 15, None).is_err());
-        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), None, false).is_err());
+        assert!(RopeStarts::load(&short, 15, 0, None).is_err());
+        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), 0, None, false).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// Whole-rollout re-simulation: unmoved starts give back the re-simulation exactly, our own
+    /// data is re-simulated far closer than a 1-unit move of the start, which moves the
+    /// rollouts more than a 0.01 one; the draws are reproducible; bad sizes and other scenes'
+    /// files are refused.
+    #[test]
+    fn rope_sensitivity_grows_with_the_perturbation() {
+        let dir = std::env::temp_dir().join(format!("propnet-sens-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let src = dir.join("src.safetensors");
+        write_safetensors(&src, &generate_rope(2, 1, 15, None, false).unwrap()).unwrap();
+        let starts = RopeStarts::load(&src, 15, 0, None).unwrap();
+        let data = dir.join("rope.safetensors");
+        write_safetensors(
+            &data,
+            &generate_rope(4, 5, 15, Some(&starts), false).unwrap(),
+        )
+        .unwrap();
+        let r = rope_sensitivity(&data, Some(3), &[0.0, 0.01, 1.0], 7).unwrap();
+        assert_eq!(r.resim.len(), 3);
+        assert!(
+            r.perturbed[0].iter().all(|&v| v == 0.0),
+            "{:?}",
+            r.perturbed[0]
+        );
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let (resim, small, large) = (mean(&r.resim), mean(&r.perturbed[1]), mean(&r.perturbed[2]));
+        assert!(resim < 0.1 * large, "resim {resim}, 1-unit move {large}");
+        assert!(small < large, "0.01 move {small}, 1-unit move {large}");
+        let again = rope_sensitivity(&data, Some(3), &[0.0, 0.01, 1.0], 7).unwrap();
+        assert_eq!(again.perturbed, r.perturbed);
+        assert_eq!(r.json()["perturbed"][2]["eps"], 1.0);
+        for bad in [-0.1, f64::NAN, f64::INFINITY] {
+            assert!(rope_sensitivity(&data, None, &[bad], 7).is_err());
+        }
+        let cradle = dir.join("cradle.safetensors");
+        write_safetensors(&cradle, &generate_cradle(1, 1, false).unwrap()).unwrap();
+        assert!(rope_sensitivity(&cradle, None, &[0.1], 7).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -164,8 +164,12 @@ enum Cmd {
         /// cylinders and impulses are drawn anew.
         #[arg(long)]
         start_from: Option<PathBuf>,
-        /// With `--start-from`: only its first N rollouts (e.g. to keep a validation
-        /// split's starts out).
+        /// With `--start-from`: skip its first N rollouts (e.g. to start only from a
+        /// validation split's starts).
+        #[arg(long, requires = "start_from", default_value_t = 0)]
+        start_skip: usize,
+        /// With `--start-from`: only N of its rollouts (after `--start-skip`; e.g. to keep a
+        /// validation split's starts out).
         #[arg(long, requires = "start_from")]
         start_limit: Option<usize>,
         /// Output file.
@@ -186,6 +190,11 @@ enum Cmd {
         /// Write a PNG plot here.
         #[arg(long)]
         plot: Option<PathBuf>,
+        /// Rope: also re-simulate whole rollouts from their first states, as is and with the
+        /// moving masses moved by N(0, eps²) per coordinate (4 seeded draws per size), e.g.
+        /// `--perturb 0.1,1`: how far the scene itself can be predicted.
+        #[arg(long, value_delimiter = ',')]
+        perturb: Vec<f64>,
         /// End with one JSON line.
         #[arg(long)]
         json: bool,
@@ -534,6 +543,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             seed,
             rope_length,
             start_from,
+            start_skip,
             start_limit,
             out,
         } => {
@@ -543,6 +553,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 seed,
                 rope_length,
                 start_from.as_deref(),
+                start_skip,
                 start_limit,
                 true,
             )?;
@@ -559,8 +570,12 @@ fn run(cli: Cli) -> Result<(), HostError> {
             data,
             limit,
             plot,
+            perturb,
             json,
         } => {
+            if !perturb.is_empty() && scene != Scene::Rope {
+                return Err(HostError::Input("--perturb is for --scene rope".into()));
+            }
             if scene == Scene::Rope {
                 let v = dataset::validate_rope(&data, limit)?;
                 outln!(
@@ -579,8 +594,31 @@ fn run(cli: Cli) -> Result<(), HostError> {
                         "  step {step}: moving masses' mean x relative to the pin {rel_x:.1}, neighbour distance {spring:.2}, mean vx {vx:.1}"
                     );
                 }
+                let sens = if perturb.is_empty() {
+                    None
+                } else {
+                    let r = dataset::rope_sensitivity(&data, limit, &perturb, 1)?;
+                    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+                    outln!(
+                        "  whole rollouts re-simulated from the first state with the recorded impulses: position MSE vs recorded mean {:.4} median {:.4}",
+                        mean(&r.resim),
+                        propnet_train::run::median(&r.resim)
+                    );
+                    for (e, p) in r.eps.iter().zip(&r.perturbed) {
+                        outln!(
+                            "  the same from starts moved by N(0, {e}²): MSE vs unmoved mean {:.4} median {:.4}",
+                            mean(p),
+                            propnet_train::run::median(p)
+                        );
+                    }
+                    Some(r.json())
+                };
                 if json {
-                    outln!("{}", v.json());
+                    let mut j = v.json();
+                    if let Some(s) = sens {
+                        j["sensitivity"] = s;
+                    }
+                    outln!("{j}");
                 }
                 return Ok(());
             }

@@ -488,10 +488,14 @@ pub fn validate_rope(data: &Path, limit: Option<usize>) -> Result<RopeValidation
     let a = f.get_rank("actions", 4)?;
     let at = f.get_rank("attrs", 3)?;
     let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
-    if t < 2 || n < 4 || s.shape[3] != 4 {
+    if t < 2 || n < 4 || s.shape[3] != 4 || a.shape[..] != [b, t, n, 2] || at.shape[..] != [b, n, 3]
+    {
         return Err(HostError::Tensors {
             path: f.path.clone(),
-            what: format!("states {:?}: not rope rollouts of 2 steps or more", s.shape),
+            what: format!(
+                "states {:?}, actions {:?}, attrs {:?}: not rope rollouts of 2 steps or more",
+                s.shape, a.shape, at.shape
+            ),
         });
     }
     let m = n - 2;
@@ -633,7 +637,8 @@ pub fn rope_sensitivity(
     let a = f.get_rank("actions", 4)?;
     let at = f.get_rank("attrs", 3)?;
     let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
-    if t < 1 || n < 4 || s.shape[3] != 4 || a.shape[..3] != s.shape[..3] || at.shape[1] != n {
+    if t < 1 || n < 4 || s.shape[3] != 4 || a.shape[..] != [b, t, n, 2] || at.shape[..] != [b, n, 3]
+    {
         return Err(HostError::Tensors {
             path: f.path.clone(),
             what: format!(
@@ -987,7 +992,8 @@ mod tests {
     /// Whole-rollout re-simulation: unmoved starts give back the re-simulation exactly, our own
     /// data is re-simulated far closer than a 1-unit move of the start, which moves the
     /// rollouts more than a 0.01 one; the draws are reproducible; bad sizes and other scenes'
-    /// files are refused.
+    /// files are refused, as are attributes that do not cover every rollout (by the one-step
+    /// check too).
     #[test]
     fn rope_sensitivity_grows_with_the_perturbation() {
         let dir = std::env::temp_dir().join(format!("propnet-sens-{}", std::process::id()));
@@ -1021,6 +1027,16 @@ mod tests {
         let cradle = dir.join("cradle.safetensors");
         write_safetensors(&cradle, &generate_cradle(1, 1, false).unwrap()).unwrap();
         assert!(rope_sensitivity(&cradle, None, &[0.1], 7).is_err());
+        // One attribute set for several rollouts (a layout `rope_train` does not have).
+        let mut shared = generate_rope(2, 5, 15, None, false).unwrap();
+        for t in shared.iter_mut().filter(|t| t.name == "attrs") {
+            t.shape = vec![1, 17, 3];
+            t.bytes.truncate(17 * 3 * 4);
+        }
+        let one = dir.join("one-attrs.safetensors");
+        write_safetensors(&one, &shared).unwrap();
+        assert!(rope_sensitivity(&one, None, &[0.1], 7).is_err());
+        assert!(validate_rope(&one, None).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

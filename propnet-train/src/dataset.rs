@@ -603,17 +603,24 @@ pub struct RopeSensitivity {
 }
 
 impl RopeSensitivity {
+    /// Mean and median of per-rollout MSEs (`resim` or one row of `perturbed`).
+    pub fn mean_median(v: &[f64]) -> (f64, f64) {
+        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+        (mean, crate::run::median(v))
+    }
+
     /// JSON summary: `rollouts`, `resim_mse_mean`, `resim_mse_median`, and per size
     /// `perturbed`: `eps`, `mse_mean`, `mse_median`.
     pub fn json(&self) -> serde_json::Value {
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let (mean, median) = Self::mean_median(&self.resim);
         serde_json::json!({
             "rollouts": self.resim.len(),
-            "resim_mse_mean": mean(&self.resim),
-            "resim_mse_median": crate::run::median(&self.resim),
-            "perturbed": self.eps.iter().zip(&self.perturbed).map(|(e, v)| serde_json::json!({
-                "eps": e, "mse_mean": mean(v), "mse_median": crate::run::median(v),
-            })).collect::<Vec<_>>(),
+            "resim_mse_mean": mean,
+            "resim_mse_median": median,
+            "perturbed": self.eps.iter().zip(&self.perturbed).map(|(e, v)| {
+                let (mean, median) = Self::mean_median(v);
+                serde_json::json!({ "eps": e, "mse_mean": mean, "mse_median": median })
+            }).collect::<Vec<_>>(),
         })
     }
 }

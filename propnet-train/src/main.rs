@@ -598,17 +598,14 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     None
                 } else {
                     let r = dataset::rope_sensitivity(&data, limit, &perturb, 1)?;
-                    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+                    let (mean, median) = dataset::RopeSensitivity::mean_median(&r.resim);
                     outln!(
-                        "  whole rollouts re-simulated from the first state with the recorded impulses: position MSE vs recorded mean {:.4} median {:.4}",
-                        mean(&r.resim),
-                        propnet_train::run::median(&r.resim)
+                        "  whole rollouts re-simulated from the first state with the recorded impulses: position MSE vs recorded mean {mean:.4} median {median:.4}"
                     );
                     for (e, p) in r.eps.iter().zip(&r.perturbed) {
+                        let (mean, median) = dataset::RopeSensitivity::mean_median(p);
                         outln!(
-                            "  the same from starts moved by N(0, {e}²): MSE vs unmoved mean {:.4} median {:.4}",
-                            mean(p),
-                            propnet_train::run::median(p)
+                            "  the same from starts moved by N(0, {e}²): MSE vs unmoved mean {mean:.4} median {median:.4}"
                         );
                     }
                     Some(r.json())

@@ -6,7 +6,7 @@ use crate::blobio::write_atomic;
 use crate::error::{HostError, Result};
 use crate::plot::{xy_plot, Series};
 use crate::scene::Scene;
-use crate::tensors::TensorFile;
+use crate::tensors::{Tensor, TensorFile};
 use plotters::style::RGBColor;
 use propnet_scenes::{BoxParams, BoxScene, Cradle, CradleParams, Rng, Rope, RopeParams};
 use safetensors::{serialize, Dtype, View};
@@ -481,28 +481,79 @@ impl RopeValidation {
     }
 }
 
-/// Runs the rope one-step check on (the first `limit` rollouts of) a dataset.
-pub fn validate_rope(data: &Path, limit: Option<usize>) -> Result<RopeValidation> {
-    let f = TensorFile::read(data)?;
+/// A dataset's rope tensors, checked once for the `rope_train` layout.
+struct RopeLayout<'a> {
+    /// `states` `[B, T, n, 4]`: x, y, vx, vy; the `m` masses, then the two cylinders.
+    s: &'a Tensor,
+    /// `actions` `[B, T, n, 2]`: the impulse on each object at each step.
+    a: &'a Tensor,
+    /// `attrs` `[B, n, 3]`: the last column holds a cylinder's radius.
+    at: &'a Tensor,
+    /// Rollouts.
+    b: usize,
+    /// Steps per rollout.
+    t: usize,
+    /// Objects: the masses and the two cylinders.
+    n: usize,
+    /// Rope masses (`n - 2`).
+    m: usize,
+    /// The scene's parameters for a rope of `m` masses.
+    params: RopeParams,
+}
+
+/// Reads `states`, `actions` and `attrs` from `f` and checks that they are rope rollouts of
+/// at least `min_steps` steps and at least 2 masses, each tensor covering every rollout.
+fn rope_layout(f: &TensorFile, min_steps: usize) -> Result<RopeLayout<'_>> {
     let s = f.get_rank("states", 4)?;
     let a = f.get_rank("actions", 4)?;
     let at = f.get_rank("attrs", 3)?;
     let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
-    if t < 2 || n < 4 || s.shape[3] != 4 || a.shape[..] != [b, t, n, 2] || at.shape[..] != [b, n, 3]
+    if t < min_steps.max(1)
+        || n < 4
+        || s.shape[3] != 4
+        || a.shape[..] != [b, t, n, 2]
+        || at.shape[..] != [b, n, 3]
     {
         return Err(HostError::Tensors {
             path: f.path.clone(),
             what: format!(
-                "states {:?}, actions {:?}, attrs {:?}: not rope rollouts of 2 steps or more",
-                s.shape, a.shape, at.shape
+                "states {:?}, actions {:?}, attrs {:?}: not rope rollouts of {} steps or more",
+                s.shape,
+                a.shape,
+                at.shape,
+                min_steps.max(1)
             ),
         });
     }
     let m = n - 2;
-    let params = RopeParams {
-        masses: m,
-        ..RopeParams::default()
-    };
+    Ok(RopeLayout {
+        s,
+        a,
+        at,
+        b,
+        t,
+        n,
+        m,
+        params: RopeParams {
+            masses: m,
+            ..RopeParams::default()
+        },
+    })
+}
+
+/// Runs the rope one-step check on (the first `limit` rollouts of) a dataset.
+pub fn validate_rope(data: &Path, limit: Option<usize>) -> Result<RopeValidation> {
+    let f = TensorFile::read(data)?;
+    let RopeLayout {
+        s,
+        a,
+        at,
+        b,
+        t,
+        n,
+        m,
+        params,
+    } = rope_layout(&f, 2)?;
     let count = limit.unwrap_or(b).min(b);
     let (mut errors, mut initial) = (Vec::new(), Vec::new());
     let (mut speed, mut cnt) = (0.0f64, 0.0f64);
@@ -640,25 +691,16 @@ pub fn rope_sensitivity(
         )));
     }
     let f = TensorFile::read(data)?;
-    let s = f.get_rank("states", 4)?;
-    let a = f.get_rank("actions", 4)?;
-    let at = f.get_rank("attrs", 3)?;
-    let (b, t, n) = (s.shape[0], s.shape[1], s.shape[2]);
-    if t < 1 || n < 4 || s.shape[3] != 4 || a.shape[..] != [b, t, n, 2] || at.shape[..] != [b, n, 3]
-    {
-        return Err(HostError::Tensors {
-            path: f.path.clone(),
-            what: format!(
-                "states {:?}, actions {:?}, attrs {:?}: not rope rollouts",
-                s.shape, a.shape, at.shape
-            ),
-        });
-    }
-    let m = n - 2;
-    let params = RopeParams {
-        masses: m,
-        ..RopeParams::default()
-    };
+    let RopeLayout {
+        s,
+        a,
+        at,
+        b,
+        t,
+        n,
+        m,
+        params,
+    } = rope_layout(&f, 1)?;
     let count = limit.unwrap_or(b).min(b);
     let st =
         |r: usize, tt: usize, i: usize, c: usize| s.data[((r * t + tt) * n + i) * 4 + c] as f64;
@@ -1000,7 +1042,7 @@ mod tests {
     /// data is re-simulated far closer than a 1-unit move of the start, which moves the
     /// rollouts more than a 0.01 one; the draws are reproducible; bad sizes and other scenes'
     /// files are refused, as are attributes that do not cover every rollout (by the one-step
-    /// check too).
+    /// check too); a single recorded step is re-run, and refused by the one-step check.
     #[test]
     fn rope_sensitivity_grows_with_the_perturbation() {
         let dir = std::env::temp_dir().join(format!("propnet-sens-{}", std::process::id()));
@@ -1044,6 +1086,24 @@ mod tests {
         write_safetensors(&one, &shared).unwrap();
         assert!(rope_sensitivity(&one, None, &[0.1], 7).is_err());
         assert!(validate_rope(&one, None).is_err());
+        // A single recorded step: a whole rollout to re-run, but no step to check.
+        let mut single = generate_rope(1, 5, 15, None, false).unwrap();
+        for t in single.iter_mut() {
+            if t.name == "states" || t.name == "actions" {
+                t.shape[1] = 1;
+                let len = t.shape.iter().product::<usize>() * 4;
+                t.bytes.truncate(len);
+            }
+        }
+        let single_path = dir.join("single.safetensors");
+        write_safetensors(&single_path, &single).unwrap();
+        assert_eq!(
+            rope_sensitivity(&single_path, None, &[0.1], 7)
+                .unwrap()
+                .resim,
+            vec![0.0]
+        );
+        assert!(validate_rope(&single_path, None).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

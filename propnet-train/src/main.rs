@@ -275,7 +275,8 @@ enum Cmd {
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Continue from OUT.ckpt/ (its saved config is used).
+        /// Continue from OUT.ckpt/ (its saved config is used, except --epochs); an error if
+        /// OUT.ckpt/ holds no checkpoint.
         #[arg(long)]
         resume: bool,
     },

@@ -153,6 +153,28 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `--resume` where there is no checkpoint (a wrong `--out`, or a checkpoint directory
+/// copied under another name) is refused before anything is written, instead of starting a
+/// fresh run in its place.
+#[test]
+fn resume_without_a_checkpoint_is_an_error() {
+    let dir = std::env::temp_dir().join(format!("propnet-noresume-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("cradle.safetensors");
+    write_safetensors(&data, &generate_cradle(4, 9, false).unwrap()).unwrap();
+    let out = dir.join("never-trained.pnb");
+    let err = train(tiny("cradle", &data), &out, true, false)
+        .expect_err("--resume without a checkpoint must fail");
+    let msg = err.to_string();
+    assert!(msg.contains("no checkpoint"), "unexpected error: {msg}");
+    assert!(!out.exists(), "no blob is written");
+    assert!(
+        !propnet_train::train::ckpt_dir(&out).exists(),
+        "no checkpoint directory is made"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// A rope model records the graph it was trained on; fine-tuning it on another graph is
 /// refused (`--init`), on the same graph accepted. `eval` reports each rollout's MSE.
 #[test]

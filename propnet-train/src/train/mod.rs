@@ -408,7 +408,8 @@ pub(crate) fn split(
 }
 
 /// Starts a run in `dir`: writes the config, then either resumes (the last weights, Adam's
-/// state and the progress; the checkpoint's spec must be `spec`) or starts fresh from
+/// state and the progress from `dir`, which must hold them; the checkpoint's spec must be
+/// `spec`) or starts fresh from
 /// `fresh` weights (blob order) at the config's learning rate.
 pub(crate) fn start_run(
     dir: &Path,
@@ -424,7 +425,7 @@ pub(crate) fn start_run(
     })?;
     write_json(&dir.join("config.json"), cfg)?;
     let optim = AdamConfig::new().init();
-    if resume && dir.join("state.json").exists() {
+    if resume {
         let st: TrainState = read_json(&dir.join("state.json"))?;
         let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
         let m = blob.model()?;
@@ -454,11 +455,20 @@ pub(crate) fn start_run(
 
 /// Trains per `cfg`, writing the best model to `out` and checkpoints to `<out>.ckpt/`;
 /// with `resume`, continues from the checkpoint there (its saved config wins, except for
-/// `epochs`).
+/// `epochs`); `resume` without a checkpoint there is an error, not a fresh start.
 pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Result<TrainState> {
     let dir = ckpt_dir(out);
+    // A `--resume` that finds no checkpoint must not quietly start afresh (and overwrite
+    // whatever the user meant to continue, e.g. a checkpoint copied under another name).
+    if resume && !dir.join("state.json").exists() {
+        return Err(HostError::Input(format!(
+            "--resume: no checkpoint in {} (no state.json); the checkpoint of `--out X.pnb` \
+             is `X.pnb.ckpt/`; to start a new run, leave out --resume",
+            dir.display()
+        )));
+    }
     // On resume the saved config is used, except for the number of epochs (to extend a run).
-    let cfg = if resume && dir.join("config.json").exists() {
+    let cfg = if resume {
         TrainConfig {
             epochs: cfg.epochs,
             ..read_json::<TrainConfig>(&dir.join("config.json"))?

@@ -409,8 +409,7 @@ pub(crate) fn split(
 
 /// Starts a run in `dir`: writes the config, then either resumes (the last weights, Adam's
 /// state and the progress from `dir`, which must hold them; the checkpoint's spec must be
-/// `spec`) or starts fresh from
-/// `fresh` weights (blob order) at the config's learning rate.
+/// `spec`) or starts fresh from `fresh` weights (blob order) at the config's learning rate.
 pub(crate) fn start_run(
     dir: &Path,
     cfg: &TrainConfig,

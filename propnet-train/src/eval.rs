@@ -69,6 +69,26 @@ pub fn eval(
     graph: Option<scene::RopeGraph>,
     progress: bool,
 ) -> Result<EvalReport> {
+    eval_file(
+        model,
+        &TensorFile::read(data)?,
+        from,
+        limit,
+        graph,
+        progress,
+    )
+}
+
+/// [`eval`] on a dataset already read (to score several blobs on one file without reading
+/// it again).
+pub fn eval_file(
+    model: &Model<'_>,
+    f: &TensorFile,
+    from: usize,
+    limit: Option<usize>,
+    graph: Option<scene::RopeGraph>,
+    progress: bool,
+) -> Result<EvalReport> {
     let scene = scene_of(model)?;
     let graph = scene::rope_graph_for(model, scene, graph)?;
     if scene == Scene::Box {
@@ -76,7 +96,6 @@ pub fn eval(
             "eval measures dynamics rollouts; box is partially observed".into(),
         ));
     }
-    let f = TensorFile::read(data)?;
     let states = f.get_rank("states", 4)?;
     let (b, t_len, n, s) = (
         states.shape[0],

@@ -18,6 +18,7 @@ pub mod progress;
 pub mod reference;
 pub mod run;
 pub mod scene;
+pub mod select;
 pub mod synth;
 pub mod tensors;
 pub mod train;

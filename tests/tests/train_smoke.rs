@@ -246,3 +246,99 @@ fn a_trained_rope_blob_records_its_graph() {
     .unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `propnet select` scores each blob by the mean over all its sets' rollouts together,
+/// agrees with `eval` on each set, ranks the blobs by that score, and checks the sets'
+/// ranges and the blobs before it scores anything.
+#[test]
+fn select_pools_the_sets_and_checks_them_first() {
+    use propnet_core::ModelKind;
+    use propnet_train::blobio::{encode, write_atomic, AlignedBlob};
+    use propnet_train::dataset::generate_rope;
+    use propnet_train::scene::Scene;
+    use propnet_train::select::{select, EvalSet};
+    use propnet_train::synth::{random_weights, small_spec};
+    let dir = std::env::temp_dir().join(format!("propnet-select-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("rope.safetensors");
+    write_safetensors(&data, &generate_rope(3, 11, 15, None, false).unwrap()).unwrap();
+    let spec = small_spec(ModelKind::PropNet, Scene::Rope, 2).unwrap();
+    let blobs: Vec<_> = [1u64, 2]
+        .iter()
+        .map(|&seed| {
+            let p = dir.join(format!("rand{seed}.pnb"));
+            let b = encode(&spec, &random_weights(&spec, seed)).unwrap();
+            write_atomic(&p, b.bytes()).unwrap();
+            p
+        })
+        .collect();
+    let sets: Vec<EvalSet> = [
+        format!("{}:0:2", data.display()),
+        format!("{}:2", data.display()),
+    ]
+    .iter()
+    .map(|s| s.parse().unwrap())
+    .collect();
+    let mut seen = Vec::new();
+    let sel = select(&blobs, &sets, None, None, false, |c| {
+        seen.push(c.blob.clone());
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(
+        seen, blobs,
+        "each candidate is reported as it is scored, in order"
+    );
+    for c in &sel.candidates {
+        let m = AlignedBlob::read(&c.blob).unwrap();
+        let all =
+            propnet_train::eval::eval(&m.model().unwrap(), &data, 0, None, None, false).unwrap();
+        assert_eq!(c.sets[0].rollouts, 2);
+        assert_eq!(c.sets[1].rollouts, 1);
+        assert_eq!(c.sets[1].mean, all.mse[2], "set 1 is rollout 2 alone");
+        let pooled = all.mse.iter().sum::<f64>() / 3.0;
+        assert!(
+            (c.pooled() - pooled).abs() <= 1e-9 * pooled.abs().max(1.0),
+            "pooled {} is not the mean over the 3 rollouts, {pooled}",
+            c.pooled()
+        );
+    }
+    let ranked = sel.ranked();
+    assert!(ranked[0].pooled() <= ranked[1].pooled());
+    assert_eq!(
+        sel.winner().map(|c| c.blob.clone()),
+        Some(ranked[0].blob.clone())
+    );
+    let beat = ranked[0].pooled();
+    let sel = propnet_train::select::Selection {
+        beat: Some(beat),
+        ..sel
+    };
+    assert!(
+        sel.winner().is_none(),
+        "a tie with the incumbent does not replace it"
+    );
+    // A range past the file's end, a missing blob and a missing file are refused before
+    // any candidate is scored.
+    let past: EvalSet = format!("{}:2:2", data.display()).parse().unwrap();
+    let mut missing = blobs.clone();
+    missing.push(dir.join("nothere.pnb"));
+    let no_file: EvalSet = format!("{}", dir.join("nothere.safetensors").display())
+        .parse()
+        .unwrap();
+    for (b, s, want) in [
+        (&blobs, vec![past], "holds 3 rollouts"),
+        (&missing, sets.clone(), "nothere.pnb"),
+        (&blobs, vec![no_file], "nothere.safetensors"),
+    ] {
+        let mut called = false;
+        let err = select(b, &s, None, None, false, |_| {
+            called = true;
+            Ok(())
+        })
+        .expect_err("refused");
+        assert!(err.to_string().contains(want), "unexpected error: {err}");
+        assert!(!called, "nothing is scored before the inputs are checked");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

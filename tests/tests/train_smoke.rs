@@ -6,6 +6,36 @@ use propnet_train::dataset::{generate_cradle, write_safetensors};
 use propnet_train::scene::RopeGraph;
 use propnet_train::train::{train, Loss, Size, TrainConfig};
 
+/// A scratch directory, removed when dropped (also when a test fails), holding one dataset.
+struct Scratch(std::path::PathBuf);
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        std::fs::remove_dir_all(&self.0).ok();
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+/// A fresh scratch directory `<tmp>/<name>-<pid>` with `tensors` written to `file` in it:
+/// the directory and the dataset's path.
+fn scratch(
+    name: &str,
+    file: &str,
+    tensors: Vec<propnet_train::dataset::OutTensor>,
+) -> (Scratch, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join(file);
+    write_safetensors(&data, &tensors).unwrap();
+    (Scratch(dir), data)
+}
+
 /// A tiny PropNet run on `data` (the fields the tests below change are set by each).
 fn tiny(scene: &str, data: &std::path::Path) -> TrainConfig {
     TrainConfig {
@@ -37,10 +67,11 @@ fn tiny(scene: &str, data: &std::path::Path) -> TrainConfig {
 
 #[test]
 fn tiny_training_run_learns_and_resumes() {
-    let dir = std::env::temp_dir().join(format!("propnet-smoke-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("cradle.safetensors");
-    write_safetensors(&data, &generate_cradle(10, 5, false).unwrap()).unwrap();
+    let (dir, data) = scratch(
+        "propnet-smoke",
+        "cradle.safetensors",
+        generate_cradle(10, 5, false).unwrap(),
+    );
     let out = dir.join("tiny.pnb");
     let cfg = tiny("cradle", &data);
     let st = train(cfg.clone(), &out, false, false).unwrap();
@@ -55,7 +86,6 @@ fn tiny_training_run_learns_and_resumes() {
     let st2 = train(TrainConfig { epochs: 4, ..cfg }, &out, true, false).unwrap();
     assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
     assert_eq!(st2.history.len(), 4);
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The box latent model: a tiny encoder/decoder/roller on a few generated box rollouts
@@ -64,10 +94,11 @@ fn tiny_training_run_learns_and_resumes() {
 #[test]
 fn tiny_box_latent_training_learns_and_resumes() {
     use propnet_train::dataset::generate_box;
-    let dir = std::env::temp_dir().join(format!("propnet-smoke-box-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("box.safetensors");
-    write_safetensors(&data, &generate_box(4, 11, false).unwrap()).unwrap();
+    let (dir, data) = scratch(
+        "propnet-smoke-box",
+        "box.safetensors",
+        generate_box(4, 11, false).unwrap(),
+    );
     let out = dir.join("tiny-box.pnb");
     let cfg = TrainConfig {
         valid_frac: 0.25,
@@ -91,7 +122,6 @@ fn tiny_box_latent_training_learns_and_resumes() {
     assert_eq!(model.spec().history, 5);
     let st2 = train(TrainConfig { epochs: 4, ..cfg }, &out, true, false).unwrap();
     assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `--resume` continues a run exactly: two epochs, then two more resumed from the
@@ -99,10 +129,11 @@ fn tiny_box_latent_training_learns_and_resumes() {
 /// sample stream are restored, not started afresh).
 #[test]
 fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
-    let dir = std::env::temp_dir().join(format!("propnet-resume-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("cradle.safetensors");
-    write_safetensors(&data, &generate_cradle(8, 7, false).unwrap()).unwrap();
+    let (dir, data) = scratch(
+        "propnet-resume",
+        "cradle.safetensors",
+        generate_cradle(8, 7, false).unwrap(),
+    );
     let cfg = TrainConfig {
         valid_frac: 0.25,
         valid_rollouts: 1,
@@ -150,7 +181,6 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
         "resumed weights differ from the uninterrupted run's by {worst}"
     );
     assert_eq!(st.lr, st2.lr, "the learning-rate schedule resumes too");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `--resume` where there is no checkpoint (a wrong `--out`, or a checkpoint directory
@@ -158,10 +188,11 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
 /// fresh run in its place.
 #[test]
 fn resume_without_a_checkpoint_is_an_error() {
-    let dir = std::env::temp_dir().join(format!("propnet-noresume-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("cradle.safetensors");
-    write_safetensors(&data, &generate_cradle(4, 9, false).unwrap()).unwrap();
+    let (dir, data) = scratch(
+        "propnet-noresume",
+        "cradle.safetensors",
+        generate_cradle(4, 9, false).unwrap(),
+    );
     let out = dir.join("never-trained.pnb");
     let err = train(tiny("cradle", &data), &out, true, false)
         .expect_err("--resume without a checkpoint must fail");
@@ -172,7 +203,6 @@ fn resume_without_a_checkpoint_is_an_error() {
         !propnet_train::train::ckpt_dir(&out).exists(),
         "no checkpoint directory is made"
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// A rope model records the graph it was trained on; fine-tuning it on another graph is
@@ -181,10 +211,11 @@ fn resume_without_a_checkpoint_is_an_error() {
 fn a_trained_rope_blob_records_its_graph() {
     use propnet_core::blob::Relations;
     use propnet_train::dataset::generate_rope;
-    let dir = std::env::temp_dir().join(format!("propnet-graph-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("rope.safetensors");
-    write_safetensors(&data, &generate_rope(3, 9, 15, None, false).unwrap()).unwrap();
+    let (dir, data) = scratch(
+        "propnet-graph",
+        "rope.safetensors",
+        generate_rope(3, 9, 15, None, false).unwrap(),
+    );
     let cfg = TrainConfig {
         valid_frac: 0.34,
         valid_rollouts: 1,
@@ -244,7 +275,6 @@ fn a_trained_rope_blob_records_its_graph() {
         false,
     )
     .unwrap();
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `propnet select` scores each blob by the mean over all its sets' rollouts together,
@@ -258,10 +288,11 @@ fn select_pools_the_sets_and_checks_them_first() {
     use propnet_train::scene::Scene;
     use propnet_train::select::{select, EvalSet};
     use propnet_train::synth::{random_weights, small_spec};
-    let dir = std::env::temp_dir().join(format!("propnet-select-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("rope.safetensors");
-    write_safetensors(&data, &generate_rope(3, 11, 15, None, false).unwrap()).unwrap();
+    let (dir, data) = scratch(
+        "propnet-select",
+        "rope.safetensors",
+        generate_rope(3, 11, 15, None, false).unwrap(),
+    );
     let spec = small_spec(ModelKind::PropNet, Scene::Rope, 2).unwrap();
     let blobs: Vec<_> = [1u64, 2]
         .iter()
@@ -340,5 +371,4 @@ fn select_pools_the_sets_and_checks_them_first() {
         assert!(err.to_string().contains(want), "unexpected error: {err}");
         assert!(!called, "nothing is scored before the inputs are checked");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }

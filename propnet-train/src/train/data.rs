@@ -209,6 +209,23 @@ impl Rollouts {
 /// One training sample: rollout and step (predict `t + 1` from `t`).
 pub type Sample = (usize, usize);
 
+/// At most this many one-step validation samples per epoch.
+pub const VALID_SAMPLES: usize = 4096;
+
+/// The one-step validation samples: every (rollout, step) pair of the rollouts `valid_idx`
+/// (steps `0..t - 1`), or every `stride`-th pair in order where there are more than
+/// [`VALID_SAMPLES`]. They do not depend on the seed, so the validation loss of two runs on
+/// one split compares.
+pub fn valid_samples(valid_idx: &[usize], t: usize) -> Vec<Sample> {
+    let steps = t.saturating_sub(1);
+    let total = valid_idx.len() * steps;
+    let stride = total.div_ceil(VALID_SAMPLES).max(1);
+    (0..total)
+        .step_by(stride)
+        .map(|k| (valid_idx[k / steps], k % steps))
+        .collect()
+}
+
 /// Builds a batch of graphs for `samples`; `noise` is the std of Gaussian noise added to
 /// the normalised input states (0 for none). Returns the batch and the normalised target
 /// velocities `(objects, 2)`.

@@ -15,7 +15,7 @@ use crate::run::{self, position_mse, Drive};
 use crate::scene::{self, RopeGraph, Scene, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor};
-use data::{make_batch, Rollouts, Sample};
+use data::{make_batch, valid_samples, Rollouts, Sample};
 use model::{forward, Batch, Net};
 use plotters::style::RGBColor;
 use propnet_core::blob::{Dims, Norm, PropNetShape, Relations, VanillaShape};
@@ -452,6 +452,9 @@ pub(crate) fn start_run(
     }
 }
 
+/// Graphs per forward call of the one-step validation loss.
+const VALID_BATCH: usize = 128;
+
 /// Trains per `cfg`, writing the best model to `out` and checkpoints to `<out>.ckpt/`;
 /// with `resume`, continues from the checkpoint there (its saved config wins, except for
 /// `epochs`); `resume` without a checkpoint there is an error, not a fresh start.
@@ -575,19 +578,11 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     } else {
         ((cfg.batch as f64) * cfg.focus).round() as usize
     };
-    // A fixed set of validation samples for the one-step loss (plateau detection).
-    let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
-    let valid_batches: Vec<Vec<Sample>> = (0..16)
-        .map(|_| {
-            (0..cfg.batch.max(8))
-                .map(|_| {
-                    (
-                        valid_idx[vrng.next_u64() as usize % valid_idx.len()],
-                        vrng.next_u64() as usize % (valid_data.t - 1),
-                    )
-                })
-                .collect()
-        })
+    // The validation samples of the one-step loss (plateau detection), in batches.
+    let valid_one_step = valid_samples(&valid_idx, valid_data.t);
+    let valid_batches: Vec<Vec<Sample>> = valid_one_step
+        .chunks(VALID_BATCH)
+        .map(<[Sample]>::to_vec)
         .collect();
     let valid_rels = valid_data.relations(cfg.rope_graph)?;
     let plain = Device::flex();
@@ -680,7 +675,8 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
                 Loss::L1 => d.abs().mean(),
                 Loss::L2 => d.powi_scalar(2).mean(),
             };
-            vloss += l.into_scalar::<f32>() as f64 / valid_batches.len() as f64;
+            // Each batch weighted by its samples: the mean over all of them.
+            vloss += l.into_scalar::<f32>() as f64 * vb.len() as f64 / valid_one_step.len() as f64;
         }
         state
             .history
@@ -805,6 +801,33 @@ pub fn kind_named(s: &str) -> Result<ModelKind> {
 mod tests {
     use super::*;
     use crate::dataset::generate_cradle;
+
+    /// The one-step validation samples: every step of every held-out rollout when they
+    /// fit, else at most `VALID_SAMPLES` spread over all of them in order.
+    #[test]
+    fn validation_samples_cover_the_split() {
+        let all = valid_samples(&[7, 9], 101);
+        assert_eq!(all.len(), 200);
+        assert_eq!(all[0], (7, 0));
+        assert_eq!(all[99], (7, 99));
+        assert_eq!(all[100], (9, 0));
+        assert_eq!(all[199], (9, 99));
+        // 40 rollouts of 1000 steps: 39,960 pairs, every 10th.
+        let idx: Vec<usize> = (760..800).collect();
+        let some = valid_samples(&idx, 1000);
+        assert!(some.len() <= data::VALID_SAMPLES, "{}", some.len());
+        assert_eq!(some.len(), 3996);
+        for r in &idx {
+            let n = some.iter().filter(|s| s.0 == *r).count();
+            assert!((99..=101).contains(&n), "rollout {r}: {n} samples");
+        }
+        assert!(some.iter().all(|&(_, t)| t < 999));
+        assert!(valid_samples(&[], 100).is_empty());
+        assert!(
+            valid_samples(&[3], 1).is_empty(),
+            "a one-step rollout has no pairs"
+        );
+    }
 
     /// From the recorded next velocity, the unrolled input is the recorded next input: the
     /// datasets' velocities are (p_{t+1} - p_t) / dt, so p_t + v_{t+1} dt = p_{t+1}.

@@ -255,7 +255,7 @@ fn load_set(set: &EvalSet) -> Result<LoadedSet> {
     let states = file.get_rank("states", 4)?;
     let b = states.shape[0];
     let count = set.count.unwrap_or(b.saturating_sub(set.from));
-    if set.from >= b || set.from + count > b {
+    if set.from >= b || set.from.checked_add(count).is_none_or(|end| end > b) {
         return Err(HostError::Input(format!(
             "--set {set}: {} holds {b} rollouts",
             set.path.display()
@@ -291,9 +291,24 @@ pub fn select(
         .iter()
         .map(|p| crate::blobio::AlignedBlob::read(p))
         .collect::<Result<Vec<_>>>()?;
+    let mut scene = None;
     for (blob, p) in read.iter().zip(blobs) {
-        blob.model()
-            .map_err(|e| HostError::Input(format!("{}: {e}", p.display())))?;
+        let named = |e: HostError| HostError::Input(format!("{}: {e}", p.display()));
+        let m = blob.model().map_err(named)?;
+        let sc = crate::eval::scene_of(&m).map_err(named)?;
+        if sc == crate::scene::Scene::Box {
+            return Err(named(HostError::Input(
+                "a latent (box) model; select ranks dynamics models by rollout MSE".into(),
+            )));
+        }
+        if scene.is_some_and(|first| first != sc) {
+            return Err(named(HostError::Input(format!(
+                "a {} model among {} models",
+                sc.name(),
+                scene.map_or("", |s: crate::scene::Scene| s.name())
+            ))));
+        }
+        scene = Some(sc);
     }
     let loaded = sets.iter().map(load_set).collect::<Result<Vec<_>>>()?;
     let mut candidates = Vec::with_capacity(blobs.len());

@@ -352,13 +352,27 @@ fn select_pools_the_sets_and_checks_them_first() {
     // A range past the file's end, a missing blob and a missing file are refused before
     // any candidate is scored.
     let past: EvalSet = format!("{}:2:2", data.display()).parse().unwrap();
+    let huge: EvalSet = format!("{}:1:{}", data.display(), usize::MAX)
+        .parse()
+        .unwrap();
     let mut missing = blobs.clone();
     missing.push(dir.join("nothere.pnb"));
     let no_file: EvalSet = format!("{}", dir.join("nothere.safetensors").display())
         .parse()
         .unwrap();
+    let cradle = dir.join("cradle.pnb");
+    let spec = small_spec(ModelKind::PropNet, Scene::Cradle, 2).unwrap();
+    write_atomic(
+        &cradle,
+        encode(&spec, &random_weights(&spec, 3)).unwrap().bytes(),
+    )
+    .unwrap();
+    let mut mixed = blobs.clone();
+    mixed.push(cradle);
     for (b, s, want) in [
         (&blobs, vec![past], "holds 3 rollouts"),
+        (&blobs, vec![huge], "holds 3 rollouts"),
+        (&mixed, sets.clone(), "a cradle model among rope models"),
         (&missing, sets.clone(), "nothere.pnb"),
         (&blobs, vec![no_file], "nothere.safetensors"),
     ] {

@@ -9,7 +9,6 @@
 
 use crate::error::{HostError, Result};
 use crate::eval::{eval_file, EvalReport};
-use crate::run::median;
 use crate::scene::RopeGraph;
 use crate::tensors::TensorFile;
 use std::fmt::Write as _;
@@ -101,7 +100,7 @@ impl From<&EvalReport> for SetScore {
         Self {
             rollouts: r.mse.len(),
             mean: r.mean(),
-            median: median(&r.mse),
+            median: r.median(),
             sum: r.mse.iter().sum(),
         }
     }
@@ -292,6 +291,7 @@ pub fn select(
         .map(|p| crate::blobio::AlignedBlob::read(p))
         .collect::<Result<Vec<_>>>()?;
     let mut scene = None;
+    let mut models = Vec::with_capacity(read.len());
     for (blob, p) in read.iter().zip(blobs) {
         let named = |e: HostError| HostError::Input(format!("{}: {e}", p.display()));
         let m = blob.model().map_err(named)?;
@@ -309,15 +309,15 @@ pub fn select(
             ))));
         }
         scene = Some(sc);
+        models.push(m);
     }
     let loaded = sets.iter().map(load_set).collect::<Result<Vec<_>>>()?;
     let mut candidates = Vec::with_capacity(blobs.len());
-    for (blob, path) in read.iter().zip(blobs) {
-        let model = blob.model()?;
+    for (model, path) in models.iter().zip(blobs) {
         let scores = loaded
             .iter()
             .map(|s| {
-                eval_file(&model, &s.file, s.from, Some(s.count), graph, progress)
+                eval_file(model, &s.file, s.from, Some(s.count), graph, progress)
                     .map(|r| SetScore::from(&r))
                     .map_err(|e| match e {
                         HostError::Input(m) => HostError::Input(format!("{}: {m}", path.display())),

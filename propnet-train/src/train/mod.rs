@@ -578,12 +578,8 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     } else {
         ((cfg.batch as f64) * cfg.focus).round() as usize
     };
-    // The validation samples of the one-step loss (plateau detection), in batches.
+    // The validation samples of the one-step loss (plateau detection).
     let valid_one_step = valid_samples(&valid_idx, valid_data.t);
-    let valid_batches: Vec<Vec<Sample>> = valid_one_step
-        .chunks(VALID_BATCH)
-        .map(<[Sample]>::to_vec)
-        .collect();
     let valid_rels = valid_data.relations(cfg.rope_graph)?;
     let plain = Device::flex();
     for epoch in state.epoch..cfg.epochs {
@@ -660,7 +656,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         let train_loss = loss_sum / cfg.iters.max(1) as f64;
         let eval_net = Net::from_weights(&spec, &net.weights(), &plain);
         let mut vloss = 0.0;
-        for vb in &valid_batches {
+        for vb in valid_one_step.chunks(VALID_BATCH) {
             let (b, y) = make_batch(
                 &valid_data,
                 &valid_rels,

@@ -16,6 +16,7 @@ pub mod import;
 pub mod plot;
 pub mod progress;
 pub mod reference;
+pub mod report;
 pub mod run;
 pub mod scene;
 pub mod select;

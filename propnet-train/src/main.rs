@@ -6,7 +6,7 @@ use propnet_firmware_sim::{out, outln};
 use propnet_train::blobio::{encode, write_atomic, AlignedBlob};
 use propnet_train::scene::{RopeGraph, Scene};
 use propnet_train::{dataset, demo, eval, import, reference, synth, HostError};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -232,10 +232,12 @@ enum Cmd {
         /// Model: in, vanilla or propnet.
         #[arg(long)]
         model: String,
-        /// Training dataset(s).
+        /// Training dataset(s): `FILE`, `FILE:FROM` or `FILE:FROM:COUNT` (a range of its
+        /// rollouts, so the rest stays held out).
         #[arg(long, required = true)]
         data: Vec<PathBuf>,
-        /// Validation dataset (else the last --valid-frac of the training rollouts).
+        /// Validation dataset, `FILE[:FROM[:COUNT]]` (else the last --valid-frac of the
+        /// training rollouts).
         #[arg(long)]
         valid: Option<PathBuf>,
         /// Output blob; checkpoints go to OUT.ckpt/.
@@ -302,6 +304,33 @@ enum Cmd {
         /// OUT.ckpt/ holds no checkpoint.
         #[arg(long)]
         resume: bool,
+    },
+    /// Run a measuring command and save what it measured as `results/NAME.json` (the
+    /// command, its last output line, which must be JSON, the date, the commit and the
+    /// machine): the records `propnet report` makes the docs from.
+    Record {
+        /// The record's name (`results/NAME.json`).
+        name: String,
+        /// Where records live.
+        #[arg(long, default_value = "results")]
+        dir: PathBuf,
+        /// What the reader must know about the measurement (shown beside it).
+        #[arg(long)]
+        note: Option<String>,
+        /// The command, after `--` (`propnet ...` or `propnet-firmware-sim ...` run this build).
+        #[arg(last = true, required = true)]
+        command: Vec<String>,
+    },
+    /// Write `docs/RESULTS.md`, `models/README.md` and `docs/figures/` from the records in
+    /// `results/` and `models/manifest.toml`; with `--check`, fail if the committed files
+    /// differ from that (or a shipped blob's SHA-256 from the manifest's).
+    Report {
+        /// Compare instead of writing.
+        #[arg(long)]
+        check: bool,
+        /// The repository's root.
+        #[arg(long, default_value = ".")]
+        root: PathBuf,
     },
     /// End-to-end demo needing no external data: the shipped cradle model against the
     /// ground-truth simulator.
@@ -745,6 +774,33 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 st.best.unwrap_or(f64::NAN),
                 out.display()
             );
+        }
+        Cmd::Record {
+            name,
+            dir,
+            note,
+            command,
+        } => {
+            let root = dir.parent().filter(|p| !p.as_os_str().is_empty());
+            let rec =
+                propnet_train::report::record(&command, root.unwrap_or(Path::new(".")), note)?;
+            let path = propnet_train::report::write_record(&dir, &name, &rec)?;
+            outln!(
+                "recorded {} ({} s, commit {})",
+                path.display(),
+                rec.seconds,
+                rec.commit
+            );
+        }
+        Cmd::Report { check, root } => {
+            let files = propnet_train::report::report(&root, check)?;
+            if check {
+                outln!("docs/RESULTS.md and models/README.md match the records");
+            } else {
+                for f in files {
+                    outln!("wrote {}", f.display());
+                }
+            }
         }
         Cmd::Demo { model, theta } => out!("{}", demo::demo(&model, theta)?),
         Cmd::Control {

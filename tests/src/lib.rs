@@ -1,5 +1,5 @@
-//! Shared helpers of the cross-crate tests in `tests/`: locating the reference data, and
-//! refusing to pass silently when it is absent.
+//! Shared helpers of the cross-crate tests in `tests/`: locating the reference data and the
+//! tools some tests need, and skipping with a banner (or failing, in CI) when they are absent.
 
 use std::path::PathBuf;
 
@@ -12,28 +12,76 @@ pub fn reference_root() -> PathBuf {
     }
 }
 
-/// The reference directory for `test`, if present. When it is absent the test FAILS, unless
-/// `PROPNET_ALLOW_MISSING_REFERENCE=1` is set, in which case a loud banner says the test
-/// did not run and `None` is returned.
+/// The variable under which every test that needs an external input (the reference data,
+/// `qemu-system-arm`, the `thumbv7em-none-eabihf` target) must run: with
+/// `PROPNET_REQUIRE_ALL=1` (`.ci/run` sets it) a missing input fails the test; without it
+/// the test prints a banner naming what it skipped and how to enable it, and passes.
+pub const REQUIRE_ALL: &str = "PROPNET_REQUIRE_ALL";
+
+/// Whether [`REQUIRE_ALL`] is set to `1`.
+pub fn require_all() -> bool {
+    std::env::var(REQUIRE_ALL).as_deref() == Ok("1")
+}
+
+/// The banner for `test`, skipped because `missing` is absent; `enable` says how to run it.
+pub fn skip_banner(test: &str, missing: &str, enable: &str) -> String {
+    format!(
+        "\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
+         !! SKIPPED {test}: {missing} not found.\n\
+         !! To run it: {enable}.\n\
+         !! ({REQUIRE_ALL}=1 makes this a failure; .ci/run sets it.)\n\
+         !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n"
+    )
+}
+
+/// Skips `test` because `missing` is absent: prints [`skip_banner`] and returns; under
+/// `PROPNET_REQUIRE_ALL=1` panics with the same banner instead.
+pub fn skip(test: &str, missing: &str, enable: &str) {
+    let msg = skip_banner(test, missing, enable);
+    if require_all() {
+        panic!("{msg}!! {REQUIRE_ALL}=1: a required input is missing.\n");
+    }
+    eprintln!("{msg}");
+}
+
+/// The reference directory for `test`, if present; when it is absent, [`skip`] (a banner
+/// and `None`, or a failure under `PROPNET_REQUIRE_ALL=1`).
 pub fn require_reference(test: &str) -> Option<PathBuf> {
     let root = reference_root();
     if root.join("authors").is_dir() {
         return Some(root);
     }
-    let msg = format!(
-        "\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
-         !! {test}: REFERENCE DATA NOT FOUND at {}\n\
-         !! This test checks parity with the published PropNet checkpoints and\n\
-         !! CANNOT RUN without it. Set PROPNET_REFERENCE=<dir>.\n\
-         !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n",
-        root.display()
+    skip(
+        test,
+        &format!("the reference data (`{}/authors`)", root.display()),
+        "put the reference data at ../shared/reference next to the repository, or set \
+         PROPNET_REFERENCE=<dir>",
     );
-    if std::env::var("PROPNET_ALLOW_MISSING_REFERENCE").as_deref() == Ok("1") {
-        eprintln!("{msg}!! PROPNET_ALLOW_MISSING_REFERENCE=1: NOT RUN (not passed).\n");
-        None
-    } else {
-        panic!("{msg}");
-    }
+    None
+}
+
+/// Whether the Rust target `target` is installed (its standard library is in the sysroot).
+pub fn rust_target_installed(target: &str) -> bool {
+    std::process::Command::new("rustc")
+        .args(["--print", "sysroot"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| {
+            PathBuf::from(String::from_utf8_lossy(&o.stdout).trim())
+                .join("lib/rustlib")
+                .join(target)
+                .is_dir()
+        })
+        .unwrap_or(false)
+}
+
+/// Whether `program` runs (`program --version` starts).
+pub fn program_runs(program: &str) -> bool {
+    std::process::Command::new(program)
+        .arg("--version")
+        .output()
+        .is_ok()
 }
 
 /// Loads `bytes` as a blob (after recomputing the header CRC if `reseal`), binds it to a

@@ -1,9 +1,10 @@
 //! The firmware build (Cortex-M4F, QEMU netduinoplus2) gives bit-identical results to the
 //! host for the same blob and inputs, and its instruction counts are measured repeatably.
 //! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target (`.ci/run` installs both);
-//! without them the test fails loudly unless `PROPNET_ALLOW_NO_QEMU=1`.
+//! without them the test is skipped with a banner, and fails under `PROPNET_REQUIRE_ALL=1`.
 
 use propnet_core::{Engine, Workspace};
+use propnet_tests::{program_runs, rust_target_installed, skip};
 use propnet_train::blobio::write_atomic;
 use std::path::Path;
 use std::process::Command;
@@ -65,21 +66,6 @@ fn rope_workspace() -> Box<Workspace<{ scenario::ROPE_N }, { scenario::ROPE_R },
     Box::new(Workspace::new())
 }
 
-fn tool_missing(what: &str) -> bool {
-    let msg = format!(
-        "\n!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n\
-         !! firmware test: {what} NOT AVAILABLE; the MCU parity check cannot run.\n\
-         !! Install qemu-system-arm and `rustup target add thumbv7em-none-eabihf`.\n\
-         !!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!!\n"
-    );
-    if std::env::var("PROPNET_ALLOW_NO_QEMU").as_deref() == Ok("1") {
-        eprintln!("{msg}!! PROPNET_ALLOW_NO_QEMU=1: NOT RUN (not passed).");
-        true
-    } else {
-        panic!("{msg}");
-    }
-}
-
 /// The MPC tick the firmware runs, on the host: for the cradle the cost and d cost / d state
 /// of ball 0, for the rope the best cost and the first impulses of the two free-end masses.
 fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
@@ -135,17 +121,29 @@ fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
     }
 }
 
-/// Builds and runs the firmware with `blob` embedded; its standard output, or None when the
-/// tools are missing (and allowed to be).
-fn run_firmware(blob: &[u8], task: Task) -> Option<String> {
-    if Command::new("qemu-system-arm")
-        .arg("--version")
-        .output()
-        .is_err()
-        && tool_missing("qemu-system-arm")
-    {
-        return None;
+/// Whether QEMU and the thumbv7em target are here; if not, [`skip`] says what is missing.
+fn firmware_tools() -> bool {
+    let missing: Vec<&str> = [
+        (!program_runs("qemu-system-arm")).then_some("qemu-system-arm"),
+        (!rust_target_installed("thumbv7em-none-eabihf"))
+            .then_some("the thumbv7em-none-eabihf target"),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    if missing.is_empty() {
+        return true;
     }
+    skip(
+        "firmware test (the Cortex-M4F build under QEMU against the host, bit for bit)",
+        &missing.join(" and "),
+        "`apt-get install qemu-system-arm` and `rustup target add thumbv7em-none-eabihf`",
+    );
+    false
+}
+
+/// Builds and runs the firmware with `blob` embedded; its standard output.
+fn run_firmware(blob: &[u8], task: Task) -> String {
     let fw = Path::new(env!("CARGO_MANIFEST_DIR")).join("../propnet-firmware-sim/firmware");
     write_atomic(&fw.join("blob/model.pnb"), blob).unwrap();
     let out = Command::new("cargo")
@@ -174,15 +172,9 @@ fn run_firmware(blob: &[u8], task: Task) -> Option<String> {
     let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     let stderr = String::from_utf8_lossy(&out.stderr);
     if !out.status.success() {
-        if stderr.contains("thumbv7em-none-eabihf")
-            && stderr.contains("target may not be installed")
-            && tool_missing("the thumbv7em target")
-        {
-            return None;
-        }
         panic!("firmware run failed ({}):\n{stdout}\n{stderr}", out.status);
     }
-    Some(stdout)
+    stdout
 }
 
 fn hex_fields(line: &str, skip: usize) -> Vec<u32> {
@@ -195,9 +187,7 @@ fn hex_fields(line: &str, skip: usize) -> Vec<u32> {
 /// Runs the firmware on `blob` and checks its rollout (and MPC tick, when it fits) against
 /// the host bit for bit.
 fn check(name: &str, blob: &[u8], task: Task) {
-    let Some(stdout) = run_firmware(blob, task) else {
-        return;
-    };
+    let stdout = run_firmware(blob, task);
     let fw_states: Vec<Vec<u32>> = stdout
         .lines()
         .filter(|l| l.starts_with("state "))
@@ -238,6 +228,9 @@ fn check(name: &str, blob: &[u8], task: Task) {
 
 #[test]
 fn firmware_matches_host_bit_for_bit() {
+    if !firmware_tools() {
+        return;
+    }
     // The shipped models: the published-size cradle PropNet (flash and instruction counts at
     // the paper's size), the microcontroller-size cradle model, then the rope model below.
     let shipped = |name: &str| {

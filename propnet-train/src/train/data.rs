@@ -105,6 +105,52 @@ impl Rollouts {
         })
     }
 
+    /// Loads `FILE`, `FILE:FROM` or `FILE:FROM:COUNT` (the rollouts `FROM..FROM + COUNT` of
+    /// the dataset, to its end without a count), so that a split of a dataset can be trained
+    /// on while the rest stays held out. A range past the dataset's end is an error.
+    pub fn load_range(spec: &Path, scene: Scene) -> Result<Self> {
+        let text = spec.to_string_lossy();
+        let set: crate::select::EvalSet = text
+            .parse()
+            .map_err(|e: String| HostError::Input(format!("--data {e}")))?;
+        let all = Self::load(&set.path, scene)?;
+        if set.from == 0 && set.count.is_none() {
+            return Ok(all);
+        }
+        let count = set.count.unwrap_or(all.b.saturating_sub(set.from));
+        all.slice(set.from, count).ok_or_else(|| {
+            HostError::Input(format!(
+                "{text}: {} holds {} rollouts",
+                set.path.display(),
+                all.b
+            ))
+        })
+    }
+
+    /// Rollouts `from..from + count`, or `None` if the range leaves the dataset (or is empty).
+    pub fn slice(&self, from: usize, count: usize) -> Option<Self> {
+        let end = from.checked_add(count)?;
+        if count == 0 || end > self.b {
+            return None;
+        }
+        let per_s = self.t * self.n * 4;
+        let per_a = self.n * self.scene.dims().attr;
+        let per_u = if self.actions.is_empty() {
+            0
+        } else {
+            self.t * self.n * 2
+        };
+        Some(Self {
+            scene: self.scene,
+            b: count,
+            t: self.t,
+            n: self.n,
+            states: self.states[from * per_s..end * per_s].to_vec(),
+            attrs: self.attrs[from * per_a..end * per_a].to_vec(),
+            actions: self.actions[from * per_u..end * per_u].to_vec(),
+        })
+    }
+
     /// Appends the rollouts of `o` (same scene and shape).
     pub fn extend(&mut self, o: Rollouts) -> Result<()> {
         if (o.scene, o.t, o.n) != (self.scene, self.t, self.n) {

@@ -482,19 +482,19 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     if scene == Scene::Box {
         return partial::train_partial(cfg, out, resume, progress);
     }
-    let mut data = Rollouts::load(
+    let mut data = Rollouts::load_range(
         cfg.data
             .first()
             .ok_or_else(|| HostError::Input("no --data".into()))?,
         scene,
     )?;
     for p in &cfg.data[1..] {
-        data.extend(Rollouts::load(p, scene)?)?;
+        data.extend(Rollouts::load_range(p, scene)?)?;
     }
     let valid_file = cfg
         .valid
         .as_ref()
-        .map(|v| Rollouts::load(v, scene))
+        .map(|v| Rollouts::load_range(v, scene))
         .transpose()?;
     let (train_idx, valid_idx) = split(data.b, valid_file.as_ref().map(|v| v.b), &cfg);
     let valid_data = valid_file.unwrap_or_else(|| data.clone());
@@ -823,6 +823,32 @@ mod tests {
             valid_samples(&[3], 1).is_empty(),
             "a one-step rollout has no pairs"
         );
+    }
+
+    /// `FILE:FROM:COUNT` trains on exactly those rollouts; a range past the end is refused.
+    #[test]
+    fn data_ranges_take_exactly_the_named_rollouts() {
+        let dir = std::env::temp_dir().join(format!("propnet-range-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.safetensors");
+        crate::dataset::write_safetensors(&path, &generate_cradle(4, 9, false).unwrap()).unwrap();
+        let all = Rollouts::load(&path, Scene::Cradle).unwrap();
+        let spec = |s: &str| PathBuf::from(format!("{}{s}", path.display()));
+        let mid = Rollouts::load_range(&spec(":1:2"), Scene::Cradle).unwrap();
+        assert_eq!(mid.b, 2);
+        assert_eq!(mid.state(0, 7, 3), all.state(1, 7, 3));
+        assert_eq!(mid.state(1, 999, 9), all.state(2, 999, 9));
+        assert_eq!(mid.attrs_of(1), all.attrs_of(2));
+        let tail = Rollouts::load_range(&spec(":3"), Scene::Cradle).unwrap();
+        assert_eq!((tail.b, tail.state(0, 5, 0)), (1, all.state(3, 5, 0)));
+        assert_eq!(Rollouts::load_range(&path, Scene::Cradle).unwrap().b, 4);
+        for bad in [":3:2", ":4", ":0:0"] {
+            assert!(
+                Rollouts::load_range(&spec(bad), Scene::Cradle).is_err(),
+                "{bad} accepted"
+            );
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// From the recorded next velocity, the unrolled input is the recorded next input: the

@@ -1,0 +1,923 @@
+//! `propnet record` and `propnet report`: every figure in the docs comes from a recorded
+//! command.
+//!
+//! - [`record`] runs a measuring command (one that ends its output with a JSON line, e.g.
+//!   `propnet eval ... --json`) and saves a [`Record`] under `results/`: the command, its
+//!   JSON, the date, the commit and the machine.
+//! - [`render`] turns the records and `models/manifest.toml` ([`Manifest`]) into
+//!   `docs/RESULTS.md`, `models/README.md` and the figures under `docs/figures/`;
+//!   [`report`] writes them, or with `check` fails when the committed documents differ from
+//!   what the records give.
+
+use crate::error::{HostError, Result};
+use crate::plot::{xy_plot, Series};
+use plotters::style::RGBColor;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// One recorded measurement: `results/<name>.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Record {
+    /// The command as it is typed (`propnet eval --model ... --json`).
+    pub command: Vec<String>,
+    /// When it ran (UTC, `YYYY-MM-DD HH:MM`).
+    pub date: String,
+    /// The commit it ran at (`+dirty` if the tracked files differed from it).
+    pub commit: String,
+    /// The machine: CPU model and core count.
+    pub machine: String,
+    /// Wall time of the command in seconds.
+    pub seconds: f64,
+    /// What the reader must know about the measurement (e.g. what the rollouts were to the
+    /// model: held out, or used to select it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+    /// The JSON line the command ended with.
+    pub output: Value,
+}
+
+/// A record and its name (the file stem).
+#[derive(Debug, Clone)]
+pub struct Named {
+    /// `results/<name>.json`.
+    pub name: String,
+    /// The record.
+    pub record: Record,
+}
+
+/// One shipped model in `models/manifest.toml`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ManifestModel {
+    /// File name under `models/`.
+    pub file: String,
+    /// What it is for (e.g. "PropNet", "Interaction Network", "microcontroller").
+    pub role: String,
+    /// Scene: cradle, rope or box.
+    pub scene: String,
+    /// Model kind as the blob records it.
+    pub kind: String,
+    /// Relation layout of its training graphs (`full` or `chain`).
+    pub layout: String,
+    /// SHA-256 of the file (hex).
+    pub sha256: String,
+    /// The commands that made it, in order.
+    pub trained_by: Vec<String>,
+    /// Names of the records (`results/<name>.json`) that measure it.
+    #[serde(default)]
+    pub metrics: Vec<String>,
+}
+
+/// `models/manifest.toml`: the blobs users need.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    /// The models, in the order the README lists them.
+    pub model: Vec<ManifestModel>,
+}
+
+impl Manifest {
+    /// Reads and parses `path`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = read_text(path)?;
+        toml::from_str(&text).map_err(|e| HostError::Input(format!("{}: {e}", path.display())))
+    }
+}
+
+/// SHA-256 of `bytes`, lower-case hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .fold(String::with_capacity(64), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+}
+
+fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|source| HostError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Runs `command` (the first word `propnet` or `propnet-firmware-sim` runs this build's
+/// binary), streams its standard error, and returns the [`Record`] of its last standard
+/// output line, which must be JSON. `repo` is where git is asked for the commit.
+pub fn record(command: &[String], repo: &Path, note: Option<String>) -> Result<Record> {
+    let (program, args) = command
+        .split_first()
+        .ok_or_else(|| HostError::Input("record: no command".into()))?;
+    let exe = match program.as_str() {
+        "propnet" | "propnet-firmware-sim" => {
+            let me = std::env::current_exe().map_err(|source| HostError::Io {
+                path: "current executable".into(),
+                source,
+            })?;
+            me.with_file_name(program)
+        }
+        p => PathBuf::from(p),
+    };
+    let t0 = std::time::Instant::now();
+    let out = std::process::Command::new(&exe)
+        .args(args)
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .map_err(|source| HostError::Io {
+            path: exe.display().to_string(),
+            source,
+        })?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        return Err(HostError::Input(format!(
+            "record: `{}` failed ({}):\n{stdout}",
+            command.join(" "),
+            out.status
+        )));
+    }
+    let last = stdout.lines().rev().find(|l| !l.trim().is_empty());
+    let output: Value = last
+        .and_then(|l| serde_json::from_str(l).ok())
+        .filter(Value::is_object)
+        .ok_or_else(|| {
+            HostError::Input(format!(
+                "record: `{}` did not end with a JSON object (add --json?)",
+                command.join(" ")
+            ))
+        })?;
+    Ok(Record {
+        command: command.to_vec(),
+        date: utc_now(),
+        commit: git_commit(repo),
+        machine: machine(),
+        seconds: (seconds * 10.0).round() / 10.0,
+        note,
+        output,
+    })
+}
+
+/// The current commit of `repo`, with `+dirty` when tracked files differ from it.
+fn git_commit(repo: &Path) -> String {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .current_dir(repo)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let Some(head) = git(&["rev-parse", "--short=10", "HEAD"]) else {
+        return "unknown".into();
+    };
+    match git(&["status", "--porcelain", "--untracked-files=no"]) {
+        Some(s) if s.is_empty() => head,
+        _ => format!("{head}+dirty"),
+    }
+}
+
+/// The CPU model (from `/proc/cpuinfo`), its vector extensions and the core count.
+pub fn machine() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |k: &str| {
+        info.lines()
+            .find(|l| l.starts_with(k))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    let cpu = field("model name").unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let flags = field("flags").unwrap_or_default();
+    let has = |f: &str| flags.split_whitespace().any(|x| x == f);
+    let simd = match (has("avx512f"), has("avx2")) {
+        (true, _) => ", AVX-512",
+        (false, true) => ", AVX2",
+        _ => "",
+    };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!("{cpu}{simd}, {cores} cores")
+}
+
+/// The current UTC time as `YYYY-MM-DD HH:MM`.
+pub fn utc_now() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let (y, m, d) = civil_from_days(days);
+    format!(
+        "{y:04}-{m:02}-{d:02} {:02}:{:02}",
+        rem / 3600,
+        rem % 3600 / 60
+    )
+}
+
+/// Days since 1970-01-01 to (year, month, day), proleptic Gregorian (H. Hinnant's algorithm).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    (yoe + era * 400 + i64::from(m <= 2), m, d)
+}
+
+/// Reads every `*.json` record of `dir`, sorted by name.
+pub fn read_records(dir: &Path) -> Result<Vec<Named>> {
+    let rd = std::fs::read_dir(dir).map_err(|source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for e in rd {
+        let p = e
+            .map_err(|source| HostError::Io {
+                path: dir.display().to_string(),
+                source,
+            })?
+            .path();
+        if p.extension().is_some_and(|x| x == "json") {
+            let record: Record = serde_json::from_str(&read_text(&p)?)
+                .map_err(|e| HostError::Input(format!("{}: {e}", p.display())))?;
+            let name = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default();
+            out.push(Named { name, record });
+        }
+    }
+    out.sort_by(|a, b| a.name.cmp(&b.name));
+    Ok(out)
+}
+
+/// Writes `record` as `dir/<name>.json` (atomically).
+pub fn write_record(dir: &Path, name: &str, record: &Record) -> Result<PathBuf> {
+    if name.is_empty()
+        || !name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b))
+    {
+        return Err(HostError::Input(format!(
+            "record name `{name}`: use letters, digits, '-', '_' and '.'"
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    let path = dir.join(format!("{name}.json"));
+    let text = serde_json::to_string_pretty(record).map_err(|e| HostError::Input(e.to_string()))?;
+    crate::blobio::write_atomic(&path, format!("{text}\n").as_bytes())?;
+    Ok(path)
+}
+
+/// `x` with 4 significant digits (plain notation from 1e-3 to 1e6, else scientific).
+pub fn num(x: f64) -> String {
+    if !x.is_finite() {
+        return if x.is_nan() {
+            "NaN".into()
+        } else {
+            "∞".into()
+        };
+    }
+    if x == 0.0 {
+        return "0".into();
+    }
+    let a = x.abs();
+    if !(1e-3..1e6).contains(&a) {
+        return format!("{x:.2e}");
+    }
+    let digits = (3 - a.log10().floor() as i32).max(0) as usize;
+    format!("{x:.digits$}")
+}
+
+/// The value of `--flag` in `command`, if given.
+fn arg<'a>(command: &'a [String], flag: &str) -> Option<&'a str> {
+    command
+        .iter()
+        .position(|a| a == flag)
+        .and_then(|i| command.get(i + 1))
+        .map(String::as_str)
+}
+
+/// The subcommand of a `propnet` record, or the program for other records.
+fn kind(r: &Record) -> &str {
+    match r.command.first().map(String::as_str) {
+        Some("propnet") => r.command.get(1).map_or("", String::as_str),
+        Some(p) => p,
+        None => "",
+    }
+}
+
+/// Numbers of a JSON array.
+fn numbers(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .map(|x| x.as_f64().unwrap_or(f64::INFINITY))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn median(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// The dataset a record's command evaluated, with its range (`FILE[FROM, FROM+N)`).
+fn set_label(r: &Record) -> String {
+    let data = arg(&r.command, "--data").unwrap_or("?");
+    let file = Path::new(data)
+        .file_name()
+        .map_or(data.to_string(), |f| f.to_string_lossy().to_string());
+    let from: usize = arg(&r.command, "--from")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let n = r
+        .output
+        .get("rollouts")
+        .and_then(Value::as_u64)
+        .unwrap_or(0) as usize;
+    format!("`{file}` {from}–{}", from + n.max(1) - 1)
+}
+
+fn model_label(r: &Record) -> String {
+    arg(&r.command, "--model").map_or("?".into(), |m| format!("`{m}`"))
+}
+
+/// The provenance lines of a table's records.
+fn provenance(s: &mut String, recs: &[&Named]) {
+    s.push_str("\n<details><summary>Commands and provenance</summary>\n\n```sh\n");
+    for n in recs {
+        let _ = writeln!(s, "{}", n.record.command.join(" "));
+    }
+    s.push_str(
+        "```\n\n| record | date (UTC) | commit | machine | wall s |\n|---|---|---|---|---|\n",
+    );
+    for n in recs {
+        let r = &n.record;
+        let _ = writeln!(
+            s,
+            "| `results/{}.json` | {} | {} | {} | {} |",
+            n.name,
+            r.date,
+            r.commit,
+            r.machine,
+            num(r.seconds)
+        );
+    }
+    s.push_str("\n</details>\n\n");
+}
+
+/// The documents [`render`] makes: path (relative to the repository) and contents.
+pub struct Rendered {
+    /// Markdown files.
+    pub docs: Vec<(PathBuf, String)>,
+    /// Figures: path and the series to plot (sorted per-rollout MSE per record).
+    pub figures: Vec<(PathBuf, String, Vec<(String, Vec<(f64, f64)>)>)>,
+}
+
+/// The scene of a dynamics eval record, or `None` for other records.
+fn eval_scene(r: &Record) -> Option<&str> {
+    (kind(r) == "eval" && r.output.get("mse").is_some())
+        .then(|| r.output.get("scene").and_then(Value::as_str))
+        .flatten()
+}
+
+/// Renders `docs/RESULTS.md` and `models/README.md` from the records and the manifest.
+/// `root` is the repository (for the blobs' sizes).
+pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
+    let mut s = String::from(
+        "# Results\n\n\
+         Generated by `propnet report` from the records in `results/` (each made by `propnet \
+         record NAME -- COMMAND`); `propnet report --check` fails when this file and the \
+         records disagree. Every table lists the commands that made it, with the date, the \
+         commit and the machine.\n\n",
+    );
+    let mut figures = Vec::new();
+    let mut used = vec![false; records.len()];
+
+    // Held-out accuracy of the dynamics models.
+    s.push_str(
+        "## Rollout accuracy\n\n\
+         Position MSE over the whole rollout (every step from the true first state, all \
+         objects, both coordinates), per rollout, then the mean and the median over rollouts; \
+         *tail* is the fraction of rollouts above 10× the median (the divergent ones). No \
+         model in a row was trained or selected on that row's rollouts.\n\n",
+    );
+    for scene in ["cradle", "rope"] {
+        let recs: Vec<(usize, &Named)> = records
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| eval_scene(&n.record) == Some(scene))
+            .collect();
+        if recs.is_empty() {
+            continue;
+        }
+        let _ = write!(
+            s,
+            "### {scene}\n\n![sorted per-rollout MSE](figures/accuracy-{scene}.png)\n\n\
+             | model | rollouts | mean | median | tail (>10× median) | max | these rollouts |\n|---|---|---|---|---|---|---|\n"
+        );
+        let mut series = Vec::new();
+        for &(i, n) in &recs {
+            used[i] = true;
+            let mse = numbers(&n.record.output["mse"]);
+            let med = median(&mse);
+            let tail = mse.iter().filter(|&&x| x > 10.0 * med).count();
+            let max = mse.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let mean = mse.iter().sum::<f64>() / mse.len().max(1) as f64;
+            let _ = writeln!(
+                s,
+                "| {} on {} | {} | {} | {} | {}/{} | {} | {} |",
+                model_label(&n.record),
+                set_label(&n.record),
+                mse.len(),
+                num(mean),
+                num(med),
+                tail,
+                mse.len(),
+                num(max),
+                n.record.note.as_deref().unwrap_or("")
+            );
+            let mut sorted = mse.clone();
+            sorted.sort_by(f64::total_cmp);
+            let k = sorted.len().max(2) as f64 - 1.0;
+            series.push((
+                n.name.clone(),
+                sorted
+                    .iter()
+                    .enumerate()
+                    .map(|(j, &y)| (j as f64 / k, y))
+                    .collect(),
+            ));
+        }
+        provenance(&mut s, &recs.iter().map(|&(_, n)| n).collect::<Vec<_>>());
+        figures.push((
+            PathBuf::from(format!("docs/figures/accuracy-{scene}.png")),
+            format!("{scene}: per-rollout MSE, sorted"),
+            series,
+        ));
+    }
+    let box_recs: Vec<(usize, &Named)> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| kind(&n.record) == "eval" && n.record.output.get("roll1_rel").is_some())
+        .collect();
+    if !box_recs.is_empty() {
+        s.push_str(
+            "### box (partial observation)\n\n\
+             The decoder's position error, and the roller's latent error one and ten steps \
+             ahead relative to the latents' spread.\n\n\
+             | model | rollouts | decoded position MAE | roller, 1 step | roller, 10 steps |\n|---|---|---|---|---|\n",
+        );
+        for &(i, n) in &box_recs {
+            used[i] = true;
+            let o = &n.record.output;
+            let f = |k: &str| o.get(k).and_then(Value::as_f64).map_or("?".into(), num);
+            let _ = writeln!(
+                s,
+                "| {} on {} | {} | {} | {} | {} |",
+                model_label(&n.record),
+                set_label(&n.record),
+                o.get("rollouts").and_then(Value::as_u64).unwrap_or(0),
+                f("decode_pos_mae"),
+                f("roll1_rel"),
+                f("roll10_rel")
+            );
+        }
+        provenance(
+            &mut s,
+            &box_recs.iter().map(|&(_, n)| n).collect::<Vec<_>>(),
+        );
+    }
+
+    // The authors' ten validation rollouts.
+    let refs: Vec<(usize, &Named)> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| kind(&n.record) == "check-reference")
+        .collect();
+    if !refs.is_empty() {
+        s.push_str(
+            "## The authors' ten validation rollouts\n\n\
+             `check-reference`: the core against the outputs the authors' own model gave on \
+             their released validation rollouts (one-step: the largest difference from their \
+             one-step outputs, meaningful for their imported checkpoints; rollout MSE as \
+             above). Ten rollouts are too few to select by; they are reported, not used.\n\n\
+             | model | scene | one-step max \\|ours − authors'\\| | rollout MSE mean | median |\n|---|---|---|---|---|\n",
+        );
+        for &(i, n) in &refs {
+            used[i] = true;
+            let o = &n.record.output;
+            let f = |k: &str| o.get(k).and_then(Value::as_f64).map_or("?".into(), num);
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {} | {} |",
+                model_label(&n.record),
+                o.get("scene").and_then(Value::as_str).unwrap_or("?"),
+                f("onestep_max_abs_diff"),
+                f("rollout_mse_mean"),
+                f("rollout_mse_median")
+            );
+        }
+        provenance(&mut s, &refs.iter().map(|&(_, n)| n).collect::<Vec<_>>());
+    }
+
+    // Everything else: one generic table per record.
+    let rest: Vec<usize> = (0..records.len()).filter(|&i| !used[i]).collect();
+    if !rest.is_empty() {
+        s.push_str("## Other measurements\n\n");
+    }
+    for i in rest {
+        let n = &records[i];
+        let _ = writeln!(s, "### `{}`\n", n.name);
+        generic_table(&mut s, &n.record.output);
+        provenance(&mut s, &[n]);
+    }
+
+    let models = models_readme(records, manifest, root);
+    Rendered {
+        docs: vec![
+            (PathBuf::from("docs/RESULTS.md"), s),
+            (PathBuf::from("models/README.md"), models),
+        ],
+        figures,
+    }
+}
+
+/// Rows of scalar fields of `v`: one per object (by its path) that holds scalars; arrays of
+/// numbers are summarised by their length and mean.
+fn generic_rows(path: &str, v: &Value, rows: &mut Vec<(String, BTreeMap<String, String>)>) {
+    match v {
+        Value::Object(m) => {
+            let mut row = BTreeMap::new();
+            for (k, x) in m {
+                match x {
+                    Value::Number(n) => {
+                        row.insert(k.clone(), num(n.as_f64().unwrap_or(f64::NAN)));
+                    }
+                    Value::String(t) => {
+                        row.insert(k.clone(), t.clone());
+                    }
+                    Value::Bool(b) => {
+                        row.insert(k.clone(), b.to_string());
+                    }
+                    Value::Array(a) if a.iter().all(Value::is_number) && !a.is_empty() => {
+                        let xs = numbers(x);
+                        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+                        row.insert(
+                            format!("{k} (n, mean)"),
+                            format!("{}, {}", xs.len(), num(mean)),
+                        );
+                    }
+                    _ => {}
+                }
+            }
+            if !row.is_empty() {
+                rows.push((path.to_string(), row));
+            }
+            for (k, x) in m {
+                if x.is_object() || x.as_array().is_some_and(|a| a.iter().any(Value::is_object)) {
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    generic_rows(&p, x, rows);
+                }
+            }
+        }
+        Value::Array(a) => {
+            for (j, x) in a.iter().enumerate() {
+                generic_rows(&format!("{path}[{j}]"), x, rows);
+            }
+        }
+        _ => {}
+    }
+}
+
+fn generic_table(s: &mut String, v: &Value) {
+    let mut rows = Vec::new();
+    generic_rows("", v, &mut rows);
+    let mut cols: Vec<String> = Vec::new();
+    for (_, r) in &rows {
+        for k in r.keys() {
+            if !cols.contains(k) {
+                cols.push(k.clone());
+            }
+        }
+    }
+    let _ = writeln!(s, "| | {} |", cols.join(" | "));
+    let _ = writeln!(s, "|---|{}", "---|".repeat(cols.len()));
+    for (p, r) in &rows {
+        let cells: Vec<&str> = cols
+            .iter()
+            .map(|c| r.get(c).map_or("", String::as_str))
+            .collect();
+        let label = if p.is_empty() { "—" } else { p.as_str() };
+        let _ = writeln!(s, "| {label} | {} |", cells.join(" | "));
+    }
+}
+
+/// `models/README.md`: the manifest as a table, each model's commands, and its recorded
+/// metrics.
+fn models_readme(records: &[Named], manifest: &Manifest, root: &Path) -> String {
+    let mut s = String::from(
+        "# models/\n\n\
+         The blobs users need. Generated by `propnet report` from `models/manifest.toml` (file, \
+         role, scene, kind, relation layout, SHA-256, the commands that made it, the records \
+         that measure it) and the records in `results/`; the tests check every SHA-256.\n\n\
+         | file | scene | role | kind | layout | bytes | SHA-256 (first 16) |\n|---|---|---|---|---|---|---|\n",
+    );
+    for m in &manifest.model {
+        let bytes = std::fs::metadata(root.join("models").join(&m.file)).map_or(0, |x| x.len());
+        let _ = writeln!(
+            s,
+            "| `{}` | {} | {} | {} | {} | {} | `{}` |",
+            m.file,
+            m.scene,
+            m.role,
+            m.kind,
+            m.layout,
+            bytes,
+            &m.sha256[..m.sha256.len().min(16)]
+        );
+    }
+    for m in &manifest.model {
+        let _ = write!(
+            s,
+            "\n## `{}`\n\n{} ({}).\n\n```sh\n",
+            m.file, m.role, m.scene
+        );
+        for c in &m.trained_by {
+            let _ = writeln!(s, "{c}");
+        }
+        s.push_str("```\n");
+        let mine: Vec<&Named> = m
+            .metrics
+            .iter()
+            .filter_map(|k| records.iter().find(|n| &n.name == k))
+            .collect();
+        if !mine.is_empty() {
+            s.push_str("\n| measured | mean | median | rollouts |\n|---|---|---|---|\n");
+            for n in mine {
+                let o = &n.record.output;
+                let (mean, med) = if o.get("mse").is_some() {
+                    ("mse_mean", "mse_median")
+                } else {
+                    ("rollout_mse_mean", "rollout_mse_median")
+                };
+                let f = |k: &str| o.get(k).and_then(Value::as_f64).map_or("—".into(), num);
+                let what = if kind(&n.record) == "check-reference" {
+                    "the authors' 10 validation rollouts".to_string()
+                } else {
+                    set_label(&n.record)
+                };
+                let _ = writeln!(
+                    s,
+                    "| {what} (`results/{}.json`) | {} | {} | {} |",
+                    n.name,
+                    f(mean),
+                    f(med),
+                    o.get("rollouts").and_then(Value::as_u64).unwrap_or(0)
+                );
+            }
+        }
+    }
+    s
+}
+
+/// Checks the manifest against `models_dir`: every file present with its SHA-256, and no
+/// blob in the directory that the manifest does not list. Returns the problems found.
+pub fn check_manifest(manifest: &Manifest, models_dir: &Path) -> Vec<String> {
+    let mut bad = Vec::new();
+    for m in &manifest.model {
+        match std::fs::read(models_dir.join(&m.file)) {
+            Ok(b) => {
+                let h = sha256_hex(&b);
+                if h != m.sha256 {
+                    bad.push(format!(
+                        "{}: sha256 {h}, manifest says {}",
+                        m.file, m.sha256
+                    ));
+                }
+            }
+            Err(e) => bad.push(format!("{}: {e}", m.file)),
+        }
+    }
+    if let Ok(rd) = std::fs::read_dir(models_dir) {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            let listed = manifest.model.iter().any(|m| m.file == name);
+            if !listed && !matches!(name.as_str(), "manifest.toml" | "README.md") {
+                bad.push(format!("{name}: in models/ but not in the manifest"));
+            }
+        }
+    }
+    bad
+}
+
+/// `propnet report`: renders the documents from `results/` and `models/manifest.toml` under
+/// `root`; writes them (and the figures), or with `check` compares them with the files and
+/// fails on the first difference (also on a manifest whose SHA-256s do not match).
+pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
+    let manifest = Manifest::read(&root.join("models/manifest.toml"))?;
+    let bad = check_manifest(&manifest, &root.join("models"));
+    if !bad.is_empty() {
+        return Err(HostError::Input(format!(
+            "models/manifest.toml:\n  {}",
+            bad.join("\n  ")
+        )));
+    }
+    let records = read_records(&root.join("results"))?;
+    let out = render(&records, &manifest, root);
+    let mut written = Vec::new();
+    for (rel, text) in &out.docs {
+        let path = root.join(rel);
+        if check {
+            let have = std::fs::read_to_string(&path).unwrap_or_default();
+            if &have != text {
+                let line = have
+                    .lines()
+                    .zip(text.lines())
+                    .position(|(a, b)| a != b)
+                    .unwrap_or(have.lines().count().min(text.lines().count()));
+                return Err(HostError::Input(format!(
+                    "{} differs from what `propnet report` makes of the records (first at line {}); \
+                     run `propnet report` and commit it",
+                    rel.display(),
+                    line + 1
+                )));
+            }
+        } else {
+            crate::blobio::write_atomic(&path, text.as_bytes())?;
+            written.push(path);
+        }
+    }
+    if !check {
+        for (rel, title, series) in &out.figures {
+            let path = root.join(rel);
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+                    path: dir.display().to_string(),
+                    source,
+                })?;
+            }
+            let plotted: Vec<Series<'_>> = series
+                .iter()
+                .enumerate()
+                .map(|(k, (label, pts))| Series {
+                    label,
+                    points: pts,
+                    dots: false,
+                    color: PALETTE[k % PALETTE.len()],
+                })
+                .collect();
+            xy_plot(
+                &path,
+                title,
+                "fraction of rollouts",
+                "rollout MSE",
+                &plotted,
+                true,
+            )?;
+            written.push(path);
+        }
+    }
+    Ok(written)
+}
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn civil_dates() {
+        assert_eq!(civil_from_days(0), (1970, 1, 1));
+        assert_eq!(civil_from_days(20_805), (2026, 12, 18));
+        assert_eq!(civil_from_days(11_016), (2000, 2, 29));
+    }
+
+    #[test]
+    fn numbers_have_four_significant_digits() {
+        assert_eq!(num(2.60561), "2.606");
+        assert_eq!(num(58.5612), "58.56");
+        assert_eq!(num(104.151), "104.2");
+        assert_eq!(num(0.0412), "0.04120");
+        assert_eq!(num(3.8e-6), "3.80e-6");
+        assert_eq!(num(f64::INFINITY), "∞");
+    }
+
+    fn rec(command: &str, output: Value) -> Record {
+        Record {
+            command: command.split(' ').map(String::from).collect(),
+            date: "2026-12-18 09:00".into(),
+            commit: "abc".into(),
+            machine: "m".into(),
+            seconds: 1.0,
+            note: None,
+            output,
+        }
+    }
+
+    /// The accuracy table computes median and tail from the per-rollout MSEs, and every
+    /// record appears once, with its command.
+    #[test]
+    fn render_tables_from_records() {
+        let records = vec![
+            Named {
+                name: "acc".into(),
+                record: rec(
+                    "propnet eval --model models/x.pnb --data d/c.safetensors --from 5 --json",
+                    serde_json::json!({"scene": "cradle", "rollouts": 4, "mse_mean": 0.0,
+                                        "mse_median": 0.0, "mse": [1.0, 2.0, 3.0, 100.0]}),
+                ),
+            },
+            Named {
+                name: "main".into(),
+                record: rec(
+                    "propnet-firmware-sim --task rope --json",
+                    serde_json::json!({"task": "rope", "metric": 104.15,
+                                        "episodes": [{"metric": 104.15, "counts": [1, 2]}]}),
+                ),
+            },
+        ];
+        let m = Manifest { model: vec![] };
+        let out = render(&records, &m, Path::new("."));
+        let doc = &out.docs[0].1;
+        assert!(
+            doc.contains(
+                "| `models/x.pnb` on `c.safetensors` 5–8 | 4 | 26.50 | 2.500 | 1/4 | 100.0 |  |"
+            ),
+            "{doc}"
+        );
+        assert!(doc.contains("### `main`"));
+        assert!(doc.contains("| episodes[0] | "), "{doc}");
+        assert!(doc.contains("propnet-firmware-sim --task rope --json"));
+        assert_eq!(out.figures.len(), 1);
+    }
+
+    #[test]
+    fn manifest_checks_hashes_and_strays() {
+        let dir = std::env::temp_dir().join(format!("propnet-manifest-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("a.pnb"), b"abc").unwrap();
+        std::fs::write(dir.join("stray.pnb"), b"x").unwrap();
+        let good = "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad";
+        let model = |sha: &str| ManifestModel {
+            file: "a.pnb".into(),
+            role: "r".into(),
+            scene: "cradle".into(),
+            kind: "PropNet".into(),
+            layout: "full".into(),
+            sha256: sha.into(),
+            trained_by: vec![],
+            metrics: vec![],
+        };
+        let bad = check_manifest(
+            &Manifest {
+                model: vec![model(good)],
+            },
+            &dir,
+        );
+        assert_eq!(bad.len(), 1, "{bad:?}");
+        assert!(bad[0].contains("stray.pnb"));
+        std::fs::remove_file(dir.join("stray.pnb")).unwrap();
+        assert!(check_manifest(
+            &Manifest {
+                model: vec![model(good)]
+            },
+            &dir
+        )
+        .is_empty());
+        let bad = check_manifest(
+            &Manifest {
+                model: vec![model(&"0".repeat(64))],
+            },
+            &dir,
+        );
+        assert!(bad[0].contains("sha256"), "{bad:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,96 @@
+#!/usr/bin/env bash
+# Re-measures every recorded figure of docs/RESULTS.md and models/README.md, then regenerates
+# them: `scripts/results.sh [GROUP...]` (groups: data parity accuracy authors10 box mainjob
+# control; default: all). Each measurement is `propnet record NAME -- COMMAND`, which saves
+# the command, its JSON output, the date, the commit and the machine as results/NAME.json.
+# Needs the reference data at ../shared/reference (or $PROPNET_REFERENCE).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+REF="${PROPNET_REFERENCE:-../shared/reference}"
+A="$REF/authors"
+D="$REF/datasets"
+cargo build --release -q -p propnet-train --bin propnet -p propnet-firmware-sim
+P=target/release/propnet
+rec() { "$P" record "$@"; }
+
+data() {
+    mkdir -p target/data target/authors
+    for s in cradle rope box; do
+        "$P" import-authors --scene $s --weights "$A/${s}_weights.safetensors" \
+            --stat "$A/${s}_stat.safetensors" --out target/authors/$s.pnb
+    done
+    "$P" generate --scene cradle --rollouts 200 --seed 2028 --out target/data/cradle_valid2028.safetensors
+    "$P" generate --scene rope --rollouts 200 --seed 7100 --start-from "$D/rope_train.safetensors" \
+        --start-skip 760 --out target/data/rope_selstart200.safetensors
+}
+
+parity() {
+    for s in cradle rope box; do
+        rec parity-$s --note "the authors' checkpoint, imported" -- \
+            propnet check-reference --model target/authors/$s.pnb --scene $s --valid-dir "$A" --json
+    done
+}
+
+accuracy() {
+    local gen="our generator (matches the original to 0.02 MSE): held out from every model"
+    for m in propnet in mcu; do
+        rec accuracy-cradle-$m-gen2028 --note "$gen" -- propnet eval --model models/cradle-$m.pnb \
+            --data target/data/cradle_valid2028.safetensors --limit 100 --json
+    done
+    rec accuracy-cradle-authors-gen2028 --note "$gen" -- propnet eval --model target/authors/cradle.pnb \
+        --data target/data/cradle_valid2028.safetensors --limit 100 --json
+    for m in models/cradle-propnet.pnb target/authors/cradle.pnb; do
+        local l; l=$(basename "$m" .pnb); [ "$l" = cradle ] && l=authors || l=propnet
+        rec accuracy-cradle-$l-train66 --note "original simulator; never trained or selected on" -- \
+            propnet eval --model "$m" --data "$D/cradle_train.safetensors" --from 66 --json
+        rec accuracy-cradle-$l-extra500 --note "original simulator; the test split of the training runs" -- \
+            propnet eval --model "$m" --data "$D/cradle_train_extra.safetensors" --from 500 --json
+    done
+    for m in propnet in mcu; do
+        rec accuracy-rope-$m-train760 --note "original simulator; held out from training, used to select" -- \
+            propnet eval --model models/rope-$m.pnb --data "$D/rope_train.safetensors" --from 760 --json
+    done
+    rec accuracy-rope-authors-train760 --note "original simulator" -- \
+        propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 760 --json
+    for m in models/rope-propnet.pnb target/authors/rope.pnb; do
+        local l; l=$(basename "$m" .pnb); [ "$l" = rope ] && l=authors || l=propnet
+        rec accuracy-rope-$l-selstart200 --note "our generator from the held-out starts; used to select" -- \
+            propnet eval --model "$m" --data target/data/rope_selstart200.safetensors --json
+    done
+}
+
+authors10() {
+    for s in cradle rope; do
+        for m in propnet in mcu; do
+            rec authors10-$s-$m -- propnet check-reference --model models/$s-$m.pnb --scene $s --valid-dir "$A" --json
+        done
+    done
+}
+
+box() {
+    for m in propnet in; do
+        rec accuracy-box-$m-train760 --note "original simulator; held out from training, used to select" -- \
+            propnet eval --model models/box-$m.pnb --data "$D/box_train.safetensors" --from 760 --json
+    done
+    rec accuracy-box-authors-train760 --note "original simulator" -- \
+        propnet eval --model target/authors/box.pnb --data "$D/box_train.safetensors" --from 760 --json
+}
+
+mainjob() {
+    rec mainjob-rope -- propnet-firmware-sim --task rope --episodes 1 --json
+    rec mainjob-rope-5 -- propnet-firmware-sim --task rope --episodes 5 --json
+}
+
+control() {
+    rec control-cradle -- propnet control --task cradle --json
+    rec control-rope -- propnet control --task rope --json
+    rec control-box -- propnet control --task box --json
+}
+
+groups=("$@")
+[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy authors10 box mainjob control)
+for g in "${groups[@]}"; do
+    echo "== $g"
+    "$g"
+done
+"$P" report

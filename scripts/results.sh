@@ -43,9 +43,9 @@ accuracy() {
         local l; l=$(basename "$m" .pnb); [ "$l" = cradle ] && l=authors || l=propnet
         rec accuracy-cradle-$l-train66 --note "original simulator; never trained or selected on" -- \
             propnet eval --model "$m" --data "$D/cradle_train.safetensors" --from 66 --json
-        rec accuracy-cradle-$l-extra500 --note "original simulator; the test split of the training runs" -- \
-            propnet eval --model "$m" --data "$D/cradle_train_extra.safetensors" --from 500 --json
     done
+    rec accuracy-cradle-authors-extra500 --note "original simulator; the test split of the cradle runs" -- \
+        propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     for m in propnet in mcu; do
         rec accuracy-rope-$m-train760 --note "original simulator; held out from training, used to select" -- \
             propnet eval --model models/rope-$m.pnb --data "$D/rope_train.safetensors" --from 760 --json
@@ -84,7 +84,8 @@ mainjob() {
 control() {
     rec control-cradle -- propnet control --task cradle --json
     rec control-rope -- propnet control --task rope --json
-    rec control-box -- propnet control --task box --json
+    rec control-box -- propnet control --task box --model PropNet=models/box-propnet.pnb \
+        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
 }
 
 groups=("$@")

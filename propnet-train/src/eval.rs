@@ -69,14 +69,38 @@ pub fn eval(
     graph: Option<scene::RopeGraph>,
     progress: bool,
 ) -> Result<EvalReport> {
-    eval_file(
-        model,
-        &TensorFile::read(data)?,
-        from,
-        limit,
-        graph,
-        progress,
-    )
+    eval_file(model, &read_dataset(data)?, from, limit, graph, progress)
+}
+
+/// Reads a dynamics dataset for [`eval_file`]; the compact cradle layout of
+/// `cradle_train_extra` (`ball_positions`) is expanded to the reference layout (`states`,
+/// `attrs`).
+pub fn read_dataset(path: &Path) -> Result<TensorFile> {
+    let f = TensorFile::read(path)?;
+    if f.get("states").is_ok() || f.get("ball_positions").is_err() {
+        return Ok(f);
+    }
+    let r = crate::train::data::Rollouts::from_compact_cradle(&f)?;
+    let attr = Scene::Cradle.dims().attr;
+    let mut tensors = std::collections::BTreeMap::new();
+    tensors.insert(
+        "states".to_string(),
+        crate::tensors::Tensor {
+            shape: vec![r.b, r.t, r.n, 4],
+            data: r.states,
+        },
+    );
+    tensors.insert(
+        "attrs".to_string(),
+        crate::tensors::Tensor {
+            shape: vec![r.b, r.n, attr],
+            data: r.attrs,
+        },
+    );
+    Ok(TensorFile {
+        path: f.path,
+        tensors,
+    })
 }
 
 /// [`eval`] on a dataset already read (to score several blobs on one file without reading

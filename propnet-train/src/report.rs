@@ -374,7 +374,7 @@ fn provenance(s: &mut String, recs: &[&Named]) {
             r.date,
             r.commit,
             r.machine,
-            num(r.seconds)
+            format!("{:.1}", r.seconds)
         );
     }
     s.push_str("\n</details>\n\n");
@@ -414,7 +414,8 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
          Position MSE over the whole rollout (every step from the true first state, all \
          objects, both coordinates), per rollout, then the mean and the median over rollouts; \
          *tail* is the fraction of rollouts above 10× the median (the divergent ones). No \
-         model in a row was trained or selected on that row's rollouts.\n\n",
+         model was trained on the rollouts of its row; the last column says what they were to \
+         it.\n\n",
     );
     for scene in ["cradle", "rope"] {
         let recs: Vec<(usize, &Named)> = records
@@ -699,6 +700,203 @@ fn models_readme(records: &[Named], manifest: &Manifest, root: &Path) -> String 
     s
 }
 
+/// "mean (median)" of a rollout-accuracy record (`eval` or `check-reference`), or "—".
+fn mean_median(records: &[Named], name: &str) -> String {
+    let Some(n) = records.iter().find(|n| n.name == name) else {
+        return "—".into();
+    };
+    let o = &n.record.output;
+    let get = |a: &str, b: &str| o.get(a).or_else(|| o.get(b)).and_then(Value::as_f64);
+    match (
+        get("mse_mean", "rollout_mse_mean"),
+        get("mse_median", "rollout_mse_median"),
+    ) {
+        (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
+        _ => "—".into(),
+    }
+}
+
+/// The README's headline table: our PropNet and IN against the authors' checkpoint and the
+/// paper, from the records named in it.
+pub fn headline(records: &[Named]) -> String {
+    // (row, [our PropNet, our IN, the authors' checkpoint] record names, the paper's figure)
+    let rows: [(&str, [&str; 3], &str); 5] = [
+        (
+            "cradle: 1000-step position MSE on 100 rollouts no model saw (our generator, seed 2028)",
+            [
+                "accuracy-cradle-propnet-gen2028",
+                "accuracy-cradle-in-gen2028",
+                "accuracy-cradle-authors-gen2028",
+            ],
+            "7.85 / 336.46 (their test set)",
+        ),
+        (
+            "cradle: 1000-step position MSE on `cradle_train` 66–199 (original scene; IN trained on them)",
+            [
+                "accuracy-cradle-propnet-train66",
+                "",
+                "accuracy-cradle-authors-train66",
+            ],
+            "—",
+        ),
+        (
+            "cradle: the authors' 10 validation rollouts",
+            ["authors10-cradle-propnet", "authors10-cradle-in", "parity-cradle"],
+            "—",
+        ),
+        (
+            "rope: 100-step position MSE on the 40 held-out rollouts of `rope_train` (original scene)",
+            [
+                "accuracy-rope-propnet-train760",
+                "accuracy-rope-in-train760",
+                "accuracy-rope-authors-train760",
+            ],
+            "—",
+        ),
+        (
+            "rope: the authors' 10 validation rollouts",
+            ["authors10-rope-propnet", "authors10-rope-in", "parity-rope"],
+            "—",
+        ),
+    ];
+    let mut s = String::from(
+        "| | our PropNet | our IN | the authors' checkpoint | the paper: PropNet / IN |\n\
+         |---|---|---|---|---|\n",
+    );
+    for (label, names, paper) in rows {
+        let cells: Vec<String> = names.iter().map(|n| mean_median(records, n)).collect();
+        let _ = writeln!(
+            s,
+            "| {label}, mean (median) | {} | {paper} |",
+            cells.join(" | ")
+        );
+    }
+    // Control: (row, record, field, the paper's figure); the columns are the record's
+    // controllers labelled PropNet, IN and authors.
+    let control: [(&str, &str, &str, &str); 3] = [
+        (
+            "cradle control: angle MSE (deg²), 20 targets",
+            "control-cradle",
+            "angle_mse_deg2",
+            "3.08 / 296.66",
+        ),
+        (
+            "rope control: final goal MSE, Normal, 5 episodes",
+            "control-rope",
+            "normal",
+            "PropNet best",
+        ),
+        (
+            "box control: final Chamfer distance, 10 episodes",
+            "control-box",
+            "chamfer_mean",
+            "PropNet best",
+        ),
+    ];
+    for (label, name, field, paper) in control {
+        let Some(n) = records.iter().find(|n| n.name == name) else {
+            continue;
+        };
+        let cells: Vec<String> = ["PropNet", "IN", "authors"]
+            .iter()
+            .map(|c| {
+                n.record.output[c]
+                    .get(field)
+                    .and_then(Value::as_f64)
+                    .map_or("—".into(), num)
+            })
+            .collect();
+        let _ = writeln!(s, "| {label} | {} | {paper} |", cells.join(" | "));
+    }
+    s
+}
+
+/// The README's models table, from the manifest and the files.
+pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
+    let mut s = String::from(
+        "| file | scene | role | relation layout | bytes | accuracy: rollout MSE, mean (median) |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    for m in &manifest.model {
+        let bytes = std::fs::metadata(root.join("models").join(&m.file)).map_or(0, |x| x.len());
+        let acc = m
+            .metrics
+            .first()
+            .and_then(|k| records.iter().find(|n| &n.name == k))
+            .map_or("—".into(), |n| {
+                let on = if kind(&n.record) == "check-reference" {
+                    "the authors' 10 validation rollouts".to_string()
+                } else {
+                    set_label(&n.record)
+                };
+                let o = &n.record.output;
+                match (o.get("decode_pos_mae"), o.get("roll1_rel")) {
+                    (Some(d), Some(r)) => format!(
+                        "decoded position MAE {}, roller error {} of the latents' spread, on {on}",
+                        num(d.as_f64().unwrap_or(f64::NAN)),
+                        num(r.as_f64().unwrap_or(f64::NAN))
+                    ),
+                    _ => format!("{} on {on}", mean_median(records, &n.name)),
+                }
+            });
+        let _ = writeln!(
+            s,
+            "| `models/{}` | {} | {} | {} | {} | {acc} |",
+            m.file, m.scene, m.role, m.layout, bytes
+        );
+    }
+    s
+}
+
+/// The README's line on the main job, from its record.
+pub fn mainjob_line(records: &[Named]) -> String {
+    let Some(n) = records.iter().find(|n| n.name == "mainjob-rope") else {
+        return "(not recorded yet: `scripts/results.sh mainjob`)\n".into();
+    };
+    let o = &n.record.output;
+    let ep = o.get("episodes").and_then(|e| e.get(0));
+    let f = |v: Option<&Value>| v.and_then(Value::as_f64).map_or("?".into(), num);
+    let counts = ep
+        .and_then(|e| e.get("counts"))
+        .map(numbers)
+        .unwrap_or_default();
+    let c = |i: usize| counts.get(i).map_or("?".into(), |x| format!("{x}"));
+    format!(
+        "Recorded (`results/mainjob-rope.json`, {}, {}): goal MSE {}; mean compute per planned \
+         tick {} µs; ticks planned {}, without a reading {}, stale {}, non-finite {}, plan \
+         failed {}, overrun {}, non-finite out {}; commands saturated {}.\n",
+        n.record.date,
+        n.record.machine,
+        f(o.get("metric")),
+        f(ep.and_then(|e| e.get("tick_us_mean"))),
+        c(0),
+        c(1),
+        c(2),
+        c(3),
+        c(4),
+        c(5),
+        c(6),
+        f(ep.and_then(|e| e.get("saturated")))
+    )
+}
+
+/// `doc` with the lines between `<!-- results:NAME ...-->` and `<!-- /results:NAME -->`
+/// replaced by `body`; an error if the markers are missing.
+pub fn fill_block(doc: &str, name: &str, body: &str) -> Result<String> {
+    let open = format!("<!-- results:{name}");
+    let close = format!("<!-- /results:{name} -->");
+    let start = doc
+        .find(&open)
+        .and_then(|i| doc[i..].find('\n').map(|j| i + j + 1));
+    let end = doc.find(&close);
+    match (start, end) {
+        (Some(a), Some(b)) if a <= b => Ok(format!("{}{body}{}", &doc[..a], &doc[b..])),
+        _ => Err(HostError::Input(format!(
+            "README.md: no `{open} ... -->` / `{close}` block"
+        ))),
+    }
+}
+
 /// Checks the manifest against `models_dir`: every file present with its SHA-256, and no
 /// blob in the directory that the manifest does not list. Returns the problems found.
 pub fn check_manifest(manifest: &Manifest, models_dir: &Path) -> Vec<String> {
@@ -742,7 +940,12 @@ pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
         )));
     }
     let records = read_records(&root.join("results"))?;
-    let out = render(&records, &manifest, root);
+    let mut out = render(&records, &manifest, root);
+    let readme = read_text(&root.join("README.md"))?;
+    let readme = fill_block(&readme, "headline", &headline(&records))?;
+    let readme = fill_block(&readme, "models", &models_table(&records, &manifest, root))?;
+    let readme = fill_block(&readme, "mainjob", &mainjob_line(&records))?;
+    out.docs.push((PathBuf::from("README.md"), readme));
     let mut written = Vec::new();
     for (rel, text) in &out.docs {
         let path = root.join(rel);
@@ -876,6 +1079,15 @@ mod tests {
         assert!(doc.contains("| episodes[0] | "), "{doc}");
         assert!(doc.contains("propnet-firmware-sim --task rope --json"));
         assert_eq!(out.figures.len(), 1);
+    }
+
+    #[test]
+    fn blocks_are_filled_between_their_markers() {
+        let doc = "a\n<!-- results:x (generated) -->\nold\n<!-- /results:x -->\nb\n";
+        let want = "a\n<!-- results:x (generated) -->\nnew\n<!-- /results:x -->\nb\n";
+        assert_eq!(fill_block(doc, "x", "new\n").unwrap(), want);
+        assert_eq!(fill_block(want, "x", "new\n").unwrap(), want);
+        assert!(fill_block(doc, "y", "").is_err());
     }
 
     #[test]

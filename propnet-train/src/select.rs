@@ -250,7 +250,7 @@ struct LoadedSet {
 /// Reads `set` and checks that it holds the rollouts it names (no silent truncation: a
 /// range past the dataset's end is an error).
 fn load_set(set: &EvalSet) -> Result<LoadedSet> {
-    let file = TensorFile::read(&set.path)?;
+    let file = crate::eval::read_dataset(&set.path)?;
     let states = file.get_rank("states", 4)?;
     let b = states.shape[0];
     let count = set.count.unwrap_or(b.saturating_sub(set.from));

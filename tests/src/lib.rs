@@ -41,7 +41,10 @@ pub fn skip(test: &str, missing: &str, enable: &str) {
     if require_all() {
         panic!("{msg}!! {REQUIRE_ALL}=1: a required input is missing.\n");
     }
-    eprintln!("{msg}");
+    // Written to the process's stderr directly, not through `eprintln!`, which the test
+    // harness captures (and hides for a passing test): a skip must be seen.
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr().lock(), "{msg}");
 }
 
 /// The reference directory for `test`, if present; when it is absent, [`skip`] (a banner

@@ -75,7 +75,8 @@ impl Rollouts {
         })
     }
 
-    fn from_compact_cradle(f: &TensorFile) -> Result<Self> {
+    /// The compact cradle layout (`ball_positions (B, T, 5, 2)`) in the reference layout.
+    pub(crate) fn from_compact_cradle(f: &TensorFile) -> Result<Self> {
         let bp = f.get_rank("ball_positions", 4)?;
         let (b, t, nb) = (bp.shape[0], bp.shape[1], bp.shape[2]);
         let c = propnet_scenes::Cradle::new(

@@ -203,6 +203,13 @@ pub struct TrainState {
     /// Per epoch: (epoch, mean training loss, validation rollout MSE, learning rate,
     /// graphs/s, validation one-step loss).
     pub history: Vec<(usize, f64, f64, f64, f64, f64)>,
+    /// The checkpoint's weights file in its directory (`last-e<epoch>.pnb`); checkpoints
+    /// written before this field: `last.pnb`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights_file: Option<String>,
+    /// The checkpoint's Adam state file (`optim-e<epoch>.bpk`; before: `optim.bpk`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optim_file: Option<String>,
 }
 
 impl TrainState {
@@ -426,7 +433,8 @@ pub(crate) fn start_run(
     let optim = AdamConfig::new().init();
     if resume {
         let st: TrainState = read_json(&dir.join("state.json"))?;
-        let blob = AlignedBlob::read(&dir.join("last.pnb"))?;
+        let (wfile, ofile) = checkpoint_files(&st)?;
+        let blob = AlignedBlob::read(&dir.join(wfile))?;
         let m = blob.model()?;
         // A checkpoint of format version 1 does not record its relation layout.
         let mut saved = m.spec().clone();
@@ -440,7 +448,7 @@ pub(crate) fn start_run(
         }
         let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
         let optim = optim
-            .load(dir.join("optim.bpk"))
+            .load(dir.join(ofile))
             .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
         Ok((Net::from_weights(spec, &w, device), st, optim))
     } else {
@@ -702,9 +710,40 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     Ok(state)
 }
 
-/// Writes a checkpoint into `dir`, each file atomically: the last weights (`last.pnb`),
-/// Adam's state (`optim.bpk`), the progress (`state.json`) and the curve (`curve.png`, best
-/// effort: a plotting failure does not stop training).
+/// The weights and Adam-state files a checkpoint's `state.json` names (`last.pnb` and
+/// `optim.bpk` for checkpoints written before it named them); a name that leaves the
+/// directory is refused.
+fn checkpoint_files(st: &TrainState) -> Result<(&str, &str)> {
+    let w = st.weights_file.as_deref().unwrap_or("last.pnb");
+    let o = st.optim_file.as_deref().unwrap_or("optim.bpk");
+    for f in [w, o] {
+        if f.is_empty() || f.contains(['/', '\\']) || f.starts_with('.') {
+            return Err(HostError::Input(format!(
+                "state.json names the checkpoint file `{f}`, not a file of its directory"
+            )));
+        }
+    }
+    Ok((w, o))
+}
+
+/// Fault injection for the kill tests: with `PROPNET_FAULT_CHECKPOINT=EPOCH:STEP` the
+/// process aborts (no unwinding, no cleanup: as if killed) at step `STEP` (1: weights
+/// written, 2: Adam's state saved to its temporary, 3: renamed, 4: `state.json` committed) of
+/// the checkpoint written after epoch `EPOCH`.
+fn fault_point(epoch: usize, step: u32) {
+    if let Ok(v) = std::env::var("PROPNET_FAULT_CHECKPOINT") {
+        if v.split_once(':') == Some((epoch.to_string().as_str(), step.to_string().as_str())) {
+            std::process::abort();
+        }
+    }
+}
+
+/// Writes a checkpoint into `dir` so that a kill at any point leaves the last complete
+/// one: the weights (`last-e<epoch>.pnb`) and Adam's state (`optim-e<epoch>.bpk`) go to
+/// new files, each synced before its rename; then `state.json`, which names them, replaces
+/// the previous one atomically (the commit point); only then are the previous checkpoint's
+/// files removed. `last.pnb` is a copy of the latest weights for users; `curve.png` is best
+/// effort (a plotting failure does not stop training).
 pub(crate) fn save_checkpoint(
     dir: &Path,
     blob: &AlignedBlob,
@@ -712,17 +751,53 @@ pub(crate) fn save_checkpoint(
     state: &TrainState,
     labels: &CurveLabels,
 ) -> Result<()> {
-    write_atomic(&dir.join("last.pnb"), blob.bytes())?;
-    // Optimiser state: burnpack to a temporary file, then renamed (atomic).
-    let tmp = dir.join(format!(".optim.bpk.tmp{}", std::process::id()));
+    let io = |source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    };
+    let wfile = format!("last-e{}.pnb", state.epoch);
+    let ofile = format!("optim-e{}.bpk", state.epoch);
+    let fault = |at: u32| fault_point(state.epoch, at);
+    write_atomic(&dir.join(&wfile), blob.bytes())?;
+    fault(1);
+    // Adam's state: burnpack written to a uniquely named temporary path, synced, renamed.
+    let tmp = tempfile::Builder::new()
+        .prefix(".optim-")
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(io)?
+        .into_temp_path();
     optim
         .save(&tmp)
         .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
-    std::fs::rename(&tmp, dir.join("optim.bpk")).map_err(|source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
-    write_json(&dir.join("state.json"), state)?;
+    fault(2);
+    std::fs::File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(io)?;
+    tmp.persist(dir.join(&ofile)).map_err(|e| io(e.error))?;
+    crate::blobio::sync_dir(dir)?;
+    fault(3);
+    let committed = TrainState {
+        weights_file: Some(wfile.clone()),
+        optim_file: Some(ofile.clone()),
+        ..state.clone()
+    };
+    write_json(&dir.join("state.json"), &committed)?;
+    fault(4);
+    // The previous checkpoints' files (and temporaries of killed writes) are now unused.
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            let old_ckpt = (name.starts_with("last-e") && name.ends_with(".pnb") && name != wfile)
+                || (name.starts_with("optim-e") && name.ends_with(".bpk") && name != ofile)
+                || name == "optim.bpk"
+                || (name.starts_with('.') && name.ends_with(".tmp"));
+            if old_ckpt {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    write_atomic(&dir.join("last.pnb"), blob.bytes())?;
     let _ = curve(&dir.join("curve.png"), state, labels);
     Ok(())
 }

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Re-measures every recorded figure of docs/RESULTS.md and models/README.md, then regenerates
-# them: `scripts/results.sh [GROUP...]` (groups: data parity accuracy authors10 box mainjob
-# control; default: all). Each measurement is `propnet record NAME -- COMMAND`, which saves
+# them: `scripts/results.sh [GROUP...]` (groups: data parity accuracy authors10 box sizes
+# speed scenes mainjob control; default: all, about 90 minutes on 2 cores). Each measurement is `propnet record NAME -- COMMAND`, which saves
 # the command, its JSON output, the date, the commit and the machine as results/NAME.json.
 # Needs the reference data at ../shared/reference (or $PROPNET_REFERENCE).
 set -euo pipefail
@@ -76,6 +76,32 @@ box() {
         propnet eval --model target/authors/box.pnb --data "$D/box_train.safetensors" --from 760 --json
 }
 
+sizes() {
+    for m in cradle-propnet cradle-in cradle-mcu; do
+        rec size-$m -- propnet info --model models/$m.pnb --objects 10 --relations 18 --json
+    done
+    for m in rope-propnet rope-in; do
+        rec size-$m -- propnet info --model models/$m.pnb --objects 17 --relations 309 --json
+        rec size-$m-longest -- propnet info --model models/$m.pnb --objects 22 --relations 514 --json
+    done
+    rec size-rope-mcu -- propnet info --model models/rope-mcu.pnb --objects 17 --relations 84 --json
+    for m in box-propnet box-in; do
+        rec size-$m -- propnet info --model models/$m.pnb --objects 20 --relations 400 --json
+    done
+}
+
+speed() {
+    rec speed-forward-step -- cargo run --release -q -p propnet-tests --example steptime -- \
+        models/cradle-propnet.pnb models/cradle-mcu.pnb models/rope-propnet.pnb \
+        target/authors/cradle.pnb target/authors/rope.pnb
+}
+
+scenes() {
+    rec scene-cradle-train -- propnet validate-scene --scene cradle --data "$D/cradle_train.safetensors" --json
+    rec scene-rope-train -- propnet validate-scene --scene rope --data "$D/rope_train.safetensors" --limit 200 --json
+    rec scene-box-train -- propnet validate-scene --scene box --data "$D/box_train.safetensors" --limit 200
+}
+
 mainjob() {
     rec mainjob-rope -- propnet-firmware-sim --task rope --episodes 1 --json
     rec mainjob-rope-5 -- propnet-firmware-sim --task rope --episodes 5 --json
@@ -89,7 +115,7 @@ control() {
 }
 
 groups=("$@")
-[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy authors10 box mainjob control)
+[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy authors10 box sizes speed scenes mainjob control)
 for g in "${groups[@]}"; do
     echo "== $g"
     "$g"

@@ -120,6 +120,9 @@ enum Cmd {
         /// Relation capacity to size the workspace for.
         #[arg(long, default_value_t = 18)]
         relations: usize,
+        /// End with one JSON line.
+        #[arg(long)]
+        json: bool,
     },
     /// Average the weights of checkpoints of one run (weight averaging over its last
     /// epochs; evaluate the result like any blob).
@@ -523,6 +526,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             model,
             objects,
             relations,
+            json,
         } => {
             let blob = AlignedBlob::read(&model)?;
             let m = blob.model()?;
@@ -561,6 +565,20 @@ fn run(cli: Cli) -> Result<(), HostError> {
                 m.grad_arena_floats(objects, relations),
                 4 * m.grad_arena_floats(objects, relations)
             );
+            if json {
+                outln!(
+                    "{}",
+                    serde_json::json!({
+                        "objects": objects,
+                        "relations": relations,
+                        "blob_bytes": b.len(),
+                        "relation_layout": s.relations.to_string(),
+                        "arena_bytes": m.arena_bytes(objects, relations),
+                        "grad_arena_bytes": 4 * m.grad_arena_floats(objects, relations),
+                        "multiply_adds_per_step": m.multiply_adds(objects, relations),
+                    })
+                );
+            }
         }
         Cmd::Average { models, out } => {
             let blobs = models
@@ -697,7 +715,8 @@ fn run(cli: Cli) -> Result<(), HostError> {
             }
             if scene == Scene::Box {
                 let v = dataset::box_stats(&data, limit)?;
-                outln!("box statistics of {}: {v}", data.display());
+                outln!("box statistics of {}:", data.display());
+                outln!("{v}");
                 return Ok(());
             }
             let v = dataset::validate_cradle(&data, limit, plot.as_deref(), !json)?;

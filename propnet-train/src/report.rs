@@ -369,12 +369,8 @@ fn provenance(s: &mut String, recs: &[&Named]) {
         let r = &n.record;
         let _ = writeln!(
             s,
-            "| `results/{}.json` | {} | {} | {} | {} |",
-            n.name,
-            r.date,
-            r.commit,
-            r.machine,
-            format!("{:.1}", r.seconds)
+            "| `results/{}.json` | {} | {} | {} | {:.1} |",
+            n.name, r.date, r.commit, r.machine, r.seconds
         );
     }
     s.push_str("\n</details>\n\n");
@@ -384,8 +380,18 @@ fn provenance(s: &mut String, recs: &[&Named]) {
 pub struct Rendered {
     /// Markdown files.
     pub docs: Vec<(PathBuf, String)>,
-    /// Figures: path and the series to plot (sorted per-rollout MSE per record).
-    pub figures: Vec<(PathBuf, String, Vec<(String, Vec<(f64, f64)>)>)>,
+    /// Figures.
+    pub figures: Vec<Figure>,
+}
+
+/// A figure to plot: its path (relative to the repository), title and labelled series.
+pub struct Figure {
+    /// PNG path.
+    pub path: PathBuf,
+    /// Title.
+    pub title: String,
+    /// (label, points) per series: sorted per-rollout MSE per record.
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
 }
 
 /// The scene of a dynamics eval record, or `None` for other records.
@@ -465,11 +471,11 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             ));
         }
         provenance(&mut s, &recs.iter().map(|&(_, n)| n).collect::<Vec<_>>());
-        figures.push((
-            PathBuf::from(format!("docs/figures/accuracy-{scene}.png")),
-            format!("{scene}: per-rollout MSE, sorted"),
+        figures.push(Figure {
+            path: PathBuf::from(format!("docs/figures/accuracy-{scene}.png")),
+            title: format!("{scene}: per-rollout MSE, sorted"),
             series,
-        ));
+        });
     }
     let box_recs: Vec<(usize, &Named)> = records
         .iter()
@@ -534,6 +540,44 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             );
         }
         provenance(&mut s, &refs.iter().map(|&(_, n)| n).collect::<Vec<_>>());
+    }
+
+    // Memory and work per model (`propnet info`).
+    let infos: Vec<(usize, &Named)> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| kind(&n.record) == "info")
+        .collect();
+    if !infos.is_empty() {
+        s.push_str(
+            "## Memory and work per step\n\n\
+             `propnet info`: the workspace a model needs at a graph capacity (inference; the \
+             gradient calls of MPC and adaptation), and its multiply-adds per step as computed \
+             (the relation layers factored exactly).\n\n\
+             | model | objects / relations | blob bytes | inference arena bytes | gradient arena bytes | multiply-adds per step |\n\
+             |---|---|---|---|---|---|\n",
+        );
+        for &(i, n) in &infos {
+            used[i] = true;
+            let o = &n.record.output;
+            let g = |k: &str| {
+                o.get(k)
+                    .and_then(Value::as_u64)
+                    .map_or("?".into(), |x| x.to_string())
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {} / {} | {} | {} | {} | {} |",
+                model_label(&n.record),
+                g("objects"),
+                g("relations"),
+                g("blob_bytes"),
+                g("arena_bytes"),
+                g("grad_arena_bytes"),
+                g("multiply_adds_per_step")
+            );
+        }
+        provenance(&mut s, &infos.iter().map(|&(_, n)| n).collect::<Vec<_>>());
     }
 
     // Everything else: one generic table per record.
@@ -659,8 +703,8 @@ fn models_readme(records: &[Named], manifest: &Manifest, root: &Path) -> String 
     for m in &manifest.model {
         let _ = write!(
             s,
-            "\n## `{}`\n\n{} ({}).\n\n```sh\n",
-            m.file, m.role, m.scene
+            "\n## `{}`\n\n{}; {} scene, {} relation layout. Made by:\n\n```sh\n",
+            m.file, m.role, m.scene, m.layout
         );
         for c in &m.trained_by {
             let _ = writeln!(s, "{c}");
@@ -672,32 +716,47 @@ fn models_readme(records: &[Named], manifest: &Manifest, root: &Path) -> String 
             .filter_map(|k| records.iter().find(|n| &n.name == k))
             .collect();
         if !mine.is_empty() {
-            s.push_str("\n| measured | mean | median | rollouts |\n|---|---|---|---|\n");
+            s.push_str("\n| measured on | result | rollouts |\n|---|---|---|\n");
             for n in mine {
-                let o = &n.record.output;
-                let (mean, med) = if o.get("mse").is_some() {
-                    ("mse_mean", "mse_median")
-                } else {
-                    ("rollout_mse_mean", "rollout_mse_median")
-                };
-                let f = |k: &str| o.get(k).and_then(Value::as_f64).map_or("—".into(), num);
-                let what = if kind(&n.record) == "check-reference" {
-                    "the authors' 10 validation rollouts".to_string()
-                } else {
-                    set_label(&n.record)
-                };
                 let _ = writeln!(
                     s,
-                    "| {what} (`results/{}.json`) | {} | {} | {} |",
+                    "| {} (`results/{}.json`) | {} | {} |",
+                    measured_on(n),
                     n.name,
-                    f(mean),
-                    f(med),
-                    o.get("rollouts").and_then(Value::as_u64).unwrap_or(0)
+                    accuracy(records, n),
+                    n.record
+                        .output
+                        .get("rollouts")
+                        .and_then(Value::as_u64)
+                        .unwrap_or(0)
                 );
             }
         }
     }
     s
+}
+
+/// What an accuracy record measured on: the authors' ten rollouts, or a dataset range.
+fn measured_on(n: &Named) -> String {
+    if kind(&n.record) == "check-reference" {
+        "the authors' 10 validation rollouts".to_string()
+    } else {
+        set_label(&n.record)
+    }
+}
+
+/// An accuracy record's result: the rollout MSE's "mean (median)", or for a latent (box)
+/// model its decoder's and roller's errors.
+fn accuracy(records: &[Named], n: &Named) -> String {
+    let o = &n.record.output;
+    match (o.get("decode_pos_mae"), o.get("roll1_rel")) {
+        (Some(d), Some(r)) => format!(
+            "decoded position MAE {}, roller error {} of the latents' spread",
+            num(d.as_f64().unwrap_or(f64::NAN)),
+            num(r.as_f64().unwrap_or(f64::NAN))
+        ),
+        _ => format!("rollout MSE {}", mean_median(records, &n.name)),
+    }
 }
 
 /// "mean (median)" of a rollout-accuracy record (`eval` or `check-reference`), or "—".
@@ -814,7 +873,7 @@ pub fn headline(records: &[Named]) -> String {
 /// The README's models table, from the manifest and the files.
 pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
     let mut s = String::from(
-        "| file | scene | role | relation layout | bytes | accuracy: rollout MSE, mean (median) |\n\
+        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts |\n\
          |---|---|---|---|---|---|\n",
     );
     for m in &manifest.model {
@@ -824,20 +883,7 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
             .first()
             .and_then(|k| records.iter().find(|n| &n.name == k))
             .map_or("—".into(), |n| {
-                let on = if kind(&n.record) == "check-reference" {
-                    "the authors' 10 validation rollouts".to_string()
-                } else {
-                    set_label(&n.record)
-                };
-                let o = &n.record.output;
-                match (o.get("decode_pos_mae"), o.get("roll1_rel")) {
-                    (Some(d), Some(r)) => format!(
-                        "decoded position MAE {}, roller error {} of the latents' spread, on {on}",
-                        num(d.as_f64().unwrap_or(f64::NAN)),
-                        num(r.as_f64().unwrap_or(f64::NAN))
-                    ),
-                    _ => format!("{} on {on}", mean_median(records, &n.name)),
-                }
+                format!("{} on {}", accuracy(records, n), measured_on(n))
             });
         let _ = writeln!(
             s,
@@ -970,7 +1016,12 @@ pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
         }
     }
     if !check {
-        for (rel, title, series) in &out.figures {
+        for Figure {
+            path: rel,
+            title,
+            series,
+        } in &out.figures
+        {
             let path = root.join(rel);
             if let Some(dir) = path.parent() {
                 std::fs::create_dir_all(dir).map_err(|source| HostError::Io {

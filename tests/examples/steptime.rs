@@ -56,6 +56,7 @@ fn time_model(model: &propnet_core::Model<'_>, scene: Scene) -> (f64, usize) {
 
 fn main() {
     let blobs: Vec<String> = std::env::args().skip(1).collect();
+    let mut json = serde_json::Map::new();
     for path in &blobs {
         let blob = propnet_train::blobio::AlignedBlob::read(path.as_ref()).expect("blob");
         let model = blob.model().expect("model");
@@ -66,8 +67,18 @@ fn main() {
             t * 1e6,
             macs as f64 / t / 1e9
         );
+        json.insert(
+            path.clone(),
+            serde_json::json!({
+                "us_per_step_min": t * 1e6,
+                "multiply_adds": macs,
+                "g_multiply_adds_per_s": macs as f64 / t / 1e9,
+            }),
+        );
     }
     if !blobs.is_empty() {
+        // The last line, for `propnet record`.
+        println!("{}", serde_json::Value::Object(json));
         return;
     }
     for scene in [Scene::Cradle, Scene::Rope] {

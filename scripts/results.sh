@@ -10,7 +10,10 @@ REF="${PROPNET_REFERENCE:-../shared/reference}"
 A="$REF/authors"
 D="$REF/datasets"
 cargo build --release -q -p propnet-train --bin propnet -p propnet-firmware-sim
-P=target/release/propnet
+P="${CARGO_TARGET_DIR:-target}/release/propnet"
+# Say what else ran on the machine (it moves timings, not results): RESULTS_LOAD="...".
+LOAD=()
+[ -n "${RESULTS_LOAD:-}" ] && LOAD=(--note "$RESULTS_LOAD")
 rec() { "$P" record "$@"; }
 
 data() {
@@ -91,7 +94,7 @@ sizes() {
 }
 
 speed() {
-    rec speed-forward-step -- cargo run --release -q -p propnet-tests --example steptime -- \
+    rec speed-forward-step "${LOAD[@]}" -- cargo run --release -q -p propnet-tests --example steptime -- \
         models/cradle-propnet.pnb models/cradle-mcu.pnb models/rope-propnet.pnb \
         target/authors/cradle.pnb target/authors/rope.pnb
 }
@@ -103,14 +106,14 @@ scenes() {
 }
 
 mainjob() {
-    rec mainjob-rope -- propnet-firmware-sim --task rope --episodes 1 --json
-    rec mainjob-rope-5 -- propnet-firmware-sim --task rope --episodes 5 --json
+    rec mainjob-rope "${LOAD[@]}" -- propnet-firmware-sim --task rope --episodes 1 --json
+    rec mainjob-rope-5 "${LOAD[@]}" -- propnet-firmware-sim --task rope --episodes 5 --json
 }
 
 control() {
-    rec control-cradle -- propnet control --task cradle --json
-    rec control-rope -- propnet control --task rope --json
-    rec control-box -- propnet control --task box --model PropNet=models/box-propnet.pnb \
+    rec control-cradle "${LOAD[@]}" -- propnet control --task cradle --json
+    rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
+    rec control-box "${LOAD[@]}" -- propnet control --task box --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
 }
 

@@ -159,7 +159,8 @@ pub fn record(command: &[String], repo: &Path, note: Option<String>) -> Result<R
     })
 }
 
-/// The current commit of `repo`, with `+dirty` when tracked files differ from it.
+/// The current commit of `repo`, with `+dirty` when tracked files other than records,
+/// documents and run checkpoints differ from it.
 fn git_commit(repo: &Path) -> String {
     let git = |args: &[&str]| {
         std::process::Command::new("git")
@@ -173,7 +174,20 @@ fn git_commit(repo: &Path) -> String {
     let Some(head) = git(&["rev-parse", "--short=10", "HEAD"]) else {
         return "unknown".into();
     };
-    match git(&["status", "--porcelain", "--untracked-files=no"]) {
+    // What measurements write (the records, the documents made from them, a run's
+    // checkpoint) does not make the code that measured dirty.
+    let status = [
+        "status",
+        "--porcelain",
+        "--untracked-files=no",
+        "--",
+        ".",
+        ":(exclude)results",
+        ":(exclude)docs",
+        ":(exclude)runs",
+        ":(exclude)*.md",
+    ];
+    match git(&status) {
         Some(s) if s.is_empty() => head,
         _ => format!("{head}+dirty"),
     }

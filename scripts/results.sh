@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Re-measures every recorded figure of docs/RESULTS.md and models/README.md, then regenerates
 # them: `scripts/results.sh [GROUP...]` (groups: data parity accuracy authors10 box sizes
-# speed scenes mainjob control; default: all, about 90 minutes on 2 cores). Each measurement is `propnet record NAME -- COMMAND`, which saves
+# speed scenes firmware mainjob control; default: all, about 90 minutes on 2 cores; firmware
+# needs qemu-system-arm, arm-none-eabi-size and the thumbv7em-none-eabihf target). Each measurement is `propnet record NAME -- COMMAND`, which saves
 # the command, its JSON output, the date, the commit and the machine as results/NAME.json.
 # Needs the reference data at ../shared/reference (or $PROPNET_REFERENCE).
 set -euo pipefail
@@ -105,6 +106,10 @@ scenes() {
     rec scene-box-train -- propnet validate-scene --scene box --data "$D/box_train.safetensors" --limit 200
 }
 
+firmware() {
+    rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
+}
+
 mainjob() {
     rec mainjob-rope "${LOAD[@]}" -- propnet-firmware-sim --task rope --episodes 1 --json
     rec mainjob-rope-5 "${LOAD[@]}" -- propnet-firmware-sim --task rope --episodes 5 --json
@@ -118,7 +123,7 @@ control() {
 }
 
 groups=("$@")
-[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy authors10 box sizes speed scenes mainjob control)
+[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy authors10 box sizes speed scenes firmware mainjob control)
 for g in "${groups[@]}"; do
     echo "== $g"
     "$g"

@@ -887,9 +887,10 @@ pub fn headline(records: &[Named]) -> String {
 /// The README's models table, from the manifest and the files.
 pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
     let mut s = String::from(
-        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts |\n\
-         |---|---|---|---|---|---|\n",
+        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts | Cortex-M4F instructions per step (per MPC tick) |\n\
+         |---|---|---|---|---|---|---|\n",
     );
+    let fw = records.iter().find(|n| n.name == "firmware-counts");
     for m in &manifest.model {
         let bytes = std::fs::metadata(root.join("models").join(&m.file)).map_or(0, |x| x.len());
         let acc = m
@@ -899,9 +900,19 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
             .map_or("—".into(), |n| {
                 format!("{} on {}", accuracy(records, n), measured_on(n))
             });
+        let m4 = fw
+            .and_then(|n| n.record.output.get(&m.file))
+            .map_or("—".into(), |o| {
+                let f = |k: &str| o.get(k).and_then(Value::as_f64);
+                match (f("instructions_per_step"), f("mpc_tick_instructions")) {
+                    (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
+                    (Some(a), None) => num(a),
+                    _ => "—".into(),
+                }
+            });
         let _ = writeln!(
             s,
-            "| `models/{}` | {} | {} | {} | {} | {acc} |",
+            "| `models/{}` | {} | {} | {} | {} | {acc} | {m4} |",
             m.file, m.scene, m.role, m.layout, bytes
         );
     }

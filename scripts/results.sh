@@ -10,7 +10,8 @@ cd "$(dirname "$0")/.."
 REF="${PROPNET_REFERENCE:-../shared/reference}"
 A="$REF/authors"
 D="$REF/datasets"
-cargo build --release -q -p propnet-train --bin propnet -p propnet-firmware-sim
+cargo build --release -q -p propnet-train --bin propnet
+cargo build --release -q -p propnet-firmware-sim
 P="${CARGO_TARGET_DIR:-target}/release/propnet"
 # Say what else ran on the machine (it moves timings, not results): RESULTS_LOAD="...".
 LOAD=()

@@ -120,6 +120,8 @@ pub fn record(command: &[String], repo: &Path, note: Option<String>) -> Result<R
         }
         p => PathBuf::from(p),
     };
+    // The commit is read before the command runs: it is the code that measured.
+    let commit = git_commit(repo);
     let t0 = std::time::Instant::now();
     let out = std::process::Command::new(&exe)
         .args(args)
@@ -151,7 +153,7 @@ pub fn record(command: &[String], repo: &Path, note: Option<String>) -> Result<R
     Ok(Record {
         command: command.to_vec(),
         date: utc_now(),
-        commit: git_commit(repo),
+        commit,
         machine: machine(),
         seconds: (seconds * 10.0).round() / 10.0,
         note,

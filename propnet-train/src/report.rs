@@ -305,6 +305,9 @@ pub fn num(x: f64) -> String {
         return "0".into();
     }
     let a = x.abs();
+    if (1e6..1e12).contains(&a) {
+        return format!("{:.3} M", x / 1e6);
+    }
     if !(1e-3..1e6).contains(&a) {
         return format!("{x:.2e}");
     }
@@ -1107,6 +1110,7 @@ mod tests {
         assert_eq!(num(104.151), "104.2");
         assert_eq!(num(0.0412), "0.04120");
         assert_eq!(num(3.8e-6), "3.80e-6");
+        assert_eq!(num(6_381_414.0), "6.381 M");
         assert_eq!(num(f64::INFINITY), "∞");
     }
 

@@ -943,7 +943,7 @@ pub fn mainjob_line(records: &[Named]) -> String {
          failed {}, overrun {}, non-finite out {}; commands saturated {}.\n",
         n.record.date,
         n.record.machine,
-        f(o.get("metric")),
+        f(ep.and_then(|e| e.get("metric"))),
         f(ep.and_then(|e| e.get("tick_us_mean"))),
         c(0),
         c(1),

@@ -73,11 +73,11 @@ fn snapshot(out: &Path) -> (Vec<f32>, Vec<u8>, serde_json::Value) {
     (weights, optim, st)
 }
 
-/// A run that dies at each step of a checkpoint write (`PROPNET_FAULT_CHECKPOINT`) resumes
-/// from the last complete checkpoint and ends where an uninterrupted run does.
-#[test]
-fn a_run_killed_inside_a_checkpoint_write_resumes_to_the_same_state() {
-    let dir = std::env::temp_dir().join(format!("propnet-ckfault-{}", std::process::id()));
+/// A scratch directory `<tmp>/<name>-<pid>` with a small cradle dataset and the
+/// uninterrupted run (`straight.pnb`) done in it; returns the directory, the dataset and
+/// how long that run took.
+fn setup(name: &str) -> (PathBuf, PathBuf, Duration) {
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let data = dir.join("cradle.safetensors");
     propnet_train::dataset::write_safetensors(
@@ -85,12 +85,21 @@ fn a_run_killed_inside_a_checkpoint_write_resumes_to_the_same_state() {
         &propnet_train::dataset::generate_cradle(8, 7, false).unwrap(),
     )
     .unwrap();
-    let straight = dir.join("straight.pnb");
-    assert!(train_cmd(&data, &straight, false)
+    let t0 = Instant::now();
+    let ok = train_cmd(&data, &dir.join("straight.pnb"), false)
         .status()
         .unwrap()
-        .success());
-    let (wa, _, sa) = snapshot(&straight);
+        .success();
+    assert!(ok, "the uninterrupted run failed");
+    (dir, data, t0.elapsed())
+}
+
+/// A run that dies at each step of a checkpoint write (`PROPNET_FAULT_CHECKPOINT`) resumes
+/// from the last complete checkpoint and ends where an uninterrupted run does.
+#[test]
+fn a_run_killed_inside_a_checkpoint_write_resumes_to_the_same_state() {
+    let (dir, data, _) = setup("propnet-ckfault");
+    let (wa, _, sa) = snapshot(&dir.join("straight.pnb"));
     for step in 1..=4 {
         let out = dir.join(format!("fault{step}.pnb"));
         // Epoch 3's checkpoint dies at `step`; the resumed run must still end as `straight`.
@@ -121,23 +130,8 @@ fn a_run_killed_inside_a_checkpoint_write_resumes_to_the_same_state() {
 
 #[test]
 fn a_run_killed_at_random_points_resumes_to_the_same_state() {
-    let dir = std::env::temp_dir().join(format!("propnet-kill-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let data = dir.join("cradle.safetensors");
-    propnet_train::dataset::write_safetensors(
-        &data,
-        &propnet_train::dataset::generate_cradle(8, 7, false).unwrap(),
-    )
-    .unwrap();
-
-    // The uninterrupted run, and how long it takes.
+    let (dir, data, whole) = setup("propnet-kill");
     let straight = dir.join("straight.pnb");
-    let t0 = Instant::now();
-    assert!(train_cmd(&data, &straight, false)
-        .status()
-        .unwrap()
-        .success());
-    let whole = t0.elapsed();
 
     // The same run, killed after random delays (a fixed-seed LCG over 5 %..60 % of the
     // whole run's time) and resumed until it finishes.

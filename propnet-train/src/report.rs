@@ -305,6 +305,9 @@ pub fn num(x: f64) -> String {
         return "0".into();
     }
     let a = x.abs();
+    if x.fract() == 0.0 && a < 1e6 {
+        return format!("{}", x as i64);
+    }
     if (1e6..1e12).contains(&a) {
         return format!("{:.3} M", x / 1e6);
     }
@@ -1108,6 +1111,7 @@ mod tests {
         assert_eq!(num(2.60561), "2.606");
         assert_eq!(num(58.5612), "58.56");
         assert_eq!(num(104.151), "104.2");
+        assert_eq!(num(159_247.0), "159247");
         assert_eq!(num(0.0412), "0.04120");
         assert_eq!(num(3.8e-6), "3.80e-6");
         assert_eq!(num(6_381_414.0), "6.381 M");

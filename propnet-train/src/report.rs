@@ -1157,7 +1157,7 @@ mod tests {
         let doc = &out.docs[0].1;
         assert!(
             doc.contains(
-                "| `models/x.pnb` on `c.safetensors` 5–8 | 4 | 26.50 | 2.500 | 1/4 | 100.0 |  |"
+                "| `models/x.pnb` on `c.safetensors` 5–8 | 4 | 26.50 | 2.500 | 1/4 | 100 |  |"
             ),
             "{doc}"
         );

@@ -84,7 +84,7 @@ pub fn average(blobs: &[AlignedBlob]) -> Result<AlignedBlob> {
         let p = parse(b.bytes())?;
         if p.header.spec != head.header.spec {
             return Err(HostError::Input(format!(
-                "blob {i} has another spec than blob 0 (layers, normalisation or layout): only checkpoints of one run average"
+                "blob {i} has another spec than blob 0 (layers, normalisation or layout): only blobs of one spec and normalisation average"
             )));
         }
         for (s, &w) in sum.iter_mut().zip(p.weights) {

@@ -124,10 +124,10 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Average the weights of checkpoints of one run (weight averaging over its last
-    /// epochs; evaluate the result like any blob).
+    /// Average the weights of blobs of one spec and normalisation: checkpoints of one run,
+    /// or runs fine-tuned from one blob (evaluate the result like any blob).
     Average {
-        /// The blobs (same spec: one run's checkpoints), e.g. `--model snap/*.pnb`.
+        /// The blobs (same spec and normalisation), e.g. `--model snap/*.pnb`.
         #[arg(long = "model", num_args = 1.., required = true)]
         models: Vec<PathBuf>,
         /// Output blob.

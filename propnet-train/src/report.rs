@@ -11,6 +11,7 @@
 
 use crate::error::{HostError, Result};
 use crate::plot::{xy_plot, Series};
+use crate::run::median;
 use plotters::style::RGBColor;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -345,16 +346,6 @@ fn numbers(v: &Value) -> Vec<f64> {
                 .collect()
         })
         .unwrap_or_default()
-}
-
-fn median(xs: &[f64]) -> f64 {
-    let mut v = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 /// The dataset a record's command evaluated, with its range (`FILE[FROM, FROM+N)`).

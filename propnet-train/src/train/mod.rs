@@ -661,6 +661,9 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         // A diverged rollout counts as 1e30 (JSON cannot hold infinity).
         let val = (mses.iter().sum::<f64>() / mses.len().max(1) as f64).min(1e30);
         let val = if val.is_nan() { 1e30 } else { val };
+        // The typical rollout, printed beside the mean that selects (heavy tails: a few
+        // diverging rollouts make the mean, the median says how accurate the rest are).
+        let med = run::median(&mses);
         let train_loss = loss_sum / cfg.iters.max(1) as f64;
         let eval_net = Net::from_weights(&spec, &net.weights(), &plain);
         let mut vloss = 0.0;
@@ -690,12 +693,13 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         }
         save_checkpoint(&dir, &blob, &optim, &state, &DYNAMICS_CURVE)?;
         eprintln!(
-            "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE {:.4} (best {:.4})  lr {:.2e}  {:.0} graphs/s",
+            "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE {:.4} (best {:.4}; median {:.4})  lr {:.2e}  {:.0} graphs/s",
             epoch + 1,
             train_loss,
             vloss,
             val,
             state.best.unwrap_or(f64::NAN),
+            med.min(1e30),
             state.lr,
             gps
         );

@@ -904,13 +904,21 @@ mod tests {
         );
     }
 
+    /// A scratch directory `<tmp>/<name>-<pid>` holding `c.safetensors`, `rollouts` generated
+    /// cradle rollouts (seed 9): the directory and the file.
+    fn cradle_file(name: &str, rollouts: usize) -> (PathBuf, PathBuf) {
+        let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.safetensors");
+        let tensors = generate_cradle(rollouts, 9, false).unwrap();
+        crate::dataset::write_safetensors(&path, &tensors).unwrap();
+        (dir, path)
+    }
+
     /// `FILE:FROM:COUNT` trains on exactly those rollouts; a range past the end is refused.
     #[test]
     fn data_ranges_take_exactly_the_named_rollouts() {
-        let dir = std::env::temp_dir().join(format!("propnet-range-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("c.safetensors");
-        crate::dataset::write_safetensors(&path, &generate_cradle(4, 9, false).unwrap()).unwrap();
+        let (dir, path) = cradle_file("propnet-range", 4);
         let all = Rollouts::load(&path, Scene::Cradle).unwrap();
         let spec = |s: &str| PathBuf::from(format!("{}{s}", path.display()));
         let mid = Rollouts::load_range(&spec(":1:2"), Scene::Cradle).unwrap();
@@ -934,10 +942,7 @@ mod tests {
     /// datasets' velocities are (p_{t+1} - p_t) / dt, so p_t + v_{t+1} dt = p_{t+1}.
     #[test]
     fn unrolled_input_with_a_perfect_prediction_is_the_next_input() {
-        let dir = std::env::temp_dir().join(format!("propnet-unroll-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("c.safetensors");
-        crate::dataset::write_safetensors(&path, &generate_cradle(2, 9, false).unwrap()).unwrap();
+        let (dir, path) = cradle_file("propnet-unroll", 2);
         let data = Rollouts::load(&path, Scene::Cradle).unwrap();
         let norm = data.norm(&[0, 1]);
         let cfg = TrainConfig {

@@ -700,7 +700,7 @@ fn models_readme(records: &[Named], manifest: &Manifest, root: &Path) -> String 
          | file | scene | role | kind | layout | bytes | SHA-256 (first 16) |\n|---|---|---|---|---|---|---|\n",
     );
     for m in &manifest.model {
-        let bytes = std::fs::metadata(root.join("models").join(&m.file)).map_or(0, |x| x.len());
+        let bytes = blob_bytes(root, &m.file);
         let _ = writeln!(
             s,
             "| `{}` | {} | {} | {} | {} | {} | `{}` |",
@@ -883,6 +883,12 @@ pub fn headline(records: &[Named]) -> String {
     s
 }
 
+/// The size of `models/<file>` under `root` (0 if it cannot be read: the manifest check
+/// reports a missing blob).
+fn blob_bytes(root: &Path, file: &str) -> u64 {
+    std::fs::metadata(root.join("models").join(file)).map_or(0, |x| x.len())
+}
+
 /// The README's models table, from the manifest and the files.
 pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
     let mut s = String::from(
@@ -891,7 +897,7 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
     );
     let fw = records.iter().find(|n| n.name == "firmware-counts");
     for m in &manifest.model {
-        let bytes = std::fs::metadata(root.join("models").join(&m.file)).map_or(0, |x| x.len());
+        let bytes = blob_bytes(root, &m.file);
         let acc = m
             .metrics
             .first()

@@ -1,49 +1,46 @@
-//! Firmware-shaped controllers (rope, box pushing) and the faults firmware meets.
+//! The fault bench: the shared controllers of `propnet-tasks` (rope, cradle, box pushing)
+//! in firmware shape (static memory, boot from a blob, one [`Controller::tick`] per tick),
+//! run against the ground-truth scenes behind a sensor and an actuator that misbehave as
+//! configured ([`Faults`]).
 //!
 //! Each controller's memory is `static` (rope: [`WORKSPACE`], [`PLANNER`], [`GRAD`]; cradle:
 //! [`CRADLE_WORKSPACE`], [`CRADLE_PLANNER`]; box: [`BOX_WORKSPACE`], [`BOX_PLANNER`]):
-//! nothing is allocated at boot or per tick. It boots
-//! from a weight blob given as `&'static [u8]` (refusing a bad one with the core's typed
-//! error), and is then called once per tick (50 Hz, the scenes' dt) with the latest sensor
-//! reading, returning the actuator command. The tick logic ([`Controller`]) is the same for
-//! every task; a task is a [`Policy`].
-//!
-//! The simulators ([`run`] for the rope, [`run_cradle`], [`run_box`]) put the ground-truth
-//! scene behind a sensor and an actuator that misbehave as configured ([`Faults`]): noise
-//! and quantisation, one tick of latency, dropped, stale and NaN/Inf readings, saturation,
-//! ticks that overrun their budget, a corrupted blob. Every fault has a defined outcome:
+//! nothing is allocated at boot or per tick. The simulators ([`run`] for the rope,
+//! [`run_cradle`], [`run_box`]) inject noise and quantisation, one tick of latency, dropped,
+//! stale and NaN/Inf readings, saturation, ticks that overrun their budget, a corrupted blob.
+//! What the controller does about each is `propnet_tasks::tick`'s table; the bench adds:
 //!
 //! | fault | outcome |
 //! |---|---|
 //! | corrupted blob at boot | [`boot`] refuses with the blob error; nothing runs |
-//! | dropped reading | safe action (rope: zero impulses; cradle: keep holding; box: pusher stopped), [`Flags::DROPPED`] |
-//! | stale reading (sequence number not advanced) | safe action, [`Flags::STALE`] |
-//! | NaN/Inf in a reading | safe action, [`Flags::NON_FINITE`] |
-//! | planning error | safe action, [`Flags::PLAN_FAILED`] |
-//! | tick over its budget | safe action, [`Flags::OVERRUN`] (the plan is kept as the next warm start) |
 //! | command beyond the actuator's range | the actuator saturates; counted by the simulator |
 //!
-//! No command is ever non-finite: a last check replaces it by the safe action
-//! ([`Flags::NON_FINITE_OUTPUT`]). The box controller keeps one window entry per tick: a
-//! tick without a usable reading holds the last latent with the action applied.
+//! The box controller keeps one window entry per tick: a tick without a usable reading holds
+//! the last latent with the action applied.
 
-use crate::boxes::{self, BoxMpc};
-use crate::cradle::{self, AnglePlanner};
-use crate::rope::{
-    self, Episode, MpcSettings, RopeController, RopeMpc, DIMS, HORIZON, MCU_HORIZON, MPC_F, N, R,
-};
+use crate::qemu::{self, LinkError, Reply};
 use propnet_core::control::{LatentPlanner, Planner};
 use propnet_core::graph::MAX_STATE;
-use propnet_core::{Error, GraphGrad, Model, Workspace};
-use propnet_scenes::Rng;
+use propnet_core::{Error, GraphGrad, Workspace};
+use propnet_tasks::boxes::{self, BoxMpc, BoxPolicy};
+use propnet_tasks::cradle::{self, AnglePlanner, CradlePolicy};
+use propnet_tasks::rope::{self, Episode, McuRopeMpc, MpcSettings, RopeMpc, DIMS, HORIZON};
+use propnet_tasks::rope::{MCU_F, MCU_HORIZON, MCU_N, MCU_R, MPC_F, N, R};
+use propnet_tasks::tick::ROWS;
+pub use propnet_tasks::tick::{boot, Command, Controller, Flags, Policy, Reading};
+use propnet_tasks::Rng;
 use std::sync::Mutex;
 
 /// The core's workspace of the rope controller (static, zeroed).
 pub static WORKSPACE: Mutex<Workspace<N, R, MPC_F>> = Mutex::new(Workspace::new());
 /// The planner's memory (static).
 pub static PLANNER: Mutex<Planner<N, R, HORIZON>> = Mutex::new(Planner::new(DIMS));
+/// The rope MPC's workspace in the microcontroller configuration.
+pub static MCU_WORKSPACE: Mutex<Workspace<MCU_N, MCU_R, MCU_F>> = Mutex::new(Workspace::new());
 /// The planner's memory in the microcontroller configuration ([`MCU_HORIZON`] steps).
-pub static MCU_PLANNER: Mutex<Planner<N, R, MCU_HORIZON>> = Mutex::new(Planner::new(DIMS));
+pub static MCU_PLANNER: Mutex<Planner<MCU_N, MCU_R, MCU_HORIZON>> = Mutex::new(Planner::new(DIMS));
+/// Gradient scratch in the microcontroller configuration.
+pub static MCU_GRAD: Mutex<GraphGrad<MCU_N, MCU_R>> = Mutex::new(GraphGrad::new());
 /// Gradient scratch (static).
 pub static GRAD: Mutex<GraphGrad<N, R>> = Mutex::new(GraphGrad::new());
 /// The core's workspace of the cradle controller (static, zeroed).
@@ -58,303 +55,6 @@ pub static BOX_WORKSPACE: Mutex<Workspace<{ boxes::N }, { boxes::R }, { boxes::F
 /// The box controller's latent planner (static).
 pub static BOX_PLANNER: Mutex<LatentPlanner<{ boxes::Z }, { boxes::H }, { boxes::EPISODE }>> =
     Mutex::new(LatentPlanner::new());
-
-/// What happened at a tick, as bits.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Flags(pub u8);
-
-impl Flags {
-    /// No reading arrived.
-    pub const DROPPED: Flags = Flags(1);
-    /// The reading's sequence number did not advance.
-    pub const STALE: Flags = Flags(2);
-    /// The reading held NaN or infinity.
-    pub const NON_FINITE: Flags = Flags(4);
-    /// The planner returned an error.
-    pub const PLAN_FAILED: Flags = Flags(8);
-    /// The tick exceeded its compute budget.
-    pub const OVERRUN: Flags = Flags(16);
-    /// The computed command was not finite.
-    pub const NON_FINITE_OUTPUT: Flags = Flags(32);
-
-    /// Whether every bit of `f` is set.
-    pub fn has(self, f: Flags) -> bool {
-        self.0 & f.0 == f.0
-    }
-
-    /// Whether the tick held the safe action.
-    pub fn safe(self) -> bool {
-        self.0 != 0
-    }
-}
-
-/// A sensor reading: a sequence number and one state row per object (rope: masses, then
-/// cylinders; box: the boxes the camera sees).
-#[derive(Clone, Debug)]
-pub struct Reading {
-    /// Increments with every new measurement.
-    pub seq: u32,
-    /// State rows.
-    pub rows: [[f32; MAX_STATE]; N],
-    /// Rows in use.
-    pub n: usize,
-}
-
-/// The command of one tick.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Command<A> {
-    /// The actuator command.
-    pub action: A,
-    /// What happened.
-    pub flags: Flags,
-}
-
-/// The rope's safe action: no impulse.
-pub const SAFE: [[f32; 2]; 2] = [[0.0; 2]; 2];
-
-/// Boots the controller: validates `blob` and binds it to the static memory. A corrupted
-/// blob is refused with the core's error and nothing runs.
-pub fn boot(blob: &'static [u8]) -> Result<Model<'static>, Error> {
-    Model::from_blob(blob)
-}
-
-/// A task's control law inside the firmware tick.
-pub trait Policy {
-    /// The actuator command.
-    type Action: Copy;
-    /// The action held when a tick cannot compute one.
-    fn safe(&self) -> Self::Action;
-    /// Computes the command of tick `t` from a usable reading.
-    fn act(&mut self, t: usize, reading: &Reading) -> Result<Self::Action, Error>;
-    /// Tick `t` had no usable reading (dropped, stale or non-finite).
-    fn missed(&mut self, _t: usize) {}
-    /// The command emitted at the end of every tick (safe or not).
-    fn emitted(&mut self, _a: &Self::Action) {}
-    /// Whether every component of `a` is finite.
-    fn finite(a: &Self::Action) -> bool;
-}
-
-impl<const H: usize> Policy for RopeMpc<'_, '_, H> {
-    type Action = [[f32; 2]; 2];
-    fn safe(&self) -> Self::Action {
-        SAFE
-    }
-    fn act(&mut self, t: usize, r: &Reading) -> Result<Self::Action, Error> {
-        RopeController::act(self, t, &r.rows[..r.n])
-    }
-    fn finite(a: &Self::Action) -> bool {
-        a.iter().flatten().all(|v| v.is_finite())
-    }
-}
-
-/// The box controller: the latent MPC, with the pusher's x dead-reckoned from the emitted
-/// velocities (the action that led to each observation).
-pub struct BoxPolicy<'b, 'w> {
-    mpc: BoxMpc<'b, 'w>,
-    /// The action `[pusher x, xdot]` that led to the coming observation.
-    action: [f32; 2],
-    dt: f32,
-}
-
-impl<'b, 'w> BoxPolicy<'b, 'w> {
-    /// A box policy over `mpc`, the pusher starting at `x0`, still.
-    pub fn new(mpc: BoxMpc<'b, 'w>, x0: f32) -> Self {
-        Self {
-            mpc,
-            action: [x0, 0.0],
-            dt: propnet_scenes::BoxParams::default().dt,
-        }
-    }
-}
-
-impl Policy for BoxPolicy<'_, '_> {
-    type Action = f32;
-    /// The pusher stops.
-    fn safe(&self) -> f32 {
-        0.0
-    }
-    fn act(&mut self, t: usize, r: &Reading) -> Result<f32, Error> {
-        let vis: Vec<[f32; 6]> = r.rows[..r.n.min(boxes::N)]
-            .iter()
-            .map(|row| core::array::from_fn(|k| row[k]))
-            .collect();
-        self.mpc.observe(&vis, self.action)?;
-        self.mpc.plan(t)
-    }
-    fn missed(&mut self, t: usize) {
-        // One window entry per tick; an error here (nothing observed yet) leaves the
-        // window as it is, and planning waits for a full window.
-        let _ = self.mpc.hold(self.action);
-        self.mpc.skip(t);
-    }
-    fn emitted(&mut self, a: &f32) {
-        self.action = [self.action[0] + a * self.dt, *a];
-    }
-    fn finite(a: &f32) -> bool {
-        a.is_finite()
-    }
-}
-
-/// The cradle controller's command: the angle (degrees) at which the holder keeps the left
-/// ball, and whether to release it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CradleCommand {
-    /// Holding angle, degrees.
-    pub hold_deg: f32,
-    /// Release the ball (final: a released ball is not caught again).
-    pub release: bool,
-}
-
-/// The cradle controller: while holding the left ball it runs one Adam step on the release
-/// angle per tick with a usable reading (the balls at rest, as measured), moves the holder to
-/// the new angle, and releases at the best angle after `release_after` planning ticks. Safe
-/// action: keep holding where it is (or stay released); a cradle that never gets readings
-/// is never released.
-pub struct CradlePolicy<'b, 'w> {
-    planner: AnglePlanner<'b, 'w>,
-    release_after: usize,
-    planned: usize,
-    hold_deg: f32,
-    released: bool,
-}
-
-impl<'b, 'w> CradlePolicy<'b, 'w> {
-    /// A cradle policy over `planner`, releasing after `release_after` planning ticks.
-    pub fn new(planner: AnglePlanner<'b, 'w>, release_after: usize) -> Self {
-        let hold_deg = planner.angle().to_degrees();
-        Self {
-            planner,
-            release_after,
-            planned: 0,
-            hold_deg,
-            released: false,
-        }
-    }
-}
-
-impl Policy for CradlePolicy<'_, '_> {
-    type Action = CradleCommand;
-    fn safe(&self) -> CradleCommand {
-        CradleCommand {
-            hold_deg: self.hold_deg,
-            release: self.released,
-        }
-    }
-    fn act(&mut self, _t: usize, r: &Reading) -> Result<CradleCommand, Error> {
-        if r.n != cradle::N {
-            return Err(Error::CallShape {
-                what: "cradle reading rows",
-                expected: cradle::N,
-                found: r.n,
-            });
-        }
-        if self.released {
-            return Ok(self.safe());
-        }
-        if self.planned < self.release_after {
-            self.planner.iterate()?;
-            self.planned += 1;
-            return Ok(CradleCommand {
-                hold_deg: self.planner.angle().to_degrees(),
-                release: false,
-            });
-        }
-        // The budget is spent: go to the best angle seen and release there.
-        self.planner.evaluate()?;
-        Ok(CradleCommand {
-            hold_deg: self.planner.best().0.to_degrees(),
-            release: true,
-        })
-    }
-    fn emitted(&mut self, a: &CradleCommand) {
-        self.hold_deg = a.hold_deg;
-        self.released |= a.release;
-    }
-    fn finite(a: &CradleCommand) -> bool {
-        a.hold_deg.is_finite()
-    }
-}
-
-/// The firmware's tick logic around a [`Policy`].
-pub struct Controller<P> {
-    policy: P,
-    last_seq: Option<u32>,
-    tick: usize,
-    budget_us: u64,
-}
-
-impl<P: Policy> Controller<P> {
-    /// A controller over `policy` with a compute budget per tick.
-    pub fn new(policy: P, budget_us: u64) -> Self {
-        Self {
-            policy,
-            last_seq: None,
-            tick: 0,
-            budget_us,
-        }
-    }
-
-    /// One tick: `reading` is the latest measurement (None if none arrived); `elapsed_us`
-    /// reports the tick's compute time once planning is done (the simulator's clock).
-    pub fn tick(
-        &mut self,
-        reading: Option<&Reading>,
-        elapsed_us: &mut dyn FnMut() -> u64,
-    ) -> Command<P::Action> {
-        let cmd = self.decide(reading, elapsed_us);
-        self.policy.emitted(&cmd.action);
-        cmd
-    }
-
-    fn decide(
-        &mut self,
-        reading: Option<&Reading>,
-        elapsed_us: &mut dyn FnMut() -> u64,
-    ) -> Command<P::Action> {
-        let t = self.tick;
-        self.tick += 1;
-        let safe_action = self.policy.safe();
-        let safe = |flags| Command {
-            action: safe_action,
-            flags,
-        };
-        let r = match reading {
-            None => None,
-            Some(r) if Some(r.seq) == self.last_seq => {
-                self.policy.missed(t);
-                return safe(Flags::STALE);
-            }
-            Some(r)
-                if r.rows[..r.n.min(N)]
-                    .iter()
-                    .any(|row| row.iter().any(|v| !v.is_finite())) =>
-            {
-                self.policy.missed(t);
-                return safe(Flags::NON_FINITE);
-            }
-            Some(r) => Some(r),
-        };
-        let Some(r) = r else {
-            self.policy.missed(t);
-            return safe(Flags::DROPPED);
-        };
-        self.last_seq = Some(r.seq);
-        let cmd = match self.policy.act(t, r) {
-            Err(_) => safe(Flags::PLAN_FAILED),
-            // Late: the command would miss its slot; the plan stays as the next warm start.
-            Ok(_) if elapsed_us() > self.budget_us => safe(Flags::OVERRUN),
-            Ok(a) => Command {
-                action: a,
-                flags: Flags::default(),
-            },
-        };
-        if P::finite(&cmd.action) {
-            cmd
-        } else {
-            safe(Flags::NON_FINITE_OUTPUT)
-        }
-    }
-}
 
 /// What the simulator injects.
 #[derive(Clone, Debug)]
@@ -449,7 +149,50 @@ pub struct Report {
     pub saturated: usize,
     /// Any non-finite command emitted (must stay false).
     pub emitted_non_finite: bool,
+    /// With the firmware in the loop: how its commands compared with the host's.
+    pub link: Option<LinkStats>,
 }
+
+/// The firmware in the loop against the host's copy of the controller.
+#[derive(Clone, Debug, Default)]
+pub struct LinkStats {
+    /// Ticks exchanged.
+    pub ticks: usize,
+    /// Ticks whose overrun check ran (those that planned).
+    pub timed: usize,
+    /// The first tick whose command (bits, flags or clock reading) differed, and how.
+    pub first_mismatch: Option<(usize, String)>,
+    /// Instructions of the firmware's ticks that planned: min, mean, max.
+    pub instructions: (u64, f64, u64),
+    /// The tick budget in instructions.
+    pub budget: u64,
+}
+
+/// Why an episode of the bench did not run to its end.
+#[derive(Debug)]
+pub enum SimError {
+    /// The core refused (a corrupted blob at boot, a model that does not fit).
+    Core(Error),
+    /// The firmware in the loop failed.
+    Link(LinkError),
+}
+
+impl From<Error> for SimError {
+    fn from(e: Error) -> Self {
+        SimError::Core(e)
+    }
+}
+
+impl std::fmt::Display for SimError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SimError::Core(e) => write!(f, "{e}"),
+            SimError::Link(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
 
 /// The simulated sensor bus, clock and bookkeeping shared by the task loops.
 struct Bench<'f> {
@@ -488,10 +231,10 @@ impl<'f> Bench<'f> {
     /// or the last one again (stale).
     fn sense(&mut self, t: usize, rows: &[[f32; MAX_STATE]], width: usize) -> Option<Reading> {
         let f = self.faults;
-        let n = rows.len().min(N);
+        let n = rows.len().min(ROWS);
         let mut r = Reading {
             seq: t as u32,
-            rows: [[0.0; MAX_STATE]; N],
+            rows: [[0.0; MAX_STATE]; ROWS],
             n,
         };
         for (dst, src) in r.rows.iter_mut().zip(&rows[..n]) {
@@ -542,7 +285,70 @@ impl<'f> Bench<'f> {
                 us
             }
         };
-        let cmd = ctl.tick(reading, &mut clock);
+        self.count(ctl, reading, &mut clock, start)
+    }
+
+    /// Runs tick `t` of `ctl` with the firmware's answer to the same reading: the host's
+    /// clock reads what the firmware's did, and the commands must agree bit for bit.
+    fn tick_linked<P: Policy<Action = [[f32; 2]; 2]>>(
+        &mut self,
+        t: usize,
+        ctl: &mut Controller<P>,
+        reading: Option<&Reading>,
+        fw: &Reply,
+    ) -> Command<P::Action> {
+        let start = std::time::Instant::now();
+        let mut read = None;
+        let mut clock = || {
+            let c = fw.clock.unwrap_or(0);
+            read = Some(c);
+            c
+        };
+        let cmd = self.count(ctl, reading, &mut clock, start);
+        let bits = |a: &[[f32; 2]; 2]| a.map(|r| r.map(f32::to_bits));
+        let why = if bits(&cmd.action) != bits(&fw.action) {
+            Some(format!(
+                "host command {:?}, firmware {:?}",
+                cmd.action, fw.action
+            ))
+        } else if cmd.flags != fw.flags {
+            Some(format!(
+                "host flags {:?}, firmware {:?}",
+                cmd.flags, fw.flags
+            ))
+        } else if read.is_some() != fw.clock.is_some() {
+            Some("the overrun check ran on one side only".to_string())
+        } else {
+            None
+        };
+        let link = self.rep.link.get_or_insert_with(|| LinkStats {
+            instructions: (u64::MAX, 0.0, 0),
+            budget: self.budget_us,
+            ..Default::default()
+        });
+        link.ticks += 1;
+        if link.first_mismatch.is_none() {
+            link.first_mismatch = why.map(|w| (t, w));
+        }
+        if fw.clock.is_some() {
+            link.timed += 1;
+            let i = fw.instructions;
+            link.instructions.0 = link.instructions.0.min(i);
+            link.instructions.1 += i as f64;
+            link.instructions.2 = link.instructions.2.max(i);
+        }
+        cmd
+    }
+
+    /// Ticks `ctl` with `clock` and counts the outcome.
+    fn count<P: Policy>(
+        &mut self,
+        ctl: &mut Controller<P>,
+        reading: Option<&Reading>,
+        clock: &mut dyn FnMut() -> u64,
+        start: std::time::Instant,
+    ) -> Command<P::Action> {
+        let cmd = ctl.tick(reading, clock);
         let us = start.elapsed().as_micros() as u64;
         let idx = [
             Flags::DROPPED,
@@ -573,6 +379,12 @@ impl<'f> Bench<'f> {
     }
 
     fn finish(mut self, metric: f64) -> Report {
+        if let Some(l) = self.rep.link.as_mut() {
+            l.instructions.1 /= l.timed.max(1) as f64;
+            if l.instructions.0 == u64::MAX {
+                l.instructions.0 = 0;
+            }
+        }
         self.rep.tick_us.1 /= self.planned.max(1) as f64;
         if self.planned == 0 {
             self.rep.tick_us.0 = 0;
@@ -595,45 +407,86 @@ fn flash(blob: &'static [u8], faults: &Faults) -> &'static [u8] {
 }
 
 /// Runs one rope episode through the firmware loop with `faults`; `blob` is the model,
-/// planning over `settings.horizon` steps ([`HORIZON`] or [`MCU_HORIZON`]).
-/// A corrupted blob (by `faults.corrupt_blob`) is refused at boot: the error is returned.
+/// planning over `settings.horizon` steps ([`HORIZON`] or [`MCU_HORIZON`]; the latter in the
+/// microcontroller's capacities, [`McuRopeMpc`]). A corrupted blob (by
+/// `faults.corrupt_blob`) is refused at boot: the error is returned.
+///
+/// With `firmware` (an ELF from [`qemu::build`], microcontroller configuration only) the
+/// same controller also runs inside the firmware under QEMU on the same readings: its
+/// commands drive the plant, the host's copy must give the same bits at every tick
+/// ([`Report::link`]), and `budget` is in instructions (the firmware's clock).
 pub fn run(
     blob: &'static [u8],
     ep: &Episode,
     settings: MpcSettings,
     faults: &Faults,
-    budget_us: u64,
-) -> Result<Report, Error> {
+    budget: u64,
+    firmware: Option<&std::path::Path>,
+) -> Result<Report, SimError> {
+    let model = boot(flash(blob, faults))?;
     match settings.horizon {
-        HORIZON => run_on(&PLANNER, blob, ep, settings, faults, budget_us),
-        MCU_HORIZON => run_on(&MCU_PLANNER, blob, ep, settings, faults, budget_us),
-        _ => Err(Error::CallParameter {
+        HORIZON if firmware.is_none() => {
+            let mut ws = WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
+            let mut planner = PLANNER.lock().unwrap_or_else(|p| p.into_inner());
+            let mut grad = GRAD.lock().unwrap_or_else(|p| p.into_inner());
+            let mem = (&mut *ws, &mut *planner, &mut *grad);
+            let mpc = RopeMpc::<HORIZON>::new(model, mem, &ep.task(), settings)?;
+            rope_loop(Controller::new(mpc, budget), ep, faults, budget, None)
+        }
+        MCU_HORIZON => {
+            let mut ws = MCU_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
+            let mut planner = MCU_PLANNER.lock().unwrap_or_else(|p| p.into_inner());
+            let mut grad = MCU_GRAD.lock().unwrap_or_else(|p| p.into_inner());
+            let mem = (&mut *ws, &mut *planner, &mut *grad);
+            let task = ep.task();
+            let (iters, lr) = (settings.iters, settings.lr);
+            let mpc = McuRopeMpc::new(model, mem, &task, settings)?;
+            let fw = match firmware {
+                Some(elf) => {
+                    Some(qemu::Qemu::start(elf, &task, iters, lr, budget).map_err(SimError::Link)?)
+                }
+                None => None,
+            };
+            rope_loop(Controller::new(mpc, budget), ep, faults, budget, fw)
+        }
+        HORIZON => Err(SimError::Core(Error::CallParameter {
+            what: "the firmware in the loop runs the microcontroller configuration",
+        })),
+        _ => Err(SimError::Core(Error::CallParameter {
             what: "rope MPC horizon: rope::HORIZON or rope::MCU_HORIZON",
-        }),
+        })),
     }
 }
 
-fn run_on<const H: usize>(
-    planner: &Mutex<Planner<N, R, H>>,
-    blob: &'static [u8],
+/// The rope's closed loop around `ctl` (and the firmware's copy, when linked).
+fn rope_loop<P: Policy<Action = [[f32; 2]; 2]>>(
+    mut ctl: Controller<P>,
     ep: &Episode,
-    settings: MpcSettings,
     faults: &Faults,
-    budget_us: u64,
-) -> Result<Report, Error> {
-    let model = boot(flash(blob, faults))?;
-    let mut ws = WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
-    let mut planner = planner.lock().unwrap_or_else(|p| p.into_inner());
-    let mut grad = GRAD.lock().unwrap_or_else(|p| p.into_inner());
-    let mpc = RopeMpc::new(model, (&mut ws, &mut planner, &mut grad), ep, settings)?;
-    let mut ctl = Controller::new(mpc, budget_us);
+    budget: u64,
+    mut fw: Option<qemu::Qemu>,
+) -> Result<Report, SimError> {
     let mut rope = ep.init.clone();
     let mut vel = ep.init_vel.clone();
     let m = rope.pos.len();
-    let mut bench = Bench::new(faults, budget_us);
+    let mut bench = Bench::new(faults, budget);
     for t in 0..rope::EPISODE {
         let delivered = bench.sense(t, &rope::sense(&rope, &vel), 4);
-        let cmd = bench.tick(t, &mut ctl, delivered.as_ref());
+        let cmd = match fw.as_mut() {
+            None => bench.tick(t, &mut ctl, delivered.as_ref()),
+            Some(q) => {
+                let overrun = faults.overrun_ticks.contains(&t);
+                let reply = q
+                    .tick(delivered.as_ref(), overrun)
+                    .map_err(SimError::Link)?;
+                let host = bench.tick_linked(t, &mut ctl, delivered.as_ref(), &reply);
+                // The firmware's command drives the plant.
+                Command {
+                    action: reply.action,
+                    flags: host.flags,
+                }
+            }
+        };
         // Actuate: saturation, then the plant.
         let mut imp = vec![[0.0f64; 2]; m];
         for (j, a) in cmd.action.iter().enumerate() {
@@ -647,6 +500,9 @@ fn run_on<const H: usize>(
             imp[m - 2 + j] = u;
         }
         vel = rope.step(&imp);
+    }
+    if let Some(q) = fw {
+        q.finish().map_err(SimError::Link)?;
     }
     Ok(bench.finish(rope::goal_mse(&rope.pos, &ep.goal)))
 }
@@ -666,10 +522,10 @@ pub fn run_box(
     let model = boot(flash(blob, faults))?;
     let mut ws = BOX_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
     let mut planner = BOX_PLANNER.lock().unwrap_or_else(|p| p.into_inner());
-    let mpc = BoxMpc::new(model, (&mut ws, &mut planner), ep, settings)?;
+    let mpc = BoxMpc::new(model, (&mut ws, &mut planner), &ep.goal_visible(), settings)?;
     let (mut scene, _) = boxes::pile(ep.seed, ep.index);
     let mut ctl = Controller::new(BoxPolicy::new(mpc, scene.pusher_x), budget_us);
-    let range = propnet_scenes::BoxParams::default().xdot;
+    let range = propnet_tasks::BoxParams::default().xdot;
     let mut bench = Bench::new(faults, budget_us);
     let mut st = scene.step(0.0);
     for t in 0..boxes::EPISODE - 1 {

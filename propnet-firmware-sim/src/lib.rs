@@ -1,29 +1,20 @@
 //! # propnet-firmware-sim
 //!
-//! Runs `propnet-core` the way firmware does, against the ground-truth scenes of
-//! `propnet-scenes` as the plant: controllers called once per tick with sensor readings,
-//! returning actuator commands, in memory sized at compile time.
+//! Runs the shared controllers of `propnet-tasks` the way firmware does, against the
+//! ground-truth scenes as the plant: called once per tick with sensor readings, returning
+//! actuator commands, in memory sized at compile time, under injected faults.
 //!
-//! - [`rope`]: the rope task — the graph the core sees, goals made by random forces, PD and
-//!   MPC controllers, and episodes against the simulated rope.
-//! - [`boxes`]: the box-pushing task — episodes and goals, the Chamfer metric, the visible
-//!   boxes' graph, and the latent MPC.
-//! - [`cradle`]: the cradle task — the graph at rest with the left ball raised, the ground
-//!   truth's peak height, and gradient descent on the release angle.
-//! - [`firmware`]: the firmware-shaped controller (static memory, boot from a blob, one
-//!   call per tick, a defined outcome for every fault) and the fault-injecting simulator.
-//! - [`stdout`]: [`out!`] and [`outln!`], printing for the host binaries that exits quietly on a
-//!   closed pipe.
+//! - [`firmware`]: the fault bench (static memory, boot from a blob, one tick per control
+//!   period, a defined outcome for every fault) for the rope, the cradle and box pushing.
+//! - [`qemu`]: the firmware in the loop: the rope controller inside the Cortex-M4F firmware
+//!   under QEMU, tick for tick against the host's copy.
 #![deny(missing_docs)]
 
-pub mod boxes;
-pub mod cradle;
 pub mod firmware;
-pub mod rope;
-pub mod stdout;
+pub mod qemu;
 
 pub use propnet_core;
-pub use propnet_scenes;
+pub use propnet_tasks;
 
 /// Copies `bytes` into memory that lives for the rest of the program, 4-byte aligned (the
 /// blob's weights are read in place as f32): the simulated flash.

@@ -4,9 +4,9 @@
 
 use clap::Parser;
 use propnet_firmware_sim::firmware::{self, Faults};
-use propnet_firmware_sim::propnet_scenes::RopeGraph;
-use propnet_firmware_sim::rope::{self, MpcSettings};
-use propnet_firmware_sim::{boxes, cradle, outln};
+use propnet_tasks::rope::{self, MpcSettings};
+use propnet_tasks::RopeGraph;
+use propnet_tasks::{boxes, cradle, outln};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -76,9 +76,19 @@ struct Cli {
     /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
     #[arg(long, default_value_t = rope::HORIZON)]
     horizon: usize,
-    /// Compute budget per tick in microseconds (host time; the MCU's is counted under QEMU).
+    /// Compute budget per tick in microseconds (host time; with --qemu the budget is
+    /// --budget-instructions on the firmware's clock).
     #[arg(long, default_value_t = 5_000_000)]
     budget_us: u64,
+    /// Rope --mcu: run the controller inside the Cortex-M4F firmware under QEMU as well (built
+    /// from `firmware/` with the model embedded); its commands drive the plant, the host's copy
+    /// must give the same bits at every tick, and each tick's instructions are reported.
+    #[arg(long)]
+    qemu: bool,
+    /// With --qemu: the tick budget in instructions (20 ms at 168 MHz at one instruction per
+    /// cycle).
+    #[arg(long, default_value_t = 3_360_000)]
+    budget_instructions: u64,
     /// Print one JSON object of the numbers as the last line.
     #[arg(long)]
     json: bool,
@@ -88,7 +98,7 @@ struct Cli {
 const CRADLE_SPARE_TICKS: usize = 20;
 
 /// One episode's report, or the boot refusal.
-type Outcome = Result<firmware::Report, propnet_firmware_sim::propnet_core::Error>;
+type Outcome = Result<firmware::Report, firmware::SimError>;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -97,6 +107,10 @@ fn main() -> ExitCode {
             eprintln!("propnet-firmware-sim: --lr {lr}: must be finite and positive");
             return ExitCode::from(2);
         }
+    }
+    if cli.qemu && !(matches!(cli.task, Task::Rope) && cli.mcu) {
+        eprintln!("propnet-firmware-sim: --qemu runs the rope's microcontroller configuration: --task rope --mcu");
+        return ExitCode::from(2);
     }
     let seed = cli.seed;
     let is_box = matches!(cli.task, Task::Box);
@@ -142,9 +156,7 @@ fn main() -> ExitCode {
             "peak error^2",
             Box::new(move |e| {
                 // The host task's targets: the peak of a true angle U(15, 75), seeded per episode.
-                let true_deg =
-                    propnet_firmware_sim::propnet_scenes::Rng::for_rollout(seed, e as u64)
-                        .uniform(15.0, 75.0);
+                let true_deg = propnet_tasks::Rng::for_rollout(seed, e as u64).uniform(15.0, 75.0);
                 let target = cradle::true_peak(true_deg, cradle::HORIZON) as f32;
                 let (r, run) = firmware::run_cradle(
                     blob,
@@ -187,7 +199,13 @@ fn main() -> ExitCode {
             "box",
             "Chamfer",
             Box::new(move |e| {
-                firmware::run_box(blob, &boxes::episode(seed, e as u64), &settings, &f, b)
+                Ok(firmware::run_box(
+                    blob,
+                    &boxes::episode(seed, e as u64),
+                    &settings,
+                    &f,
+                    b,
+                )?)
             }),
         )
     } else {
@@ -200,7 +218,7 @@ fn main() -> ExitCode {
         } else {
             // The blob's own layout unless --rope-graph names one; a blob that does not
             // parse is refused at boot below, with its error.
-            let graph = propnet_firmware_sim::propnet_core::Model::from_blob(blob)
+            let graph = propnet_tasks::propnet_core::Model::from_blob(blob)
                 .map_or(Ok(cli.rope_graph.unwrap_or_default()), |m| {
                     rope::graph_for(&m, cli.rope_graph)
                 });
@@ -240,7 +258,30 @@ fn main() -> ExitCode {
             cli.budget_us,
             memory
         );
-        let (f, b) = (faults.clone(), cli.budget_us);
+        let elf = if cli.qemu {
+            match propnet_firmware_sim::qemu::build(&model) {
+                Ok(elf) => {
+                    outln!(
+                        "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {} instructions per tick",
+                        elf.display(),
+                        cli.budget_instructions
+                    );
+                    Some(elf)
+                }
+                Err(e) => {
+                    eprintln!("propnet-firmware-sim: {e}");
+                    return ExitCode::FAILURE;
+                }
+            }
+        } else {
+            None
+        };
+        let f = faults.clone();
+        let b = if cli.qemu {
+            cli.budget_instructions
+        } else {
+            cli.budget_us
+        };
         (
             "rope",
             "goal MSE",
@@ -251,6 +292,7 @@ fn main() -> ExitCode {
                     settings.clone(),
                     &f,
                     b,
+                    elf.as_deref(),
                 )
             }),
         )
@@ -259,6 +301,7 @@ fn main() -> ExitCode {
     outln!("\n| episode | {metric} | tick us min / mean / max | normal | dropped | stale | NaN/Inf | plan failed | overrun | NaN out | saturated |");
     outln!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut js = Vec::new();
+    let mut mismatch = false;
     for e in 0..cli.episodes {
         match episode(e) {
             Ok(r) => {
@@ -282,12 +325,41 @@ fn main() -> ExitCode {
                     eprintln!("propnet-firmware-sim: a non-finite command was emitted");
                     return ExitCode::FAILURE;
                 }
-                js.push(serde_json::json!({
+                let mut j = serde_json::json!({
                     "metric": r.metric, "tick_us_mean": r.tick_us.1, "tick_us_max": r.tick_us.2,
                     "counts": c, "saturated": r.saturated,
-                }));
+                });
+                if let Some(l) = &r.link {
+                    let (lo, mean, hi) = l.instructions;
+                    outln!(
+                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} against the budget of {} ({:.1} % at the max)",
+                        l.ticks,
+                        l.budget,
+                        100.0 * hi as f64 / l.budget as f64
+                    );
+                    match &l.first_mismatch {
+                        None => outln!("episode {e}: commands identical at every tick"),
+                        Some((t, why)) => {
+                            outln!("episode {e}: commands differ first at tick {t}: {why}")
+                        }
+                    }
+                    j["firmware"] = serde_json::json!({
+                        "ticks": l.ticks, "identical": l.first_mismatch.is_none(),
+                        "first_mismatch": l.first_mismatch.as_ref().map(|m| m.0),
+                        "instructions_min": lo, "instructions_mean": mean,
+                        "instructions_max": hi, "budget_instructions": l.budget,
+                    });
+                    if l.first_mismatch.is_some() {
+                        mismatch = true;
+                    }
+                }
+                js.push(j);
             }
-            Err(err) => {
+            Err(firmware::SimError::Link(err)) => {
+                eprintln!("propnet-firmware-sim: episode {e}: {err}");
+                return ExitCode::FAILURE;
+            }
+            Err(firmware::SimError::Core(err)) => {
                 outln!("boot refused: {err}");
                 if cli.json {
                     outln!("{}", serde_json::json!({ "boot_refused": err.to_string() }));
@@ -301,6 +373,10 @@ fn main() -> ExitCode {
             "{}",
             serde_json::json!({ "task": task, "metric": metric, "episodes": js })
         );
+    }
+    if mismatch {
+        eprintln!("propnet-firmware-sim: the firmware's commands differ from the host's");
+        return ExitCode::FAILURE;
     }
     ExitCode::SUCCESS
 }

@@ -1,9 +1,9 @@
 //! The cradle planner's coarse scan: it moves the angle to the scanned angle of lowest model
 //! cost and keeps that cost as the best seen.
 
-use propnet_firmware_sim::cradle::{self, AnglePlanner};
 use propnet_firmware_sim::firmware::{CRADLE_PLANNER, CRADLE_WORKSPACE};
-use propnet_firmware_sim::propnet_core::Model;
+use propnet_tasks::cradle::{self, AnglePlanner};
+use propnet_tasks::propnet_core::Model;
 
 #[test]
 fn scan_moves_to_the_cheapest_angle() {

@@ -24,15 +24,15 @@ use crate::run::boxed_workspace;
 use crate::scene::{CRADLE_N, CRADLE_R};
 use propnet_core::control::{LatentPlanner, Planner};
 use propnet_core::Model;
-use propnet_scenes::Rng;
+use propnet_tasks::Rng;
 use std::time::Instant;
 
 /// Steps of a cradle control rollout: the right ball peaks before step 1000 for every
 /// angle up to 90°.
-pub const CRADLE_HORIZON: usize = 1000;
+pub const CRADLE_HORIZON: usize = propnet_tasks::cradle::HORIZON;
 
 /// Gradient arena floats for the cradle (the published PropNet needs less).
-pub const CRADLE_GRAD_F: usize = 65_536;
+pub const CRADLE_GRAD_F: usize = propnet_tasks::cradle::F;
 
 /// Settings of the cradle task.
 #[derive(Clone, Debug)]
@@ -80,8 +80,8 @@ pub struct CradleOutcome {
     pub achieved: f64,
 }
 
-pub use propnet_firmware_sim::cradle::true_peak;
-use propnet_firmware_sim::cradle::AnglePlanner;
+pub use propnet_tasks::cradle::true_peak;
+use propnet_tasks::cradle::AnglePlanner;
 
 /// Runs the cradle task with one model; returns the outcomes and the mean time per
 /// planning iteration (seconds).
@@ -99,7 +99,7 @@ pub fn run_cradle(
         )));
     }
     let mut planner = Box::new(Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::new(
-        propnet_firmware_sim::cradle::DIMS,
+        propnet_tasks::cradle::DIMS,
     ));
     let mut out = Vec::new();
     let t0 = Instant::now();
@@ -316,7 +316,7 @@ pub struct RopeTask {
     pub episodes: usize,
     /// MPC settings (iterations, learning rate); its `graph` is set per model from
     /// [`RopeTask::graph`].
-    pub mpc: propnet_firmware_sim::rope::MpcSettings,
+    pub mpc: propnet_tasks::rope::MpcSettings,
     /// The rope graph of every model's MPC; `None`: the layout each blob records (`full`
     /// if it records none). A layout a blob contradicts is refused.
     pub graph: Option<crate::scene::RopeGraph>,
@@ -352,7 +352,7 @@ fn rope_conditions(task: &RopeTask) -> Vec<(&'static str, f32, usize, Vec<usize>
 /// PD gains tuned on episodes of `seed` (grid search on the controlled masses' final
 /// distance to their goals).
 pub fn tune_pd(seed: u64, episodes: usize) -> Result<(f32, f32)> {
-    use propnet_firmware_sim::rope::{episode, run_episode, Pd};
+    use propnet_tasks::rope::{episode, run_episode, Pd};
     let mut best = (f64::INFINITY, 0.0, 0.0);
     for kp in [1.0f32, 2.0, 4.0, 8.0, 16.0] {
         for kd in [0.0f32, 0.05, 0.1, 0.2, 0.4] {
@@ -365,7 +365,7 @@ pub fn tune_pd(seed: u64, episodes: usize) -> Result<(f32, f32)> {
                 let mut pd = Pd { kp, kd, goal };
                 run_episode(&ep, &mut pd, Some(&mut frames))?;
                 if let Some(last) = frames.last() {
-                    err += propnet_firmware_sim::rope::goal_mse(&last[m - 2..], &ep.goal[m - 2..]);
+                    err += propnet_tasks::rope::goal_mse(&last[m - 2..], &ep.goal[m - 2..]);
                 }
             }
             if err < best.0 {
@@ -386,7 +386,7 @@ fn rope_condition(
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
     bar: &indicatif::ProgressBar,
 ) -> Result<(f64, f64)> {
-    use propnet_firmware_sim::rope::{episode, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
+    use propnet_tasks::rope::{episode, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
     let mut total = 0.0;
     let mut time = 0.0;
     let mut frames = frames;
@@ -407,7 +407,7 @@ fn rope_condition(
                 let settings = MpcSettings {
                     radius_scale: cond.1,
                     adapt_steps: cond.2,
-                    graph: propnet_firmware_sim::rope::graph_for(&blob.model()?, task.graph)?,
+                    graph: propnet_tasks::rope::graph_for(&blob.model()?, task.graph)?,
                     ..task.mpc.clone()
                 };
                 match settings.horizon {
@@ -428,7 +428,7 @@ fn rope_condition(
                 }
             }
         };
-        time += t0.elapsed().as_secs_f64() / propnet_firmware_sim::rope::EPISODE as f64;
+        time += t0.elapsed().as_secs_f64() / propnet_tasks::rope::EPISODE as f64;
         total += mse;
         bar.inc(1);
     }
@@ -439,16 +439,16 @@ fn rope_condition(
 /// One rope episode under the MPC over `H` steps with `model`; the final goal MSE.
 fn rope_mpc_episode<const H: usize>(
     model: propnet_core::Model<'_>,
-    ep: &propnet_firmware_sim::rope::Episode,
-    settings: propnet_firmware_sim::rope::MpcSettings,
+    ep: &propnet_tasks::rope::Episode,
+    settings: propnet_tasks::rope::MpcSettings,
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
 ) -> Result<f64> {
-    use propnet_firmware_sim::rope::{run_episode, RopeMpc, DIMS, MPC_F, N, R};
+    use propnet_tasks::rope::{run_episode, RopeMpc, DIMS, MPC_F, N, R};
     let mut ws = boxed_workspace::<N, R, MPC_F>();
     let mut planner = Box::new(Planner::<N, R, H>::new(DIMS));
     let mut grad = Box::new(propnet_core::GraphGrad::<N, R>::new());
     let mem = (&mut *ws, &mut *planner, &mut *grad);
-    let mut c = RopeMpc::<H>::new(model, mem, ep, settings)?;
+    let mut c = RopeMpc::<H>::new(model, mem, &ep.task(), settings)?;
     Ok(run_episode(ep, &mut c, frames)?)
 }
 
@@ -486,22 +486,22 @@ pub fn rope_report(
          MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
          Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
          MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
-        propnet_firmware_sim::rope::GOAL_STEPS,
-        propnet_firmware_sim::rope::EPISODE,
+        propnet_tasks::rope::GOAL_STEPS,
+        propnet_tasks::rope::EPISODE,
         task.episodes,
         task.seed,
         task.lengths,
         task.mpc.horizon,
         task.mpc.iters,
         task.mpc.lr,
-        propnet_firmware_sim::rope::IMPULSE_MAX,
+        propnet_tasks::rope::IMPULSE_MAX,
         task.graph
             .map_or_else(|| "each blob's own".to_string(), |g| g.to_string()),
         pd.0,
         pd.1,
         task.seed + 1,
-        propnet_firmware_sim::rope::mpc_memory_bytes(task.mpc.horizon).unwrap_or_else(
-            propnet_firmware_sim::rope::RopeMpc::<{ propnet_firmware_sim::rope::HORIZON }>::memory_bytes
+        propnet_tasks::rope::mpc_memory_bytes(task.mpc.horizon).unwrap_or_else(
+            propnet_tasks::rope::RopeMpc::<{ propnet_tasks::rope::HORIZON }>::memory_bytes
         ),
     ));
     s.push_str("final goal MSE (mean over masses and coordinates of the squared distance)\n\n");
@@ -528,7 +528,7 @@ pub fn rope_report(
     }
     s.push_str("\nThe paper: PD 2.50, PropNet best.\n");
     if let (Some(path), Some(frames)) = (gif, gif_frames) {
-        let ep = propnet_firmware_sim::rope::episode(15, task.seed, 0);
+        let ep = propnet_tasks::rope::episode(15, task.seed, 0);
         crate::plot::rope_gif(
             path,
             &frames,
@@ -552,7 +552,7 @@ pub fn rope_report(
 // Box pushing (paper §5.4), partially observed
 // ------------------------------------------------------------------------------------
 
-use propnet_firmware_sim::boxes::{self, BoxMpc, Constant, MpcSettings as BoxSettings};
+use propnet_tasks::boxes::{self, BoxMpc, Constant, MpcSettings as BoxSettings};
 
 /// Settings of the box task.
 #[derive(Clone, Debug)]
@@ -616,7 +616,12 @@ fn box_runs(
                 let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
                 let mut planner = Box::new(LatentPlanner::new());
                 let mut timed = Timed {
-                    inner: BoxMpc::new(b.model()?, (&mut ws, &mut planner), ep, &task.mpc)?,
+                    inner: BoxMpc::new(
+                        b.model()?,
+                        (&mut ws, &mut planner),
+                        &ep.goal_visible(),
+                        &task.mpc,
+                    )?,
                     seconds: 0.0,
                     ticks: 0,
                 };

@@ -8,7 +8,7 @@ use crate::plot::{xy_plot, Series};
 use crate::scene::Scene;
 use crate::tensors::{Tensor, TensorFile};
 use plotters::style::RGBColor;
-use propnet_scenes::{BoxParams, BoxScene, Cradle, CradleParams, Rng, Rope, RopeParams};
+use propnet_tasks::{BoxParams, BoxScene, Cradle, CradleParams, Rng, Rope, RopeParams};
 use safetensors::{serialize, Dtype, View};
 use std::borrow::Cow;
 use std::path::Path;
@@ -890,7 +890,7 @@ pub fn validate_cradle(
                     color: RGBColor(220, 50, 50),
                 },
                 Series {
-                    label: "propnet-scenes",
+                    label: "ours (propnet-tasks)",
                     points: &ours,
                     dots: false,
                     color: RGBColor(30, 90, 200),

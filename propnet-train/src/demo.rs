@@ -8,7 +8,7 @@ use crate::error::Result;
 use crate::run::{self, position_mse, Drive};
 use crate::scene::{self, CRADLE_N, CRADLE_R};
 use propnet_core::{Model, Workspace};
-use propnet_scenes::{Cradle, CradleParams};
+use propnet_tasks::{Cradle, CradleParams};
 use std::path::Path;
 use std::time::Instant;
 

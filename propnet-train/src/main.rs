@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use propnet_core::ModelKind;
-use propnet_firmware_sim::{out, outln};
+use propnet_tasks::{out, outln};
 use propnet_train::blobio::{encode, write_atomic, AlignedBlob};
 use propnet_train::scene::{RopeGraph, Scene};
 use propnet_train::{dataset, demo, eval, import, reference, synth, HostError};
@@ -370,7 +370,7 @@ enum Cmd {
         #[command(flatten)]
         graph: GraphArg,
         /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
-        #[arg(long, default_value_t = propnet_firmware_sim::rope::HORIZON)]
+        #[arg(long, default_value_t = propnet_tasks::rope::HORIZON)]
         horizon: usize,
         /// Adam learning rate of the box latent MPC (pusher velocity units).
         #[arg(long, default_value_t = 30.0)]
@@ -594,7 +594,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
             );
         }
         Cmd::UpgradeBlob { model, layout, out } => {
-            let layout = propnet_firmware_sim::rope::relations(layout);
+            let layout = layout.layout();
             let blob = propnet_train::blobio::upgrade(&AlignedBlob::read(&model)?, layout)?;
             write_atomic(&out, blob.bytes())?;
             outln!(
@@ -864,7 +864,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     let t = propnet_train::control::RopeTask {
                         episodes: episodes.unwrap_or(5),
                         seed,
-                        mpc: propnet_firmware_sim::rope::MpcSettings {
+                        mpc: propnet_tasks::rope::MpcSettings {
                             iters: iters.unwrap_or(10),
                             lr: lr_rope,
                             horizon,
@@ -882,7 +882,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
                     let d = propnet_train::control::BoxTask::default();
                     let t = propnet_train::control::BoxTask {
                         episodes: episodes.unwrap_or(d.episodes),
-                        mpc: propnet_firmware_sim::boxes::MpcSettings {
+                        mpc: propnet_tasks::boxes::MpcSettings {
                             iters: iters.unwrap_or(d.mpc.iters),
                             lr: lr_box,
                             ..d.mpc

@@ -161,7 +161,7 @@ pub fn xy_plot(
 /// Ball positions of the ground-truth cradle over `steps` steps from each angle, one
 /// colour per angle, as an animated GIF (every 20th step).
 pub fn cradle_gif(path: &Path, angles: &[(&str, f64)], steps: usize) -> Result<()> {
-    use propnet_scenes::{Cradle, CradleParams};
+    use propnet_tasks::{Cradle, CradleParams};
     let text = font();
     let p = CradleParams::default();
     let frames: Vec<Vec<Vec<[f64; 2]>>> = angles

@@ -16,48 +16,34 @@ pub enum Scene {
 }
 
 /// Cradle capacities.
-pub const CRADLE_N: usize = 10;
+pub const CRADLE_N: usize = propnet_tasks::cradle::N;
 /// Cradle relations.
-pub const CRADLE_R: usize = 18;
+pub const CRADLE_R: usize = propnet_tasks::cradle::R;
 /// Rope capacities (length up to 20 masses + 2 cylinders).
-pub const ROPE_N: usize = 22;
+pub const ROPE_N: usize = propnet_tasks::rope::N;
 /// Relations of the longest rope (20 masses).
-pub const ROPE_R: usize = RopeGraph::Full.count(20);
+pub const ROPE_R: usize = propnet_tasks::rope::R;
 /// Box capacities: 20 boxes.
-pub const BOX_N: usize = 20;
+pub const BOX_N: usize = propnet_tasks::boxes::N;
 /// All ordered pairs of 20 boxes.
-pub const BOX_R: usize = 400;
+pub const BOX_R: usize = propnet_tasks::boxes::R;
 
 impl Scene {
     /// Graph dimensions of the scene.
     pub fn dims(self) -> GraphDims {
         match self {
-            Scene::Cradle => GraphDims {
-                attr: 2,
-                state: 4,
-                action: 0,
-                rel_attr: 1,
-            },
-            Scene::Rope => GraphDims {
-                attr: 3,
-                state: 4,
-                action: 2,
-                rel_attr: 3,
-            },
-            Scene::Box => GraphDims {
-                attr: 0,
-                state: 6,
-                action: 0,
-                rel_attr: 1,
-            },
+            Scene::Cradle => propnet_tasks::cradle::DIMS,
+            Scene::Rope => propnet_tasks::rope::DIMS,
+            Scene::Box => propnet_tasks::boxes::DIMS,
         }
     }
 
     /// Time step of the scene.
     pub fn dt(self) -> f32 {
         match self {
-            Scene::Cradle => 0.001,
-            Scene::Rope | Scene::Box => 0.02,
+            Scene::Cradle => propnet_tasks::cradle::DT as f32,
+            Scene::Rope => propnet_tasks::rope::DT as f32,
+            Scene::Box => propnet_tasks::boxes::DT,
         }
     }
 
@@ -71,9 +57,9 @@ impl Scene {
     }
 }
 
-pub use propnet_scenes::cradle::relations as cradle_relations;
-pub use propnet_scenes::rope::relations_of as rope_relations_list;
-pub use propnet_scenes::RopeGraph;
+pub use propnet_tasks::cradle::relations as cradle_relations;
+pub use propnet_tasks::rope::relations_of as rope_relations_list;
+pub use propnet_tasks::RopeGraph;
 
 /// Builds a graph of `n` objects (zero features) with the given relations.
 pub fn graph_with<const N: usize, const R: usize>(
@@ -94,16 +80,11 @@ pub fn graph_with<const N: usize, const R: usize>(
 
 /// An empty cradle graph (10 objects, 18 relations, zero states).
 pub fn cradle_graph() -> Result<Graph<CRADLE_N, CRADLE_R>> {
-    let zero: &[f32] = &[0.0];
-    let rels: Vec<_> = cradle_relations()
-        .into_iter()
-        .map(|(r, s)| (r, s, zero))
-        .collect();
-    graph_with(Scene::Cradle.dims(), CRADLE_N, &rels)
+    Ok(propnet_tasks::cradle::graph()?)
 }
 
 /// The rope graph to build for `model` in `scene`: for the rope, `flag` or the layout the
-/// blob records (`propnet_firmware_sim::rope::graph_for`, which refuses a contradiction);
+/// blob records (`propnet_tasks::rope::graph_for`, which refuses a contradiction);
 /// other scenes have one layout, and `flag` does not apply.
 pub fn rope_graph_for(
     model: &propnet_core::Model<'_>,
@@ -111,7 +92,7 @@ pub fn rope_graph_for(
     flag: Option<RopeGraph>,
 ) -> Result<RopeGraph> {
     Ok(match scene {
-        Scene::Rope => propnet_firmware_sim::rope::graph_for(model, flag)?,
+        Scene::Rope => propnet_tasks::rope::graph_for(model, flag)?,
         _ => RopeGraph::Full,
     })
 }
@@ -125,7 +106,6 @@ pub fn rope_graph(masses: usize, graph: RopeGraph) -> Result<Graph<ROPE_N, ROPE_
     }
     const ONE_HOT: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     let rels: Vec<_> = rope_relations_list(masses, graph)
-        .into_iter()
         .map(|(r, s, t)| (r, s, &ONE_HOT[t][..]))
         .collect();
     graph_with(Scene::Rope.dims(), masses + 2, &rels)

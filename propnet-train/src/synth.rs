@@ -7,7 +7,7 @@ use propnet_core::blob::{Dims, Norm, PropNetShape, Stat, VanillaShape};
 use propnet_core::{ModelKind, ModelSpec};
 
 /// The seeded generator (SplitMix64) shared with the scenes.
-pub use propnet_scenes::Rng;
+pub use propnet_tasks::Rng;
 
 /// Random weights for every layer of `spec`, in blob order.
 pub fn random_weights(spec: &ModelSpec, seed: u64) -> Vec<f32> {

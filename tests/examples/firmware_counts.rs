@@ -18,10 +18,11 @@ const CONFIGS: [(&str, &str, usize, (usize, usize)); 3] = [
     ("rope-mcu.pnb", "rope", 1, (17, 84)),
 ];
 
-fn run(fw: &Path, task: &str, iters: usize, steps: usize) -> String {
+fn run(fw: &Path, blob: &Path, task: &str, iters: usize, steps: usize) -> String {
     let out = Command::new("cargo")
         .args(["run", "--release", "-q"])
         .current_dir(fw)
+        .env("PROPNET_FW_BLOB", blob)
         .env("PROPNET_FW_TASK", task)
         .env("PROPNET_FW_STEPS", steps.to_string())
         .env("PROPNET_FW_ITERS", iters.to_string())
@@ -52,14 +53,14 @@ fn main() {
     let elf = fw.join("target/thumbv7em-none-eabihf/release/propnet-firmware");
     let mut json = serde_json::Map::new();
     for (file, task, iters, (n, r)) in CONFIGS {
-        let bytes = std::fs::read(root.join("models").join(file)).expect("a shipped blob");
-        propnet_train::blobio::write_atomic(&fw.join("blob/model.pnb"), &bytes).unwrap();
+        let blob = root.join("models").join(file);
+        let bytes = std::fs::read(&blob).expect("a shipped blob");
         let macs = propnet_train::blobio::AlignedBlob::from_bytes(&bytes)
             .model()
             .expect("blob loads")
             .multiply_adds(n, r);
-        let one = run(&fw, task, iters, 1);
-        let three = run(&fw, task, iters, 3);
+        let one = run(&fw, &blob, task, iters, 1);
+        let three = run(&fw, &blob, task, iters, 3);
         let size = Command::new("arm-none-eabi-size")
             .arg(&elf)
             .output()

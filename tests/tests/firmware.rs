@@ -58,8 +58,7 @@ fn host_states(blob: &[u8], task: Task) -> Vec<[u32; 4]> {
     }
 }
 
-/// Workspace floats of the firmware's rope task.
-const ROPE_F: usize = 12_288;
+use scenario::ROPE_F;
 
 /// The rope task's workspace, as the firmware's `static`.
 fn rope_workspace() -> Box<Workspace<{ scenario::ROPE_N }, { scenario::ROPE_R }, ROPE_F>> {
@@ -102,7 +101,7 @@ fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
                 { scenario::ROPE_N },
                 { scenario::ROPE_R },
                 { scenario::ROPE_H },
-            >::new(scenario::ROPE_DIMS));
+            >::new(propnet_tasks::rope::DIMS));
             let mut goal = scenario::rope_goal();
             p.shift();
             let rep = p
@@ -145,10 +144,12 @@ fn firmware_tools() -> bool {
 /// Builds and runs the firmware with `blob` embedded; its standard output.
 fn run_firmware(blob: &[u8], task: Task) -> String {
     let fw = Path::new(env!("CARGO_MANIFEST_DIR")).join("../propnet-firmware-sim/firmware");
-    write_atomic(&fw.join("blob/model.pnb"), blob).unwrap();
+    let file = tempfile::NamedTempFile::new().unwrap();
+    write_atomic(file.path(), blob).unwrap();
     let out = Command::new("cargo")
         .args(["run", "--release", "-q"])
         .current_dir(&fw)
+        .env("PROPNET_FW_BLOB", file.path())
         .env("PROPNET_FW_STEPS", STEPS.to_string())
         .env(
             "PROPNET_FW_TASK",
@@ -260,20 +261,36 @@ fn firmware_matches_host_bit_for_bit() {
 }
 
 #[test]
-fn the_firmware_rope_graph_is_the_chain_graph_of_the_scenes() {
-    use propnet_firmware_sim::propnet_scenes::rope::relations_of;
-    use propnet_firmware_sim::propnet_scenes::RopeGraph;
-    let g = scenario::rope().unwrap();
-    let want = relations_of(scenario::ROPE_M, RopeGraph::Chain);
-    assert_eq!(g.n_relations(), want.len());
-    for (k, &(r, s, t)) in want.iter().enumerate() {
-        assert_eq!(g.relation(k), Some((r, s)), "relation {k}");
-        let a = g.relation_attr(k).unwrap();
-        assert_eq!(a[t], 1.0, "relation {k} type");
-        assert_eq!(a.iter().sum::<f32>(), 1.0, "relation {k} one-hot");
+fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
+    use propnet_firmware_sim::firmware::{run, Faults};
+    use propnet_tasks::rope::{episode, MpcSettings, EPISODE};
+    if !firmware_tools() {
+        return;
     }
-    // Masses: mass 0 pinned; cylinders fixed.
-    assert_eq!(g.attr(0).unwrap()[1], 1.0);
-    assert_eq!(g.attr(scenario::ROPE_M).unwrap()[1], 1.0);
-    assert_eq!(g.attr(1).unwrap()[0], 1.0);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
+    let elf = propnet_firmware_sim::qemu::build(&path).expect("the loop firmware builds");
+    let blob = propnet_firmware_sim::read_flash(&path).expect("models/rope-mcu.pnb is shipped");
+    let ep = episode(15, 2019, 0);
+    let budget = 3_360_000;
+    let faults = Faults::typical();
+    let linked = run(blob, &ep, MpcSettings::mcu(), &faults, budget, Some(&elf)).unwrap();
+    let link = linked.link.clone().expect("the firmware was in the loop");
+    assert_eq!(link.first_mismatch, None, "{link:?}");
+    assert_eq!(link.ticks, EPISODE);
+    // Every planning tick was timed by the firmware, and fits the 50 Hz budget.
+    assert_eq!(
+        link.timed,
+        linked.counts[0] + linked.counts[5],
+        "{linked:?}"
+    );
+    assert!(
+        link.instructions.0 > 0 && link.instructions.2 < budget,
+        "{link:?}"
+    );
+    // The host alone, on the same readings and clock, ends where the firmware's commands took
+    // the rope.
+    let alone = run(blob, &ep, MpcSettings::mcu(), &faults, budget, None).unwrap();
+    assert_eq!(alone.metric.to_bits(), linked.metric.to_bits());
+    assert_eq!(alone.counts, linked.counts);
+    eprintln!("firmware in the loop: {link:?}, goal MSE {}", linked.metric);
 }

@@ -4,7 +4,7 @@
 use propnet_core::ModelKind;
 use propnet_firmware_sim::firmware::{run, Faults, Report};
 use propnet_firmware_sim::leak_aligned;
-use propnet_firmware_sim::rope::{episode, MpcSettings, EPISODE};
+use propnet_tasks::rope::{episode, MpcSettings, EPISODE};
 use propnet_train::blobio::encode;
 use propnet_train::scene::Scene;
 use propnet_train::synth::{random_weights, small_spec};
@@ -22,7 +22,7 @@ fn go(f: &Faults) -> Report {
         iters: 2,
         ..Default::default()
     };
-    let r = run(flash(), &ep, settings, f, u64::MAX / 4).unwrap();
+    let r = run(flash(), &ep, settings, f, u64::MAX / 4, None).unwrap();
     assert!(
         !r.emitted_non_finite,
         "{f:?}: a non-finite command was emitted"
@@ -39,7 +39,7 @@ fn corrupted_blob_is_refused_at_boot() {
         ..Faults::none()
     };
     let ep = episode(15, 2019, 0);
-    let err = run(flash(), &ep, MpcSettings::default(), &f, 1).unwrap_err();
+    let err = run(flash(), &ep, MpcSettings::default(), &f, 1, None).unwrap_err();
     assert!(
         format!("{err}").contains("corrupt") || format!("{err}").contains("CRC"),
         "{err}"
@@ -117,22 +117,30 @@ fn the_microcontroller_rope_configuration_runs_under_faults_and_a_wrong_horizon_
     let blob = leak_aligned(blob.bytes());
     let ep = episode(15, 2019, 1);
     for f in [Faults::none(), Faults::typical()] {
-        let r = run(blob, &ep, MpcSettings::mcu(), &f, u64::MAX / 4).unwrap();
+        let r = run(blob, &ep, MpcSettings::mcu(), &f, u64::MAX / 4, None).unwrap();
         assert!(!r.emitted_non_finite, "{f:?}");
         assert!(r.metric.is_finite(), "{f:?}: {r:?}");
         assert_eq!(r.counts.iter().sum::<usize>(), EPISODE);
     }
     // Without faults the MCU loop plans every tick and ends nearer the goal than it started.
-    let r = run(blob, &ep, MpcSettings::mcu(), &Faults::none(), u64::MAX / 4).unwrap();
+    let r = run(
+        blob,
+        &ep,
+        MpcSettings::mcu(),
+        &Faults::none(),
+        u64::MAX / 4,
+        None,
+    )
+    .unwrap();
     assert_eq!(r.counts[0], EPISODE, "{r:?}");
-    let start = propnet_firmware_sim::rope::goal_mse(&ep.init.pos, &ep.goal);
+    let start = propnet_tasks::rope::goal_mse(&ep.init.pos, &ep.goal);
     assert!(r.metric < start, "final {} vs start {start}", r.metric);
     // A horizon no static planner has is refused, as is a settings/planner mismatch.
     let bad = MpcSettings {
         horizon: 7,
         ..MpcSettings::mcu()
     };
-    let err = run(blob, &ep, bad, &Faults::none(), u64::MAX / 4).unwrap_err();
+    let err = run(blob, &ep, bad, &Faults::none(), u64::MAX / 4, None).unwrap_err();
     assert!(format!("{err}").contains("horizon"), "{err}");
 }
 
@@ -167,8 +175,8 @@ fn box_flash_seeded(seed: u64) -> &'static [u8] {
     leak_aligned(blob.bytes())
 }
 
-use propnet_firmware_sim::boxes;
 use propnet_firmware_sim::firmware::run_box;
+use propnet_tasks::boxes;
 
 fn go_box(f: &Faults) -> Report {
     let ep = boxes::episode(2019, 0);

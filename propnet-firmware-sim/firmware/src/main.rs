@@ -1,57 +1,116 @@
-//! Firmware: propnet-core on a Cortex-M4F. Embeds a blob, binds it to a `static`
-//! workspace, rolls a fixed graph out for `STEPS` steps and prints every final state as f32
-//! bits over semihosting, then the SysTick count around the rollout and around a calibration
-//! loop of exactly 2,000,000 instructions: with `-icount shift=0` QEMU's virtual time
-//! advances a fixed amount per instruction, so the ratio gives repeatable instruction counts.
-//! Then one MPC tick, timed the same way. The task is chosen at build time by
-//! `PROPNET_FW_TASK`: `cradle` (default; the MPC tick is the cost of the right ball's peak
-//! height over 20 steps and its gradient) or `rope` (the chain-graph rope and the rope MPC's
-//! tick: `PROPNET_FW_ITERS` Adam iterations, default 1, over 4 steps). Exit code 0 on
-//! success, 1 on any error or fault.
+//! Firmware: propnet-core and the shared controllers of propnet-tasks on a Cortex-M4F (QEMU
+//! `netduinoplus2` = STM32F405). It embeds a blob (by default the task's shipped
+//! microcontroller model, see `build.rs`), binds it to static memory and runs in one of two
+//! modes, chosen at build time by `PROPNET_FW_MODE`:
+//!
+//! - `bench` (default): rolls a fixed graph (`scenario.rs`) out for `PROPNET_FW_STEPS` steps
+//!   and prints every final state as f32 bits over semihosting, the SysTick count of the
+//!   rollout and of a calibration loop of exactly 2,000,000 instructions (with `-icount
+//!   shift=0` the ratio gives repeatable instruction counts), then one MPC tick timed the same
+//!   way. `PROPNET_FW_TASK` picks the task: `cradle` (default; the MPC tick is the cost of the
+//!   right ball's peak height over 20 steps and its gradient) or `rope` (the chain-graph rope
+//!   and the rope MPC's tick: `PROPNET_FW_ITERS` Adam iterations, default 1).
+//! - `loop` (rope): the closed loop. The host sends the episode's task, then one sensor
+//!   reading per tick; the firmware runs `propnet_tasks::tick::Controller` around the rope
+//!   MPC of the microcontroller configuration (`McuRopeMpc`) and answers each tick with the
+//!   command's bits, its flags and its cost in instructions (`link.rs` has the protocol).
+//!
+//! Exit code 0 on success, 1 on any error or fault.
 #![no_std]
 #![no_main]
 
+mod clock;
+mod link;
 mod scenario;
 
-use cortex_m::peripheral::syst::SystClkSource;
+use clock::Clock;
 use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use panic_semihosting as _;
 use propnet_core::blob::Relations;
 use propnet_core::control::{Planner, TargetHeight};
-use propnet_core::{include_blob, Engine, Graph, Model, Workspace};
+use propnet_core::{include_blob, Engine, Graph, GraphGrad, Model, Workspace};
+use propnet_tasks::rope::{self, McuRopeMpc, MpcSettings, RopeGoal};
+use propnet_tasks::tick::{Controller, Reading};
+use propnet_tasks::{cradle, RopeGraph};
+use static_cell::ConstStaticCell;
 
 /// The model, read in place from flash.
-static BLOB: &[u8] = include_blob!("../blob/model.pnb");
+static BLOB: &[u8] = include_blob!(concat!(env!("OUT_DIR"), "/model.pnb"));
 
-/// Activation memory: fixed at compile time (cradle capacity).
-static mut WS: Workspace<10, 18, 16_384> = Workspace::new();
-
-/// Horizon of the MPC tick.
-const MPC_H: usize = 20;
-
-/// The planner's memory: per-step states, plan, Adam moments (fixed at compile time).
-static mut PLANNER: Planner<10, 18, MPC_H> = Planner::new(scenario::CRADLE_DIMS);
-
-/// Rollout length (override at build time with `PROPNET_FW_STEPS`).
-const STEPS: usize = match option_env!("PROPNET_FW_STEPS") {
-    Some(s) => parse(s),
-    None => 3,
-};
-
-/// Iterations of the calibration loop.
-const CALIBRATION_ITERS: u32 = 1_000_000;
-
+/// A positive decimal build-time setting (`build.rs` refuses anything else).
 const fn parse(s: &str) -> usize {
     let b = s.as_bytes();
     let mut i = 0;
     let mut v = 0;
     while i < b.len() {
+        assert!(b[i].is_ascii_digit(), "a build-time setting is not a decimal integer");
         v = v * 10 + (b[i] - b'0') as usize;
         i += 1;
     }
     v
 }
+
+const fn eq(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+/// Rollout length of the bench (`PROPNET_FW_STEPS`).
+const STEPS: usize = match option_env!("PROPNET_FW_STEPS") {
+    Some(s) => parse(s),
+    None => 3,
+};
+
+/// The task (`PROPNET_FW_TASK`).
+const ROPE: bool = match option_env!("PROPNET_FW_TASK") {
+    Some(t) => eq(t, "rope"),
+    None => false,
+};
+
+/// The closed loop (`PROPNET_FW_MODE=loop`) instead of the bench.
+const LOOP: bool = match option_env!("PROPNET_FW_MODE") {
+    Some(m) => eq(m, "loop"),
+    None => false,
+};
+
+/// Adam iterations of the bench's rope MPC tick (`PROPNET_FW_ITERS`).
+const ROPE_ITERS: usize = match option_env!("PROPNET_FW_ITERS") {
+    Some(s) => parse(s),
+    None => 1,
+};
+
+/// Horizon of the bench's cradle MPC tick.
+const MPC_H: usize = 20;
+/// Workspace floats of the cradle bench.
+const CRADLE_F: usize = 16_384;
+
+/// Activation memory of the cradle bench.
+static CRADLE_WS: ConstStaticCell<Workspace<{ cradle::N }, { cradle::R }, CRADLE_F>> =
+    ConstStaticCell::new(Workspace::new());
+/// The cradle bench's planner: per-step states, plan, Adam moments.
+static CRADLE_PLANNER: ConstStaticCell<Planner<{ cradle::N }, { cradle::R }, MPC_H>> =
+    ConstStaticCell::new(Planner::new(cradle::DIMS));
+/// Activation memory of the rope (bench and loop).
+static ROPE_WS: ConstStaticCell<Workspace<{ rope::MCU_N }, { rope::MCU_R }, { rope::MCU_F }>> =
+    ConstStaticCell::new(Workspace::new());
+/// The rope MPC's planner.
+static ROPE_PLANNER: ConstStaticCell<
+    Planner<{ rope::MCU_N }, { rope::MCU_R }, { rope::MCU_HORIZON }>,
+> = ConstStaticCell::new(Planner::new(rope::DIMS));
+/// The rope MPC's gradient scratch (online adaptation).
+static ROPE_GRAD: ConstStaticCell<GraphGrad<{ rope::MCU_N }, { rope::MCU_R }>> =
+    ConstStaticCell::new(GraphGrad::new());
 
 fn fail(what: &str) -> ! {
     hprintln!("error: {}", what);
@@ -95,51 +154,19 @@ fn stack_high_water() -> usize {
     top - p
 }
 
-/// The task, from `PROPNET_FW_TASK` at build time.
-const ROPE: bool = match option_env!("PROPNET_FW_TASK") {
-    Some(t) => is_rope(t),
-    None => false,
-};
-
-/// Adam iterations of the rope MPC tick (override with `PROPNET_FW_ITERS`).
-const ROPE_ITERS: usize = match option_env!("PROPNET_FW_ITERS") {
-    Some(s) => parse(s),
-    None => 1,
-};
-
-const fn is_rope(t: &str) -> bool {
-    let b = t.as_bytes();
-    b.len() == 4 && b[0] == b'r' && b[1] == b'o' && b[2] == b'p' && b[3] == b'e'
-}
-
-/// Workspace floats of the rope task (the chain-graph rope models' gradient calls).
-const ROPE_F: usize = 12_288;
-
-/// Activation memory of the rope task (fixed at compile time).
-static mut ROPE_WS: Workspace<{ scenario::ROPE_N }, { scenario::ROPE_R }, ROPE_F> =
-    Workspace::new();
-
-/// The rope MPC's planner (fixed at compile time).
-static mut ROPE_PLANNER: Planner<{ scenario::ROPE_N }, { scenario::ROPE_R }, { scenario::ROPE_H }> =
-    Planner::new(scenario::ROPE_DIMS);
-
-/// SysTick's 24-bit down-count from `a` to `b`.
-fn ticks(a: u32, b: u32) -> u32 {
-    a.wrapping_sub(b) & 0x00FF_FFFF
-}
-
 /// Steps `g` `STEPS` times; prints the final states and the SysTick count.
 fn rollout<const N: usize, const R: usize, const F: usize>(
+    clock: &Clock,
     engine: &mut Engine<'_, '_, N, R, F>,
     g: &mut Graph<N, R>,
 ) {
-    let t0 = cortex_m::peripheral::SYST::get_current();
+    let t0 = clock.now();
     for _ in 0..STEPS {
         if engine.step(g).is_err() {
             fail("step");
         }
     }
-    let t1 = cortex_m::peripheral::SYST::get_current();
+    let t1 = clock.now();
     for i in 0..g.n_objects() {
         let Some(&[x, y, vx, vy, ..]) = g.state(i) else {
             fail("state");
@@ -153,54 +180,38 @@ fn rollout<const N: usize, const R: usize, const F: usize>(
             vy.to_bits()
         );
     }
-    hprintln!("steps {} systick {}", STEPS, ticks(t0, t1));
-}
-
-/// Prints the SysTick count of exactly 2,000,000 instructions.
-fn calibrate() {
-    // A loop of exactly 2 instructions per iteration (subs + bne).
-    let c0 = cortex_m::peripheral::SYST::get_current();
-    let mut n: u32 = CALIBRATION_ITERS;
-    // SAFETY: a register-only countdown loop.
-    unsafe {
-        core::arch::asm!("2:", "subs {0}, {0}, #1", "bne 2b", inout(reg) n);
-    }
-    let c1 = cortex_m::peripheral::SYST::get_current();
-    let _ = n;
+    hprintln!("steps {} systick {}", STEPS, t1 - t0);
     hprintln!(
         "calibration {} instructions systick {}",
-        2 * CALIBRATION_ITERS,
-        ticks(c0, c1)
+        2 * clock::CALIBRATION_ITERS,
+        clock.per_2m
     );
 }
 
-/// The cradle: rollout, then the MPC tick (cost of the right ball's peak height over MPC_H
-/// predicted steps and its gradient with respect to the initial state, by back-propagation
-/// through time), if the gradient calls fit the workspace.
-fn cradle(model: Model<'static>) {
-    // SAFETY: the only reference to WS, taken once at boot.
-    let ws = unsafe { &mut *core::ptr::addr_of_mut!(WS) };
-    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
+/// The cradle bench: rollout, then the MPC tick (cost of the right ball's peak height over
+/// MPC_H predicted steps and its gradient with respect to the initial state, by
+/// back-propagation through time), if the gradient calls fit the workspace.
+fn cradle_bench(clock: &Clock, model: Model<'static>) {
+    let mut engine =
+        Engine::new(model, CRADLE_WS.take()).unwrap_or_else(|_| fail("workspace too small"));
     let mut g = scenario::cradle().unwrap_or_else(|_| fail("graph"));
-    rollout(&mut engine, &mut g);
-    calibrate();
-    let need = engine.model().grad_arena_floats(10, 18);
-    if need > 16_384 {
+    rollout(clock, &mut engine, &mut g);
+    let need = engine.model().grad_arena_floats(cradle::N, cradle::R);
+    if need > CRADLE_F {
         hprintln!(
             "mpc skipped: the gradient calls need {} floats of workspace",
             need
         );
         return;
     }
-    // SAFETY: the only reference to PLANNER, taken once.
-    let planner = unsafe { &mut *core::ptr::addr_of_mut!(PLANNER) };
+    let planner = CRADLE_PLANNER.take();
     let g0 = scenario::cradle().unwrap_or_else(|_| fail("graph"));
     let mut obj = TargetHeight::new(4, 1, -100.0);
-    let m0 = cortex_m::peripheral::SYST::get_current();
+    let m0 = clock.now();
     let cost = planner
         .cost_and_grad(&mut engine, &mut (), &g0, &mut obj)
         .unwrap_or_else(|_| fail("mpc tick"));
-    let m1 = cortex_m::peripheral::SYST::get_current();
+    let m1 = clock.now();
     let d = planner.initial_state_grad()[0];
     hprintln!(
         "mpc {} {:08x} {:08x} {:08x} {:08x} {:08x}",
@@ -211,41 +222,38 @@ fn cradle(model: Model<'static>) {
         d[2].to_bits(),
         d[3].to_bits()
     );
-    hprintln!("mpc horizon {} systick {}", MPC_H, ticks(m0, m1));
+    hprintln!("mpc horizon {} systick {}", MPC_H, m1 - m0);
 }
 
-/// The rope (chain graph): rollout with zero impulses, then one tick of the rope MPC: shift
-/// the plan, `ROPE_ITERS` Adam iterations over `ROPE_H` steps towards the goal, keep the best
-/// plan, read the first impulses of the two free-end masses.
-fn rope(model: Model<'static>) {
-    // SAFETY: the only reference to ROPE_WS, taken once at boot.
-    let ws = unsafe { &mut *core::ptr::addr_of_mut!(ROPE_WS) };
-    let mut engine = Engine::new(model, ws).unwrap_or_else(|_| fail("workspace too small"));
+/// The rope bench (chain graph): rollout with zero impulses, then one tick of the rope MPC:
+/// shift the plan, `ROPE_ITERS` Adam iterations over the horizon towards the goal, keep the
+/// best plan, read the first impulses of the two free-end masses.
+fn rope_bench(clock: &Clock, model: Model<'static>) {
+    let mut engine =
+        Engine::new(model, ROPE_WS.take()).unwrap_or_else(|_| fail("workspace too small"));
     let mut g = scenario::rope().unwrap_or_else(|_| fail("graph"));
-    rollout(&mut engine, &mut g);
-    calibrate();
+    rollout(clock, &mut engine, &mut g);
     let need = engine
         .model()
         .grad_arena_floats(scenario::ROPE_N, scenario::ROPE_R);
-    if need > ROPE_F {
+    if need > scenario::ROPE_F {
         hprintln!(
             "mpc skipped: the gradient calls need {} floats of workspace",
             need
         );
         return;
     }
-    // SAFETY: the only reference to ROPE_PLANNER, taken once.
-    let planner = unsafe { &mut *core::ptr::addr_of_mut!(ROPE_PLANNER) };
+    let planner = ROPE_PLANNER.take();
     let g0 = scenario::rope().unwrap_or_else(|_| fail("graph"));
     let mut goal = scenario::rope_goal();
     let cfg = scenario::rope_plan(ROPE_ITERS);
-    let m0 = cortex_m::peripheral::SYST::get_current();
+    let m0 = clock.now();
     planner.shift();
     let rep = planner
         .optimize(&mut engine, &mut (), &g0, &mut goal, &cfg)
         .unwrap_or_else(|_| fail("mpc tick"));
     let a = planner.first_action();
-    let m1 = cortex_m::peripheral::SYST::get_current();
+    let m1 = clock.now();
     let (i, j) = (scenario::ROPE_M - 2, scenario::ROPE_M - 1);
     hprintln!(
         "mpc {} {:08x} {:08x} {:08x} {:08x} {:08x}",
@@ -260,8 +268,122 @@ fn rope(model: Model<'static>) {
         "mpc horizon {} iterations {} systick {}",
         scenario::ROPE_H,
         ROPE_ITERS,
-        ticks(m0, m1)
+        m1 - m0
     );
+}
+
+/// The closed loop of the rope (protocol in `link.rs`'s terms, one line each way):
+///
+/// - host: `T <masses> <iters> <lr> <budget> <r0> <r1> <goal x y ...>`; firmware: `ok` or
+///   `err <what>`.
+/// - host, per tick: `R <seq> <overrun> <n> <x y vx vy ...>` (a reading of `n` rows) or
+///   `D <overrun>` (none arrived); firmware: `C <flags> <clock> <instructions> <a00> <a01>
+///   <a10> <a11>`: the command's flags, the value the tick's clock gave the overrun check
+///   (`-` when the check did not run), the tick's instructions, and the impulses' bits.
+/// - host: `Q`; the firmware exits with code 0.
+///
+/// Floats are the hex of their bits; `overrun` 1 makes the tick's clock report one
+/// instruction over the budget (the fault bench's injected overrun).
+fn rope_loop(clock: &Clock, model: Model<'static>) {
+    let mut link = link::Link::open().unwrap_or_else(|_| fail("the host link's pipes"));
+    let (task, settings, budget) = {
+        let mut t = link.line().unwrap_or_else(|_| fail("task line"));
+        let task = (|| {
+            if t.word()? != "T" {
+                return Err(link::LinkError::Field);
+            }
+            let masses = t.int()?;
+            let iters = t.int()?;
+            let lr = t.f32()?;
+            let budget = t.int()? as u64;
+            let cyl_radius = [t.f32()?, t.f32()?];
+            let mut goal = [[0f32; 2]; rope::N];
+            for g in goal.iter_mut().take(masses.min(rope::N)) {
+                *g = [t.f32()?, t.f32()?];
+            }
+            let settings = MpcSettings {
+                iters,
+                lr,
+                ..MpcSettings::mcu()
+            };
+            Ok((
+                RopeGoal {
+                    masses,
+                    cyl_radius,
+                    goal,
+                },
+                settings,
+                budget,
+            ))
+        })();
+        task.unwrap_or_else(|_| fail("task line fields"))
+    };
+    let mem = (ROPE_WS.take(), ROPE_PLANNER.take(), ROPE_GRAD.take());
+    let mpc = match McuRopeMpc::new(model, mem, &task, settings) {
+        Ok(m) => m,
+        Err(_) => {
+            let _ = link.send(format_args!("err mpc"));
+            fail("the rope MPC refused the task");
+        }
+    };
+    let ok = link.send(format_args!("ok"));
+    ok.unwrap_or_else(|_| fail("host link"));
+    let mut ctl = Controller::new(mpc, budget);
+    let mut rows = [[0f32; propnet_core::graph::MAX_STATE]; propnet_tasks::tick::ROWS];
+    loop {
+        let mut t = link.line().unwrap_or_else(|_| fail("tick line"));
+        let (reading, overrun) = match t.word() {
+            Ok("Q") => return,
+            Ok("R") => {
+                let r = (|| {
+                    let seq = t.int()? as u32;
+                    let overrun = t.int()? != 0;
+                    let n = t.int()?.min(rows.len());
+                    for row in rows.iter_mut().take(n) {
+                        for v in row.iter_mut().take(4) {
+                            *v = t.f32()?;
+                        }
+                    }
+                    Ok::<_, link::LinkError>((Reading::new(seq, &rows[..n]), overrun))
+                })();
+                let (r, o) = r.unwrap_or_else(|_| fail("reading fields"));
+                (Some(r), o)
+            }
+            Ok("D") => (None, t.int().unwrap_or_else(|_| fail("D fields")) != 0),
+            _ => fail("tick line kind"),
+        };
+        let mut seen = None;
+        let t0 = clock.now();
+        let cmd = ctl.tick(reading.as_ref(), &mut || {
+            let c = clock.instructions(clock.now() - t0) + if overrun { budget + 1 } else { 0 };
+            seen = Some(c);
+            c
+        });
+        let spent = clock.instructions(clock.now() - t0);
+        let a = cmd.action;
+        let sent = match seen {
+            Some(c) => link.send(format_args!(
+                "C {} {} {} {:08x} {:08x} {:08x} {:08x}",
+                cmd.flags.0,
+                c,
+                spent,
+                a[0][0].to_bits(),
+                a[0][1].to_bits(),
+                a[1][0].to_bits(),
+                a[1][1].to_bits()
+            )),
+            None => link.send(format_args!(
+                "C {} - {} {:08x} {:08x} {:08x} {:08x}",
+                cmd.flags.0,
+                spent,
+                a[0][0].to_bits(),
+                a[0][1].to_bits(),
+                a[1][0].to_bits(),
+                a[1][1].to_bits()
+            )),
+        };
+        sent.unwrap_or_else(|_| fail("host link"));
+    }
 }
 
 #[entry]
@@ -271,21 +393,18 @@ fn main() -> ! {
     let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
     // The graphs built here: the rope's chain, or the cradle's full relation set.
     let layout = if ROPE {
-        Relations::Chain
+        RopeGraph::Chain.layout()
     } else {
         Relations::Full
     };
     model
         .check_relations(layout)
         .unwrap_or_else(|_| fail("blob trained on another relation layout"));
-    cp.SYST.set_clock_source(SystClkSource::Core);
-    cp.SYST.set_reload(0x00FF_FFFF);
-    cp.SYST.clear_current();
-    cp.SYST.enable_counter();
-    if ROPE {
-        rope(model);
-    } else {
-        cradle(model);
+    let clock = Clock::start(&mut cp.SYST);
+    match (ROPE, LOOP) {
+        (true, true) => rope_loop(&clock, model),
+        (true, false) => rope_bench(&clock, model),
+        (false, _) => cradle_bench(&clock, model),
     }
     hprintln!("stack high-water {} bytes", stack_high_water());
     debug::exit(debug::EXIT_SUCCESS);

@@ -7,7 +7,7 @@ use crate::scene::{self, Scene};
 use crate::tensors::TensorFile;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use propnet_core::blob::{Norm, Stat};
-use propnet_scenes::Rng;
+use propnet_tasks::Rng;
 use std::path::Path;
 
 /// Rollouts of one dynamics scene: `states (B, T, n, 4)`, attributes `(B, n, A)`,
@@ -79,8 +79,8 @@ impl Rollouts {
     pub(crate) fn from_compact_cradle(f: &TensorFile) -> Result<Self> {
         let bp = f.get_rank("ball_positions", 4)?;
         let (b, t, nb) = (bp.shape[0], bp.shape[1], bp.shape[2]);
-        let c = propnet_scenes::Cradle::new(
-            propnet_scenes::CradleParams {
+        let c = propnet_tasks::Cradle::new(
+            propnet_tasks::CradleParams {
                 balls: nb,
                 ..Default::default()
             },
@@ -237,11 +237,9 @@ impl Rollouts {
     pub fn relations(&self, graph: scene::RopeGraph) -> Result<Vec<(usize, usize, Vec<f32>)>> {
         Ok(match self.scene {
             Scene::Cradle => scene::cradle_relations()
-                .into_iter()
                 .map(|(r, s)| (r, s, vec![0.0]))
                 .collect(),
             Scene::Rope => scene::rope_relations_list(self.n - 2, graph)
-                .into_iter()
                 .map(|(r, s, t)| {
                     let mut a = vec![0.0; 3];
                     a[t] = 1.0;

@@ -20,7 +20,7 @@ use model::{forward, Batch, Net};
 use plotters::style::RGBColor;
 use propnet_core::blob::{Dims, Norm, PropNetShape, Relations, VanillaShape};
 use propnet_core::{Model, ModelKind, ModelSpec};
-use propnet_scenes::Rng;
+use propnet_tasks::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -284,7 +284,7 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
 /// The relation layout of the graphs `cfg` trains on (recorded in the blob).
 fn relations_of(cfg: &TrainConfig, scene: Scene) -> Relations {
     match scene {
-        Scene::Rope => propnet_firmware_sim::rope::relations(cfg.rope_graph),
+        Scene::Rope => cfg.rope_graph.layout(),
         _ => Relations::Full,
     }
 }

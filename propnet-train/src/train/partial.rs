@@ -17,7 +17,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use propnet_core::blob::{Norm, Stat};
 use propnet_core::ModelSpec;
-use propnet_scenes::Rng;
+use propnet_tasks::Rng;
 use std::path::Path;
 use std::time::Instant;
 

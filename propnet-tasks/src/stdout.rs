@@ -5,6 +5,8 @@
 //! process on a failed write: quietly (exit code 0) for a closed pipe, with a message and exit
 //! code 1 for any other error.
 
+use std::eprintln;
+
 /// Ends the process after a failed write to stdout: exit code 0 for a closed pipe (the reader
 /// has what it wanted), otherwise `program: writing to stdout: error` on stderr and exit code 1.
 pub fn failed(program: &str, e: std::io::Error) -> ! {

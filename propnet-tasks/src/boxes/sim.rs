@@ -1,4 +1,4 @@
-//! Box pushing: 20 boxes (30 × 30, mass 1, friction 0.6) dropped as a pile on the ground and
+//! The ground-truth box pushing: 20 boxes (30 × 30, mass 1, friction 0.6) dropped as a pile on the ground and
 //! pushed by a thin vertical pusher moving along x, simulated with rapier2d
 //! (`enhanced-determinism`). A top-down camera sees a box when no other box's centre is
 //! higher within |dx| < 18.
@@ -8,60 +8,11 @@
 //! `x_{t+1} = x_t + xdot_{t+1} dt` with `xdot ~ U(-600, 100)` per step; recorded velocities
 //! (linear and angular) are finite differences of the recorded positions and wrapped angles.
 
+use super::BoxParams;
 use crate::rng::Rng;
+
 use rapier2d::prelude::*;
-
-/// Parameters of the box scene.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BoxParams {
-    /// Boxes.
-    pub boxes: usize,
-    /// Half side of a box.
-    pub half: f32,
-    /// Box mass.
-    pub mass: f32,
-    /// Friction coefficient (boxes, ground, pusher).
-    pub friction: f32,
-    /// Gravity (y).
-    pub gravity: f32,
-    /// Time step.
-    pub dt: f32,
-    /// Top of the ground.
-    pub ground: f32,
-    /// Pusher's start x.
-    pub pusher_x0: f32,
-    /// Pusher's half width and half height (its centre is at the pusher's x).
-    pub pusher_half: [f32; 2],
-    /// Range of the pusher's velocity per step.
-    pub xdot: [f32; 2],
-    /// Boxes are dropped at non-overlapping random points of this rectangle
-    /// `[x0, x1, y0, y1]` (y above the ground).
-    pub spawn: [f32; 4],
-    /// Steps to let the dropped pile settle before recording.
-    pub settle: usize,
-    /// Visibility: another centre higher within this |dx| hides a box.
-    pub occlusion_dx: f32,
-}
-
-impl Default for BoxParams {
-    fn default() -> Self {
-        Self {
-            boxes: 20,
-            half: 15.0,
-            mass: 1.0,
-            friction: 0.6,
-            gravity: -900.0,
-            dt: 0.02,
-            ground: 10.0,
-            pusher_x0: 500.0,
-            pusher_half: [8.0, 150.0],
-            xdot: [-600.0, 100.0],
-            spawn: [340.0, 455.0, 20.0, 320.0],
-            settle: 150,
-            occlusion_dx: 18.0,
-        }
-    }
-}
+use std::vec::Vec;
 
 /// A box-pushing scene.
 pub struct BoxScene {

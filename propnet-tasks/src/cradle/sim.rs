@@ -1,4 +1,4 @@
-//! Newton's cradle: balls on rigid pins, elastic contacts between neighbours.
+//! The ground-truth Newton's cradle: balls on rigid pins, elastic contacts between neighbours.
 //!
 //! A purpose-built integrator, because a general rigid-body engine loses energy through the
 //! chain (see the guide). Each ball is a pendulum angle `phi` (position
@@ -10,50 +10,9 @@
 //! only along its tangent. Validated against the reference data: see `propnet
 //! validate-scene --scene cradle`.
 
-/// Parameters of the cradle (defaults: the original scene).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CradleParams {
-    /// Number of balls.
-    pub balls: usize,
-    /// Ball radius.
-    pub radius: f64,
-    /// Ball mass.
-    pub mass: f64,
-    /// Pin length.
-    pub length: f64,
-    /// x of the first anchor.
-    pub anchor_x0: f64,
-    /// Spacing of the anchors (= 2 radius: balls touch at rest).
-    pub spacing: f64,
-    /// y of the anchors.
-    pub anchor_y: f64,
-    /// Gravity (downwards, positive).
-    pub gravity: f64,
-    /// Restitution of a ball-ball contact (the product of the two shapes' elasticities).
-    pub restitution: f64,
-    /// Time step.
-    pub dt: f64,
-    /// Solver iterations per step.
-    pub iterations: usize,
-}
-
-impl Default for CradleParams {
-    fn default() -> Self {
-        Self {
-            balls: 5,
-            radius: 25.0,
-            mass: 10.0,
-            length: 250.0,
-            anchor_x0: -100.0,
-            spacing: 50.0,
-            anchor_y: 125.0,
-            gravity: 4000.0,
-            restitution: 0.999_999_9 * 0.999_999_9,
-            dt: 0.001,
-            iterations: 10,
-        }
-    }
-}
+use super::CradleParams;
+use std::vec;
+use std::vec::Vec;
 
 /// The cradle's state.
 #[derive(Debug, Clone)]
@@ -90,23 +49,13 @@ impl Cradle {
 
     /// Anchor of ball `k`.
     pub fn anchor(&self, k: usize) -> [f64; 2] {
-        [
-            self.params.anchor_x0 + self.params.spacing * k as f64,
-            self.params.anchor_y,
-        ]
+        self.params.anchor(k)
     }
 
     /// Ball positions.
     pub fn positions(&self) -> Vec<[f64; 2]> {
-        let l = self.params.length;
         (0..self.params.balls)
-            .map(|k| {
-                let a = self.anchor(k);
-                [
-                    a[0] + l * libm::sin(self.phi[k]),
-                    a[1] - l * libm::cos(self.phi[k]),
-                ]
-            })
+            .map(|k| self.params.ball(k, self.phi[k]))
             .collect()
     }
 
@@ -211,19 +160,17 @@ impl Cradle {
     }
 }
 
-/// The cradle's 18 relations `(receiver, sender)`: ball-anchor both ways, then neighbouring
-/// balls both ways, in the authors' order.
-pub fn relations() -> Vec<(usize, usize)> {
-    let mut r = Vec::new();
-    for k in 0..5 {
-        r.push((k, k + 5));
-        r.push((k + 5, k));
+/// The right ball's highest `y` over `steps` steps of the ground-truth simulator released
+/// from `theta_deg`.
+pub fn true_peak(theta_deg: f64, steps: usize) -> f64 {
+    let mut c = Cradle::new(CradleParams::default(), theta_deg);
+    let nb = c.params.balls;
+    let mut peak = f64::NEG_INFINITY;
+    for _ in 0..steps {
+        c.step();
+        peak = peak.max(c.positions()[nb - 1][1]);
     }
-    for k in 0..4 {
-        r.push((k, k + 1));
-        r.push((k + 1, k));
-    }
-    r
+    peak
 }
 
 #[cfg(test)]

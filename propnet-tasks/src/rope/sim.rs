@@ -1,4 +1,4 @@
-//! Rope: a chain of masses joined by damped springs to their neighbours and second
+//! The ground-truth rope: a chain of masses joined by damped springs to their neighbours and second
 //! neighbours, the first mass pinned, pushed by impulses among two static cylinders.
 //!
 //! A purpose-built re-implementation of the original scene's engine (Chipmunk 7): each step
@@ -14,56 +14,10 @@
 // The solver updates x/y components of several arrays in step; index loops read clearest.
 #![allow(clippy::needless_range_loop)]
 
+use super::RopeParams;
 use crate::rng::Rng;
-
-/// Parameters of the rope scene (defaults: the original scene).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RopeParams {
-    /// Number of masses (10..=20 for the generalisation experiment; 15 in the paper).
-    pub masses: usize,
-    /// Radius of a mass.
-    pub radius: f64,
-    /// Mass of a mass.
-    pub mass: f64,
-    /// Spring stiffness.
-    pub stiffness: f64,
-    /// Spring damping.
-    pub damping: f64,
-    /// Rest length between neighbours (second neighbours: twice this).
-    pub rest: f64,
-    /// Time step.
-    pub dt: f64,
-    /// Solver iterations.
-    pub iterations: usize,
-    /// Penetration allowed before position correction.
-    pub slop: f64,
-    /// Fraction of the penetration corrected per step.
-    pub bias: f64,
-    /// Std of the per-mass impulse increments (actions are their cumulative sum along the rope).
-    pub impulse_std: f64,
-    /// Largest turn between successive segments of a random initial rope (radians).
-    pub bend: f64,
-}
-
-impl Default for RopeParams {
-    fn default() -> Self {
-        let dt = 0.02;
-        Self {
-            masses: 15,
-            radius: 5.0,
-            mass: 1.0,
-            stiffness: 100.0,
-            damping: 50.0,
-            rest: 10.0,
-            dt,
-            iterations: 10,
-            slop: 0.1,
-            bias: 1.0 - libm::pow(libm::pow(0.9, 60.0), dt),
-            impulse_std: 8.6,
-            bend: 1.05,
-        }
-    }
-}
+use std::vec;
+use std::vec::Vec;
 
 /// The rope's state.
 #[derive(Debug, Clone)]
@@ -352,128 +306,10 @@ impl Rope {
     }
 }
 
-/// The rope's relations `(receiver, sender, type)` for `m` masses and 2 cylinders (objects
-/// `m`, `m + 1`); type 0 collision, 1 one-hop, 2 two-hop, in the authors' order.
-pub fn relations(m: usize) -> Vec<(usize, usize, usize)> {
-    let mut r = Vec::new();
-    for i in 0..m {
-        r.push((i, m, 0));
-        r.push((i, m + 1, 0));
-    }
-    for i in 0..m {
-        for j in 0..m {
-            r.push((i, j, 0));
-        }
-    }
-    for i in 0..m.saturating_sub(1) {
-        r.push((i, i + 1, 1));
-        r.push((i + 1, i, 1));
-    }
-    for i in 0..m.saturating_sub(2) {
-        r.push((i, i + 2, 2));
-        r.push((i + 2, i, 2));
-    }
-    r
-}
-
-/// Which of the rope's relations a graph holds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RopeGraph {
-    /// The authors' graph: every mass-mass pair (self-pairs included) and every
-    /// mass-cylinder pair as collision candidates, one-hop and two-hop springs
-    /// (`m² + 6m - 6` relations: 309 at 15 masses).
-    #[default]
-    Full,
-    /// The chain: the springs and the mass-cylinder collision candidates only (`6m - 6`
-    /// relations: 84 at 15 masses). Masses three or more apart along the rope never
-    /// interact; a mass touching its one- or two-hop neighbour does so through the spring
-    /// relation of that pair.
-    Chain,
-}
-
-impl RopeGraph {
-    /// Whether this graph holds relation `(receiver, sender, type)` of [`relations`]`(m)`.
-    pub fn keeps(self, _receiver: usize, sender: usize, kind: usize, m: usize) -> bool {
-        match self {
-            RopeGraph::Full => true,
-            RopeGraph::Chain => kind != 0 || sender >= m,
-        }
-    }
-
-    /// The number of relations at `m` masses.
-    pub const fn count(self, m: usize) -> usize {
-        let springs = 2 * m.saturating_sub(1) + 2 * m.saturating_sub(2);
-        match self {
-            RopeGraph::Full => 2 * m + m * m + springs,
-            RopeGraph::Chain => 2 * m + springs,
-        }
-    }
-}
-
-impl core::str::FromStr for RopeGraph {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "full" => Ok(RopeGraph::Full),
-            "chain" => Ok(RopeGraph::Chain),
-            _ => Err(format!("rope graph {s:?}: expected full or chain")),
-        }
-    }
-}
-
-impl core::fmt::Display for RopeGraph {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(match self {
-            RopeGraph::Full => "full",
-            RopeGraph::Chain => "chain",
-        })
-    }
-}
-
-/// The relations of `graph` at `m` masses, in the order of [`relations`].
-pub fn relations_of(m: usize, graph: RopeGraph) -> Vec<(usize, usize, usize)> {
-    relations(m)
-        .into_iter()
-        .filter(|&(r, s, t)| graph.keeps(r, s, t, m))
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_chain_graph_keeps_springs_and_cylinder_contacts_only() {
-        for m in [3, 10, 15, 20] {
-            let full = relations_of(m, RopeGraph::Full);
-            let chain = relations_of(m, RopeGraph::Chain);
-            assert_eq!(full, relations(m));
-            assert_eq!(full.len(), RopeGraph::Full.count(m));
-            assert_eq!(chain.len(), RopeGraph::Chain.count(m));
-            assert_eq!(chain.len(), 6 * m - 6);
-            // Every chain relation is a spring or a mass-cylinder pair, in the full order.
-            let mut it = full.iter();
-            for c in &chain {
-                assert!(c.2 != 0 || c.1 >= m, "{c:?}");
-                assert!(it.any(|f| f == c), "{c:?} out of order");
-            }
-        }
-        assert_eq!(RopeGraph::Full.count(15), 309);
-        // Degenerate ropes neither panic nor wrap.
-        for m in [0, 1, 2] {
-            assert_eq!(
-                relations_of(m, RopeGraph::Full).len(),
-                RopeGraph::Full.count(m)
-            );
-            assert_eq!(
-                relations_of(m, RopeGraph::Chain).len(),
-                RopeGraph::Chain.count(m)
-            );
-        }
-        assert_eq!("chain".parse::<RopeGraph>(), Ok(RopeGraph::Chain));
-        assert!("sparse".parse::<RopeGraph>().is_err());
-    }
+    use crate::rope::RopeParams;
 
     #[test]
     fn a_rope_at_rest_stays_at_rest_and_the_pin_holds() {

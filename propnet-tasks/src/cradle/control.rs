@@ -1,74 +1,12 @@
-//! The cradle task (paper §5.2): choose the left ball's release angle so that the right ball
-//! peaks at a target height. The graph the core sees at rest with the left ball raised, the
-//! ground truth's peak height, and the planner: one Adam step per call on the angle, through
-//! the model's rollout of [`HORIZON`] steps (back-propagated to the initial state by the core,
-//! then chained to the angle), keeping the best angle seen.
+//! The cradle's planner: one Adam step per call on the release angle, through the model's
+//! rollout of [`HORIZON`] steps (back-propagated to the initial state by the core, then
+//! chained to the angle), keeping the best angle seen; and the per-tick policy that holds
+//! the ball while it plans and then releases it.
 
+use super::{start_graph, CradleParams, F, HORIZON, N, R};
+use crate::tick::{Policy, Reading};
 use propnet_core::control::{Adam, Planner, TargetHeight};
-use propnet_core::{Engine, Error, Graph, GraphDims, Model, Workspace};
-use propnet_scenes::{Cradle, CradleParams};
-
-/// Objects: 5 balls, then their anchors.
-pub const N: usize = 10;
-/// Relations: neighbouring balls both ways, and each ball with its anchor both ways.
-pub const R: usize = 18;
-/// Workspace arena floats (the published cradle PropNet's gradient calls need 48,232).
-pub const F: usize = 65_536;
-/// Steps of a planning rollout: the right ball peaks before step 1000 for every angle up to
-/// 90°.
-pub const HORIZON: usize = 1000;
-/// Graph dimensions: attributes `[ball, anchor]`, state `[x, y, vx, vy]`.
-pub const DIMS: GraphDims = GraphDims {
-    attr: 2,
-    state: 4,
-    action: 0,
-    rel_attr: 1,
-};
-
-/// The cradle's relations `(receiver, sender)`.
-pub fn graph() -> Result<Graph<N, R>, Error> {
-    let mut g = Graph::new(DIMS)?;
-    for _ in 0..N {
-        g.add_object(&[0.0; 4], &[0.0; 2], &[])?;
-    }
-    for (r, s) in propnet_scenes::cradle::relations() {
-        g.add_relation(r, s, &[0.0])?;
-    }
-    Ok(g)
-}
-
-/// The cradle graph at rest with the left ball raised by `theta` radians, and the derivative
-/// of the left ball's position with respect to `theta`.
-pub fn start_graph(theta: f64) -> Result<(Graph<N, R>, [f64; 2]), Error> {
-    let p = CradleParams::default();
-    let c = Cradle::new(p, theta.to_degrees());
-    let mut g = graph()?;
-    let pos = c.positions();
-    let nb = p.balls;
-    for (k, q) in pos.iter().enumerate().take(nb) {
-        g.set_state(k, &[q[0] as f32, q[1] as f32, 0.0, 0.0])?;
-        g.set_attr(k, &[1.0, 0.0])?;
-        let a = c.anchor(k);
-        g.set_state(nb + k, &[a[0] as f32, a[1] as f32, 0.0, 0.0])?;
-        g.set_attr(nb + k, &[0.0, 1.0])?;
-    }
-    // Ball 0 at (ax - l sin theta, ay - l cos theta).
-    let dpos = [-p.length * theta.cos(), p.length * theta.sin()];
-    Ok((g, dpos))
-}
-
-/// The right ball's highest `y` over `steps` steps of the ground-truth simulator released
-/// from `theta_deg`.
-pub fn true_peak(theta_deg: f64, steps: usize) -> f64 {
-    let mut c = Cradle::new(CradleParams::default(), theta_deg);
-    let nb = c.params.balls;
-    let mut peak = f64::NEG_INFINITY;
-    for _ in 0..steps {
-        c.step();
-        peak = peak.max(c.positions()[nb - 1][1]);
-    }
-    peak
-}
+use propnet_core::{Engine, Error, Model, Workspace};
 
 /// Memory of the cradle planner: the core's workspace and the planner (the predicted states
 /// of the horizon).
@@ -180,5 +118,85 @@ impl<'b, 'w> AnglePlanner<'b, 'w> {
     /// The angle of the lowest model cost seen, and that cost.
     pub fn best(&self) -> (f32, f32) {
         (self.best.1, self.best.0)
+    }
+}
+
+/// The cradle controller's command: the angle (degrees) at which the holder keeps the left
+/// ball, and whether to release it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CradleCommand {
+    /// Holding angle, degrees.
+    pub hold_deg: f32,
+    /// Release the ball (final: a released ball is not caught again).
+    pub release: bool,
+}
+
+/// The cradle controller: while holding the left ball it runs one Adam step on the release
+/// angle per tick with a usable reading (the balls at rest, as measured), moves the holder to
+/// the new angle, and releases at the best angle after `release_after` planning ticks. Safe
+/// action: keep holding where it is (or stay released); a cradle that never gets readings
+/// is never released.
+pub struct CradlePolicy<'b, 'w> {
+    planner: AnglePlanner<'b, 'w>,
+    release_after: usize,
+    planned: usize,
+    hold_deg: f32,
+    released: bool,
+}
+
+impl<'b, 'w> CradlePolicy<'b, 'w> {
+    /// A cradle policy over `planner`, releasing after `release_after` planning ticks.
+    pub fn new(planner: AnglePlanner<'b, 'w>, release_after: usize) -> Self {
+        let hold_deg = planner.angle().to_degrees();
+        Self {
+            planner,
+            release_after,
+            planned: 0,
+            hold_deg,
+            released: false,
+        }
+    }
+}
+
+impl Policy for CradlePolicy<'_, '_> {
+    type Action = CradleCommand;
+    fn safe(&self) -> CradleCommand {
+        CradleCommand {
+            hold_deg: self.hold_deg,
+            release: self.released,
+        }
+    }
+    fn act(&mut self, _t: usize, r: &Reading) -> Result<CradleCommand, Error> {
+        if r.n != N {
+            return Err(Error::CallShape {
+                what: "cradle reading rows",
+                expected: N,
+                found: r.n,
+            });
+        }
+        if self.released {
+            return Ok(self.safe());
+        }
+        if self.planned < self.release_after {
+            self.planner.iterate()?;
+            self.planned += 1;
+            return Ok(CradleCommand {
+                hold_deg: self.planner.angle().to_degrees(),
+                release: false,
+            });
+        }
+        // The budget is spent: go to the best angle seen and release there.
+        self.planner.evaluate()?;
+        Ok(CradleCommand {
+            hold_deg: self.planner.best().0.to_degrees(),
+            release: true,
+        })
+    }
+    fn emitted(&mut self, a: &CradleCommand) {
+        self.hold_deg = a.hold_deg;
+        self.released |= a.release;
+    }
+    fn finite(a: &CradleCommand) -> bool {
+        a.hold_deg.is_finite()
     }
 }

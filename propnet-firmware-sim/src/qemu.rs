@@ -1,0 +1,347 @@
+//! Firmware in the loop: the rope controller inside the Cortex-M4F firmware under QEMU
+//! (`firmware/`, built with `PROPNET_FW_MODE=loop`), linked to the fault bench over two named
+//! pipes that the firmware opens by semihosting. Each tick the bench sends the (faulted)
+//! reading and whether the tick overruns; the firmware answers with its command's bits, its
+//! flags, the value its tick clock gave the overrun check and the tick's instructions
+//! (QEMU `-icount shift=0`). A firmware that dies is an error with QEMU's exit status and its
+//! output; one that stops answering is killed after [`TICK_TIMEOUT`].
+
+use propnet_tasks::rope::RopeGoal;
+use propnet_tasks::tick::{Flags, Reading};
+use std::fmt::Write as _;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
+use std::time::Duration;
+
+/// The longest a tick may take under QEMU before the firmware counts as hung.
+pub const TICK_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// What the firmware answered for one tick.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Reply {
+    /// The command's flags.
+    pub flags: Flags,
+    /// The value the tick's clock gave the overrun check (instructions, plus the budget
+    /// when the bench injected an overrun); `None` when the check did not run.
+    pub clock: Option<u64>,
+    /// Instructions the tick executed.
+    pub instructions: u64,
+    /// The impulses of the two controlled masses.
+    pub action: [[f32; 2]; 2],
+}
+
+/// Why the loop with the firmware failed.
+#[derive(Debug)]
+pub enum LinkError {
+    /// The firmware could not be built or started.
+    Start(String),
+    /// It exited, or closed the link, before the episode ended.
+    Died(String),
+    /// It did not answer within [`TICK_TIMEOUT`].
+    Hung(usize),
+    /// An answer that does not parse.
+    Protocol(String),
+}
+
+impl std::fmt::Display for LinkError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LinkError::Start(s) => write!(f, "firmware did not start: {s}"),
+            LinkError::Died(s) => write!(f, "firmware died: {s}"),
+            LinkError::Hung(t) => write!(
+                f,
+                "firmware did not answer tick {t} within {} s (killed)",
+                TICK_TIMEOUT.as_secs()
+            ),
+            LinkError::Protocol(s) => write!(f, "firmware answered out of protocol: {s}"),
+        }
+    }
+}
+
+impl std::error::Error for LinkError {}
+
+/// The firmware directory of this crate.
+pub fn firmware_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware")
+}
+
+/// Builds the closed-loop rope firmware embedding `blob` (a file); returns the ELF's path.
+/// Its own target directory, so that the bench build's is left as it is.
+pub fn build(blob: &Path) -> Result<PathBuf, LinkError> {
+    let dir = firmware_dir();
+    let target = dir.join("target/loop");
+    let blob = std::fs::canonicalize(blob)
+        .map_err(|e| LinkError::Start(format!("{}: {e}", blob.display())))?;
+    let out = Command::new("cargo")
+        .args(["build", "--release", "-q"])
+        .current_dir(&dir)
+        .env("PROPNET_FW_TASK", "rope")
+        .env("PROPNET_FW_MODE", "loop")
+        .env("PROPNET_FW_BLOB", &blob)
+        .env("CARGO_TARGET_DIR", &target)
+        .env_remove("RUSTFLAGS")
+        .output()
+        .map_err(|e| LinkError::Start(format!("cargo: {e}")))?;
+    if !out.status.success() {
+        return Err(LinkError::Start(format!(
+            "cargo build in {} ({}):\n{}",
+            dir.display(),
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        )));
+    }
+    Ok(target.join("thumbv7em-none-eabihf/release/propnet-firmware"))
+}
+
+/// A running firmware and its link.
+pub struct Qemu {
+    child: Child,
+    to: std::fs::File,
+    from: Receiver<std::io::Result<String>>,
+    _dir: tempfile::TempDir,
+    tick: usize,
+}
+
+fn hex(v: f32) -> String {
+    format!("{:08x}", v.to_bits())
+}
+
+impl Qemu {
+    /// Starts `elf` under QEMU (`netduinoplus2`, `-icount shift=0`) and sends the episode's
+    /// task: the MPC's `iters` and `lr`, and the tick budget in instructions.
+    pub fn start(
+        elf: &Path,
+        task: &RopeGoal,
+        iters: usize,
+        lr: f32,
+        budget: u64,
+    ) -> Result<Self, LinkError> {
+        let dir = tempfile::tempdir().map_err(|e| LinkError::Start(e.to_string()))?;
+        for name in ["to-firmware", "from-firmware"] {
+            let p = dir.path().join(name);
+            let st = Command::new("mkfifo")
+                .arg(&p)
+                .status()
+                .map_err(|e| LinkError::Start(format!("mkfifo: {e}")))?;
+            if !st.success() {
+                return Err(LinkError::Start(format!("mkfifo {}: {st}", p.display())));
+            }
+        }
+        let mut child = Command::new("qemu-system-arm")
+            .args([
+                "-cpu",
+                "cortex-m4",
+                "-machine",
+                "netduinoplus2",
+                "-nographic",
+            ])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .args(["-icount", "shift=0", "-kernel"])
+            .arg(elf)
+            .current_dir(dir.path())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|e| LinkError::Start(format!("qemu-system-arm: {e}")))?;
+        // The firmware opens its reading end first; opening ours blocks until it does, so
+        // a firmware that dies before is seen by a thread that can time out.
+        let (tx, rx) = channel();
+        let from_path = dir.path().join("from-firmware");
+        let to_path = dir.path().join("to-firmware");
+        let opener =
+            std::thread::spawn(move || std::fs::OpenOptions::new().write(true).open(to_path));
+        let to = loop {
+            if opener.is_finished() {
+                break opener
+                    .join()
+                    .map_err(|_| LinkError::Start("pipe opener panicked".into()))?
+                    .map_err(|e| LinkError::Start(format!("to-firmware: {e}")))?;
+            }
+            if let Ok(Some(st)) = child.try_wait() {
+                return Err(died(&mut child, st.to_string()));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        std::thread::spawn(move || {
+            let f = match std::fs::File::open(from_path) {
+                Ok(f) => f,
+                Err(e) => {
+                    let _ = tx.send(Err(e));
+                    return;
+                }
+            };
+            for line in BufReader::new(f).lines() {
+                if tx.send(line).is_err() {
+                    return;
+                }
+            }
+        });
+        let mut q = Self {
+            child,
+            to,
+            from: rx,
+            _dir: dir,
+            tick: 0,
+        };
+        let mut line = format!(
+            "T {} {} {} {budget} {} {}",
+            task.masses,
+            iters,
+            hex(lr),
+            hex(task.cyl_radius[0]),
+            hex(task.cyl_radius[1])
+        );
+        for g in &task.goal[..task.masses.min(task.goal.len())] {
+            let _ = write!(line, " {} {}", hex(g[0]), hex(g[1]));
+        }
+        match q.exchange(&line)?.as_str() {
+            "ok" => Ok(q),
+            other => Err(LinkError::Protocol(format!("to the task: {other:?}"))),
+        }
+    }
+
+    /// Sends a line, returns the answer.
+    fn exchange(&mut self, line: &str) -> Result<String, LinkError> {
+        if writeln!(self.to, "{line}")
+            .and_then(|()| self.to.flush())
+            .is_err()
+        {
+            return Err(self.dead());
+        }
+        match self.from.recv_timeout(TICK_TIMEOUT) {
+            Ok(Ok(s)) => Ok(s),
+            Ok(Err(_)) | Err(RecvTimeoutError::Disconnected) => Err(self.dead()),
+            Err(RecvTimeoutError::Timeout) => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                Err(LinkError::Hung(self.tick))
+            }
+        }
+    }
+
+    /// The error of a firmware that closed the link: its exit status and output.
+    fn dead(&mut self) -> LinkError {
+        let st = match self.child.wait_timeout_or_kill() {
+            Some(st) => st.to_string(),
+            None => "still running; killed".into(),
+        };
+        died(&mut self.child, st)
+    }
+
+    /// One tick: the reading (`None`: none arrived), and whether the bench injects an
+    /// overrun.
+    pub fn tick(&mut self, reading: Option<&Reading>, overrun: bool) -> Result<Reply, LinkError> {
+        let o = overrun as u8;
+        let line = match reading {
+            None => format!("D {o}"),
+            Some(r) => {
+                let mut s = format!("R {} {o} {}", r.seq, r.rows().len());
+                for row in r.rows() {
+                    for v in &row[..4] {
+                        let _ = write!(s, " {}", hex(*v));
+                    }
+                }
+                s
+            }
+        };
+        let ans = self.exchange(&line)?;
+        self.tick += 1;
+        parse_reply(&ans).ok_or(LinkError::Protocol(ans))
+    }
+
+    /// Ends the episode: the firmware exits with status 0, or the error says how it ended.
+    pub fn finish(mut self) -> Result<(), LinkError> {
+        let _ = writeln!(self.to, "Q").and_then(|()| self.to.flush());
+        match self.child.wait_timeout_or_kill() {
+            Some(st) if st.success() => Ok(()),
+            Some(st) => Err(died(&mut self.child, st.to_string())),
+            None => Err(died(&mut self.child, "did not exit; killed".into())),
+        }
+    }
+}
+
+/// Parses `C <flags> <clock|-> <instructions> <a00> <a01> <a10> <a11>`.
+fn parse_reply(s: &str) -> Option<Reply> {
+    let mut t = s.split_ascii_whitespace();
+    if t.next()? != "C" {
+        return None;
+    }
+    let flags = Flags(t.next()?.parse().ok()?);
+    let clock = match t.next()? {
+        "-" => None,
+        c => Some(c.parse().ok()?),
+    };
+    let instructions = t.next()?.parse().ok()?;
+    let mut a = [0f32; 4];
+    for v in &mut a {
+        *v = f32::from_bits(u32::from_str_radix(t.next()?, 16).ok()?);
+    }
+    Some(Reply {
+        flags,
+        clock,
+        instructions,
+        action: [[a[0], a[1]], [a[2], a[3]]],
+    })
+}
+
+/// A firmware that ended: its status, and what it printed.
+fn died(child: &mut Child, status: String) -> LinkError {
+    let mut out = String::new();
+    if let Some(mut s) = child.stdout.take() {
+        let _ = std::io::Read::read_to_string(&mut s, &mut out);
+    }
+    if let Some(mut s) = child.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut s, &mut out);
+    }
+    LinkError::Died(format!("QEMU exit status {status}; output:\n{out}"))
+}
+
+/// Waiting for a child with a deadline.
+trait WaitTimeout {
+    /// The exit status within 10 s, else `None` after killing it.
+    fn wait_timeout_or_kill(&mut self) -> Option<std::process::ExitStatus>;
+}
+
+impl WaitTimeout for Child {
+    fn wait_timeout_or_kill(&mut self) -> Option<std::process::ExitStatus> {
+        for _ in 0..1000 {
+            if let Ok(Some(st)) = self.try_wait() {
+                return Some(st);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.kill();
+        let _ = self.wait();
+        None
+    }
+}
+
+impl Drop for Qemu {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn replies_parse_and_refuse_garbage() {
+        let r = parse_reply("C 16 3360001 2953270 c2200000 42200000 00000000 80000000").unwrap();
+        assert_eq!(r.flags, Flags::OVERRUN);
+        assert_eq!(r.clock, Some(3_360_001));
+        assert_eq!(r.instructions, 2_953_270);
+        assert_eq!(r.action, [[-40.0, 40.0], [0.0, -0.0]]);
+        assert_eq!(parse_reply("C 1 - 47 0 0 0 0").unwrap().clock, None);
+        for bad in ["", "X 0 - 1 0 0 0 0", "C 0 - 1 0 0 0", "C z - 1 0 0 0 0"] {
+            assert!(parse_reply(bad).is_none(), "{bad:?}");
+        }
+    }
+}

@@ -1,0 +1,253 @@
+//! The latent MPC (shooting on the pusher's velocity in the latent model's space,
+//! [`LatentPlanner`]) in memory the caller owns, the per-tick policy around it, and the
+//! constant-push baseline.
+
+use super::{graph, BoxParams, EPISODE, F, H, N, R, Z};
+use crate::tick::{Policy, Reading};
+use propnet_core::control::{Integral, LatentPlanConfig, LatentPlanner, PlanReport};
+use propnet_core::graph::MAX_ACTION;
+use propnet_core::{Engine, Error, Model, ModelKind, Workspace};
+
+/// Latent MPC settings.
+#[derive(Clone, Debug)]
+pub struct MpcSettings {
+    /// Adam iterations per tick.
+    pub iters: usize,
+    /// Adam learning rate on the pusher velocity.
+    pub lr: f32,
+    /// The plan's first guess: pusher velocity.
+    pub guess: f32,
+}
+
+impl Default for MpcSettings {
+    fn default() -> Self {
+        Self {
+            iters: 20,
+            lr: 30.0,
+            guess: -250.0,
+        }
+    }
+}
+
+/// Memory of the latent MPC: the core's workspace and the planner.
+pub type MpcMemory<'w> = (
+    &'w mut Workspace<N, R, F>,
+    &'w mut LatentPlanner<Z, H, EPISODE>,
+);
+
+/// The latent MPC of one episode: each tick it encodes the visible boxes, slides the
+/// planner's window and plans the pusher's velocity to bring the latent at the episode's
+/// end to the goal's.
+pub struct BoxMpc<'b, 'w> {
+    engine: Engine<'b, 'w, N, R, F>,
+    planner: &'w mut LatentPlanner<Z, H, EPISODE>,
+    goal: [f32; Z],
+    cfg: LatentPlanConfig,
+    /// Report of the last tick's planning.
+    pub last: Option<PlanReport>,
+}
+
+impl<'b, 'w> BoxMpc<'b, 'w> {
+    /// An MPC with `model` in `mem` towards the pile whose visible boxes are `goal_visible`
+    /// (the goal latent is their encoding); the plan starts at `settings.guess`. A model of another kind, latent
+    /// width or history, or one whose encoder or roller gradient does not fit, is refused.
+    pub fn new(
+        model: Model<'b>,
+        mem: MpcMemory<'w>,
+        goal_visible: &[[f32; 6]],
+        settings: &MpcSettings,
+    ) -> Result<Self, Error> {
+        if model.kind() != ModelKind::PartialObs {
+            return Err(Error::CallWrongKind);
+        }
+        let need = model.roll_grad_floats().max(model.arena_floats(N, R));
+        if need > F {
+            return Err(Error::WorkspaceTooSmall {
+                need_bytes: 4 * need,
+                have_bytes: 4 * F,
+            });
+        }
+        let (ws, planner) = mem;
+        let mut engine = Engine::new(model, ws)?;
+        let goal = encode(&mut engine, goal_visible)?;
+        planner.reset();
+        for a in planner.plan_mut().iter_mut() {
+            a[1] = settings.guess;
+        }
+        let p = BoxParams::default();
+        let mut controlled = [false; MAX_ACTION];
+        controlled[1] = true;
+        let mut lo = [f32::NEG_INFINITY; MAX_ACTION];
+        let mut hi = [f32::INFINITY; MAX_ACTION];
+        lo[1] = p.xdot[0];
+        hi[1] = p.xdot[1];
+        let cfg = LatentPlanConfig {
+            iters: settings.iters,
+            lr: settings.lr,
+            controlled,
+            lo,
+            hi,
+            integral: Some(Integral {
+                pos: 0,
+                vel: 1,
+                dt: p.dt,
+            }),
+            terminal: EPISODE,
+            running: 0.0,
+        };
+        Ok(Self {
+            engine,
+            planner,
+            goal,
+            cfg,
+            last: None,
+        })
+    }
+
+    /// Memory the MPC owns: workspace and planner, in bytes.
+    pub fn memory_bytes() -> usize {
+        Workspace::<N, R, F>::BYTES + LatentPlanner::<Z, H, EPISODE>::BYTES
+    }
+
+    /// Observes step `t`: the visible boxes' states and the action `[pusher x, xdot]` that
+    /// led to them; slides the window.
+    pub fn observe(&mut self, visible: &[[f32; 6]], action: [f32; 2]) -> Result<(), Error> {
+        let z = encode(&mut self.engine, visible)?;
+        self.planner.push(&z, &action)
+    }
+
+    /// Observes nothing at step `t` (a missed reading): the last latent is held, with the
+    /// action applied, so the window stays one entry per tick.
+    pub fn hold(&mut self, action: [f32; 2]) -> Result<(), Error> {
+        let z = *self.planner.last_latent();
+        self.planner.push(&z, &action)
+    }
+
+    /// Tick `t` passes without planning (no usable reading): the plan still moves one step
+    /// (its first action is the one being replaced), as [`BoxMpc::plan`] would.
+    pub fn skip(&mut self, t: usize) {
+        if t > 0 {
+            self.planner.shift();
+        }
+    }
+
+    /// Plans at step `t` (after observing it) and returns the pusher velocity for step
+    /// `t + 1`. The plan is shifted first (warm start; called once per tick); before the
+    /// window is full, or at the last step, the current plan's first action is returned.
+    pub fn plan(&mut self, t: usize) -> Result<f32, Error> {
+        if t > 0 {
+            self.planner.shift();
+        }
+        let remaining = EPISODE.saturating_sub(t + 1);
+        if !self.planner.ready() || remaining == 0 {
+            return Ok(self.planner.first_action()[1]);
+        }
+        let cfg = LatentPlanConfig {
+            terminal: remaining,
+            ..self.cfg.clone()
+        };
+        self.last = Some(self.planner.optimize(&mut self.engine, &self.goal, &cfg)?);
+        Ok(self.planner.first_action()[1])
+    }
+}
+
+/// Encodes visible boxes into a latent of width [`Z`].
+fn encode(engine: &mut Engine<'_, '_, N, R, F>, visible: &[[f32; 6]]) -> Result<[f32; Z], Error> {
+    let g = graph(visible)?;
+    let e = engine.encode(&g)?;
+    let mut z = [0f32; Z];
+    if e.latent.len() != Z {
+        return Err(Error::CallShape {
+            what: "latent width",
+            expected: Z,
+            found: e.latent.len(),
+        });
+    }
+    z.copy_from_slice(e.latent);
+    Ok(z)
+}
+
+/// A box controller: the pusher velocity for the next step from the step just observed.
+pub trait BoxController {
+    /// Observes step `t` (every box's state, which the camera sees, the action that led
+    /// there) and returns the pusher velocity of step `t + 1`.
+    fn act(
+        &mut self,
+        t: usize,
+        states: &[[f32; 6]],
+        vis: &[bool],
+        action: [f32; 2],
+    ) -> Result<f32, Error>;
+}
+
+/// A constant pusher velocity (the baselines).
+pub struct Constant(pub f32);
+
+impl BoxController for Constant {
+    fn act(&mut self, _: usize, _: &[[f32; 6]], _: &[bool], _: [f32; 2]) -> Result<f32, Error> {
+        Ok(self.0)
+    }
+}
+
+impl BoxController for BoxMpc<'_, '_> {
+    fn act(
+        &mut self,
+        t: usize,
+        states: &[[f32; 6]],
+        vis: &[bool],
+        action: [f32; 2],
+    ) -> Result<f32, Error> {
+        let (rows, n) = super::visible_rows(states, vis);
+        self.observe(&rows[..n], action)?;
+        self.plan(t)
+    }
+}
+
+/// The box controller: the latent MPC, with the pusher's x dead-reckoned from the emitted
+/// velocities (the action that led to each observation).
+pub struct BoxPolicy<'b, 'w> {
+    mpc: BoxMpc<'b, 'w>,
+    /// The action `[pusher x, xdot]` that led to the coming observation.
+    action: [f32; 2],
+    dt: f32,
+}
+
+impl<'b, 'w> BoxPolicy<'b, 'w> {
+    /// A box policy over `mpc`, the pusher starting at `x0`, still.
+    pub fn new(mpc: BoxMpc<'b, 'w>, x0: f32) -> Self {
+        Self {
+            mpc,
+            action: [x0, 0.0],
+            dt: BoxParams::default().dt,
+        }
+    }
+}
+
+impl Policy for BoxPolicy<'_, '_> {
+    type Action = f32;
+    /// The pusher stops.
+    fn safe(&self) -> f32 {
+        0.0
+    }
+    fn act(&mut self, t: usize, r: &Reading) -> Result<f32, Error> {
+        let mut vis = [[0f32; 6]; N];
+        let n = r.rows().len().min(N);
+        for (v, row) in vis.iter_mut().zip(r.rows()) {
+            v.copy_from_slice(&row[..6]);
+        }
+        self.mpc.observe(&vis[..n], self.action)?;
+        self.mpc.plan(t)
+    }
+    fn missed(&mut self, t: usize) {
+        // One window entry per tick; an error here (nothing observed yet) leaves the
+        // window as it is, and planning waits for a full window.
+        let _ = self.mpc.hold(self.action);
+        self.mpc.skip(t);
+    }
+    fn emitted(&mut self, a: &f32) {
+        self.action = [self.action[0] + a * self.dt, *a];
+    }
+    fn finite(a: &f32) -> bool {
+        a.is_finite()
+    }
+}

@@ -6,6 +6,7 @@
 //! and the per-tick policy are in [`control`]; with `std`, the ground truth is
 //! `sim::BoxScene` (rapier2d) and the episodes are `episode`.
 
+use nalgebra::Vector2;
 use propnet_core::{Error, Graph, GraphDims};
 
 pub mod control;
@@ -131,11 +132,12 @@ pub fn chamfer(a: &[[f32; 6]], b: &[[f32; 6]]) -> f64 {
     if a.is_empty() || b.is_empty() {
         return f64::INFINITY;
     }
+    let xy = |b: &[f32; 6]| Vector2::new(b[0], b[1]);
     let one = |p: &[[f32; 6]], q: &[[f32; 6]]| {
         p.iter()
             .map(|x| {
                 q.iter()
-                    .map(|y| libm::hypot((x[0] - y[0]) as f64, (x[1] - y[1]) as f64))
+                    .map(|y| (xy(x) - xy(y)).cast::<f64>().norm())
                     .fold(f64::INFINITY, f64::min)
             })
             .sum::<f64>()

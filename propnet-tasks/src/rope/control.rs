@@ -5,6 +5,7 @@
 use super::{rope_graph, RopeGraph, HORIZON, IMPULSE_MAX, MCU_HORIZON, MCU_LR, MPC_F, N, R, SAFE};
 use super::{MCU_F, MCU_N, MCU_R};
 use crate::tick::{Policy, Reading};
+use nalgebra::Vector2;
 use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, PlanReport, Planner};
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
 use propnet_core::{Engine, Error, Graph, GraphGrad, Model, Workspace};
@@ -58,10 +59,9 @@ impl RopeController for Pd {
         let mut out = [[0f32; 2]; 2];
         for (j, o) in out.iter_mut().enumerate() {
             let s = &states[m - 2 + j];
-            for k in 0..2 {
-                let u = self.kp * (self.goal[j][k] - s[k]) - self.kd * s[2 + k];
-                o[k] = u.clamp(-IMPULSE_MAX, IMPULSE_MAX);
-            }
+            let (p, v) = (Vector2::new(s[0], s[1]), Vector2::new(s[2], s[3]));
+            let u = (Vector2::from(self.goal[j]) - p) * self.kp - v * self.kd;
+            *o = u.map(|c| c.clamp(-IMPULSE_MAX, IMPULSE_MAX)).into();
         }
         Ok(out)
     }

@@ -7,6 +7,7 @@
 //! in [`control`] (no_std); with `std`, the ground-truth rope is `sim::Rope` and the
 //! episodes are `episode`.
 
+use nalgebra::Vector2;
 use propnet_core::blob::Relations;
 use propnet_core::graph::MAX_STATE;
 use propnet_core::{Error, Graph, GraphDims, Model};
@@ -242,7 +243,7 @@ pub fn goal_mse(pos: &[[f64; 2]], goal: &[[f64; 2]]) -> f64 {
     let n = pos.len().min(goal.len()).max(1);
     pos.iter()
         .zip(goal)
-        .map(|(p, g)| (p[0] - g[0]) * (p[0] - g[0]) + (p[1] - g[1]) * (p[1] - g[1]))
+        .map(|(p, g)| (Vector2::from(*p) - Vector2::from(*g)).norm_squared())
         .sum::<f64>()
         / (2 * n) as f64
 }

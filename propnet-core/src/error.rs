@@ -6,6 +6,7 @@ use core::fmt;
 /// reports them: `Blob*` at load, `Graph*` while building a graph, `Workspace*` when binding
 /// a model to memory, `Input*` / `Call*` at inference time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[non_exhaustive]
 pub enum Error {
     /// The blob is shorter than its fixed prefix, its header or the weights the header announces.

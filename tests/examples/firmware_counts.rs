@@ -6,7 +6,7 @@
 //! instructions in the same run), instructions per multiply-add and per MPC tick.
 //!
 //! `cargo run --release -p propnet-tests --example firmware_counts` (needs `qemu-system-arm`,
-//! `arm-none-eabi-size` and `rustup target add thumbv7em-none-eabihf`).
+//! `arm-none-eabi-size`, `rustup target add thumbv7em-none-eabihf` and `cargo install flip-link`).
 
 use std::path::Path;
 use std::process::Command;

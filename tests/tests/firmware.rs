@@ -124,6 +124,7 @@ fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
 fn firmware_tools() -> bool {
     let missing: Vec<&str> = [
         (!program_runs("qemu-system-arm")).then_some("qemu-system-arm"),
+        (!program_runs("flip-link")).then_some("flip-link (the firmware's linker)"),
         (!rust_target_installed("thumbv7em-none-eabihf"))
             .then_some("the thumbv7em-none-eabihf target"),
     ]
@@ -136,7 +137,7 @@ fn firmware_tools() -> bool {
     skip(
         "firmware test (the Cortex-M4F build under QEMU against the host, bit for bit)",
         &missing.join(" and "),
-        "`apt-get install qemu-system-arm` and `rustup target add thumbv7em-none-eabihf`",
+        "`apt-get install qemu-system-arm`, `rustup target add thumbv7em-none-eabihf` and `cargo install flip-link`",
     );
     false
 }

@@ -87,6 +87,7 @@ pub struct LayerSpec {
 /// graph it is given; a host builds the layout this names, and refuses to run the model on
 /// graphs of another (a model trained on one layout predicts nonsense on the other).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Relations {
     /// Not recorded: every blob of format version 1. The host chooses.
     Unrecorded,

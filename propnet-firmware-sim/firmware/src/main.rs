@@ -120,38 +120,11 @@ fn fail(what: &str) -> ! {
     }
 }
 
-/// Pattern painted over the free RAM between the statics and the stack at boot.
-const PAINT: u32 = 0xA5A5_5A5A;
-
-extern "C" {
-    /// End of the statics (`.bss` / `.data`), from cortex-m-rt's linker script.
-    static mut __sheap: u32;
-    /// Initial stack pointer (top of RAM).
-    static _stack_start: u32;
-}
-
-/// Paints the free RAM below the current stack pointer (leaving 256 bytes for this frame).
-fn paint_stack() {
-    let sp = cortex_m::register::msp::read() as usize;
-    let start = core::ptr::addr_of_mut!(__sheap) as usize;
-    let mut p = start;
-    while p + 4 < sp - 256 {
-        // SAFETY: [__sheap, sp - 256) is RAM owned by no one yet (no heap; stack above).
-        unsafe { core::ptr::write_volatile(p as *mut u32, PAINT) };
-        p += 4;
-    }
-}
-
-/// Bytes of stack ever used: from the top of RAM down to the lowest overwritten word.
-fn stack_high_water() -> usize {
-    let start = core::ptr::addr_of_mut!(__sheap) as usize;
-    let top = core::ptr::addr_of!(_stack_start) as usize;
-    let mut p = start;
-    // SAFETY: reads of painted RAM words.
-    while p < top && unsafe { core::ptr::read_volatile(p as *const u32) } == PAINT {
-        p += 4;
-    }
-    top - p
+/// Bytes of stack ever used: cortex-m-rt (`paint-stack`) paints the stack region at reset;
+/// the words no longer painted are the high-water mark. With flip-link the stack sits below
+/// the statics, so an overflow faults at the bottom of RAM instead of writing over them.
+fn stack_high_water() -> u32 {
+    cortex_m_stack::stack_size() - cortex_m_stack::stack_painted()
 }
 
 /// Steps `g` `STEPS` times; prints the final states and the SysTick count.
@@ -388,7 +361,6 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
 
 #[entry]
 fn main() -> ! {
-    paint_stack();
     let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
     let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
     // The graphs built here: the rope's chain, or the cradle's full relation set.

@@ -1,0 +1,129 @@
+//! `propnet control`.
+
+use super::prelude::*;
+
+/// A control task of the paper with the core's gradient planner, against the
+/// ground-truth scene: prints a table (and with --json a last line of JSON).
+#[derive(clap::Args)]
+pub struct Args {
+    /// Task.
+    #[arg(long, value_enum)]
+    pub task: TaskArg,
+    /// Models as LABEL=PATH (repeatable); default: the shipped PropNet and IN models.
+    #[arg(long = "model")]
+    pub models: Vec<String>,
+    /// Number of targets (cradle).
+    #[arg(long, default_value_t = 20)]
+    pub targets: usize,
+    /// Cradle: angles of a coarse scan (forward rollouts, evenly from 10° to 80°) whose
+    /// best starts the Adam iterations; 0: start at 45°.
+    #[arg(long, default_value_t = 0)]
+    pub scan: usize,
+    /// Episodes per condition (rope; default 5), or episodes (box; default 10).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Adam learning rate of the rope MPC (impulse units).
+    #[arg(long, default_value_t = 5.0)]
+    pub lr_rope: f32,
+    #[command(flatten)]
+    pub graph: GraphArg,
+    /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
+    #[arg(long, default_value_t = propnet_tasks::rope::HORIZON)]
+    pub horizon: usize,
+    /// Adam learning rate of the box latent MPC (pusher velocity units).
+    #[arg(long, default_value_t = 30.0)]
+    pub lr_box: f32,
+    /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 20 per tick).
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// Adam learning rate (cradle: on the angle in radians).
+    #[arg(long, default_value_t = 0.1)]
+    pub lr: f32,
+    /// Seed of the targets.
+    #[arg(long, default_value_t = 2019)]
+    pub seed: u64,
+    /// Animation to write.
+    #[arg(long, default_value = "target/control.gif")]
+    pub gif: PathBuf,
+    /// Print one JSON object of the table's numbers as the last line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `propnet control`.
+pub fn run(args: Args) -> Result<(), HostError> {
+    let Args {
+        task,
+        models,
+        targets,
+        scan,
+        episodes,
+        lr_rope,
+        graph: GraphArg { rope_graph },
+        horizon,
+        lr_box,
+        iters,
+        lr,
+        seed,
+        gif,
+        json,
+    } = args;
+    let models = parse_models(&models, task)?;
+    if let Some(dir) = gif.parent() {
+        std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
+            path: dir.display().to_string(),
+            source,
+        })?;
+    }
+    match task {
+        TaskArg::Cradle => {
+            let t = propnet_train::control::CradleTask {
+                targets,
+                scan,
+                iters: iters.unwrap_or(50),
+                lr,
+                seed,
+                ..Default::default()
+            };
+            out!(
+                "{}",
+                propnet_train::control::cradle_report(&t, &models, json, Some(&gif))?
+            );
+        }
+        TaskArg::Rope => {
+            let t = propnet_train::control::RopeTask {
+                episodes: episodes.unwrap_or(5),
+                seed,
+                mpc: propnet_tasks::rope::MpcSettings {
+                    iters: iters.unwrap_or(10),
+                    lr: lr_rope,
+                    horizon,
+                    ..Default::default()
+                },
+                graph: rope_graph,
+                ..Default::default()
+            };
+            out!(
+                "{}",
+                propnet_train::control::rope_report(&t, &models, json, Some(&gif))?
+            );
+        }
+        TaskArg::Box => {
+            let d = propnet_train::control::BoxTask::default();
+            let t = propnet_train::control::BoxTask {
+                episodes: episodes.unwrap_or(d.episodes),
+                mpc: propnet_tasks::boxes::MpcSettings {
+                    iters: iters.unwrap_or(d.mpc.iters),
+                    lr: lr_box,
+                    ..d.mpc
+                },
+                seed,
+            };
+            out!(
+                "{}",
+                propnet_train::control::box_report(&t, &models, json, Some(&gif))?
+            );
+        }
+    }
+    Ok(())
+}

@@ -5,7 +5,10 @@ use crate::error::{HostError, Result};
 use propnet_core::{Graph, GraphDims};
 
 /// The scenes of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
 pub enum Scene {
     /// Newton's cradle: 5 balls (objects 0-4), their anchors (5-9).
     Cradle,

@@ -3,8 +3,8 @@
 //! continues from the checkpoint.
 
 use propnet_train::dataset::{generate_cradle, write_safetensors};
-use propnet_train::scene::RopeGraph;
-use propnet_train::train::{train, Loss, Size, TrainConfig};
+use propnet_train::scene::{RopeGraph, Scene};
+use propnet_train::train::{train, Arch, Loss, Size, TrainConfig};
 
 /// A scratch directory, removed when dropped (also when a test fails), holding one dataset.
 struct Scratch(std::path::PathBuf);
@@ -37,10 +37,10 @@ fn scratch(
 }
 
 /// A tiny PropNet run on `data` (the fields the tests below change are set by each).
-fn tiny(scene: &str, data: &std::path::Path) -> TrainConfig {
+fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
     TrainConfig {
-        scene: scene.into(),
-        model: "propnet".into(),
+        scene,
+        model: Arch::Propnet,
         steps: 2,
         size: Size::Tiny,
         data: vec![data.to_path_buf()],
@@ -73,7 +73,7 @@ fn tiny_training_run_learns_and_resumes() {
         generate_cradle(10, 5, false).unwrap(),
     );
     let out = dir.join("tiny.pnb");
-    let cfg = tiny("cradle", &data);
+    let cfg = tiny(Scene::Cradle, &data);
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);
     let (first, last) = (st.history[0].1, st.history[2].1);
@@ -107,7 +107,7 @@ fn tiny_box_latent_training_learns_and_resumes() {
         batch: 4,
         focus: 0.0,
         unroll: 1,
-        ..tiny("box", &data)
+        ..tiny(Scene::Box, &data)
     };
     let st = train(cfg.clone(), &out, false, false).unwrap();
     assert_eq!(st.epoch, 3);
@@ -144,7 +144,7 @@ fn a_resumed_run_ends_where_an_uninterrupted_one_does() {
         noise: 0.01,
         seed: 5,
         unroll: 1,
-        ..tiny("cradle", &data)
+        ..tiny(Scene::Cradle, &data)
     };
     let weights = |out: &std::path::Path| {
         let ckpt = propnet_train::train::ckpt_dir(out).join("last.pnb");
@@ -194,7 +194,7 @@ fn resume_without_a_checkpoint_is_an_error() {
         generate_cradle(4, 9, false).unwrap(),
     );
     let out = dir.join("never-trained.pnb");
-    let err = train(tiny("cradle", &data), &out, true, false)
+    let err = train(tiny(Scene::Cradle, &data), &out, true, false)
         .expect_err("--resume without a checkpoint must fail");
     let msg = err.to_string();
     assert!(msg.contains("no checkpoint"), "unexpected error: {msg}");
@@ -225,7 +225,7 @@ fn a_trained_rope_blob_records_its_graph() {
         focus: 0.0,
         unroll: 1,
         rope_graph: RopeGraph::Chain,
-        ..tiny("rope", &data)
+        ..tiny(Scene::Rope, &data)
     };
     let chain = dir.join("chain.pnb");
     train(cfg.clone(), &chain, false, false).unwrap();

@@ -10,9 +10,9 @@ pub struct Args {
     /// Scene.
     #[arg(long, value_enum)]
     pub scene: Scene,
-    /// Model: in, vanilla or propnet.
-    #[arg(long)]
-    pub model: String,
+    /// Architecture.
+    #[arg(long, value_enum)]
+    pub model: propnet_train::train::Arch,
     /// Training dataset(s): `FILE`, `FILE:FROM` or `FILE:FROM:COUNT` (a range of its
     /// rollouts, so the rest stays held out).
     #[arg(long, required = true)]
@@ -116,9 +116,13 @@ pub fn run(args: Args) -> Result<(), HostError> {
         seed,
         resume,
     } = args;
-    let steps = if model == "in" { 1 } else { steps };
+    let steps = if model == propnet_train::train::Arch::In {
+        1
+    } else {
+        steps
+    };
     let cfg = propnet_train::train::TrainConfig {
-        scene: scene.name().into(),
+        scene,
         model,
         steps,
         size,

@@ -34,6 +34,29 @@ pub enum Loss {
     L2,
 }
 
+/// The dynamics model's architecture (a box model: its latent encoder's).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Arch {
+    /// Interaction Network (L = 1).
+    In,
+    /// Vanilla PropNet.
+    Vanilla,
+    /// PropNet.
+    Propnet,
+}
+
+impl Arch {
+    /// The blob's model kind.
+    pub fn kind(self) -> ModelKind {
+        match self {
+            Arch::In => ModelKind::Interaction,
+            Arch::Vanilla => ModelKind::VanillaPropNet,
+            Arch::Propnet => ModelKind::PropNet,
+        }
+    }
+}
+
 /// Layer widths.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 pub enum Size {
@@ -118,9 +141,9 @@ impl Size {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainConfig {
     /// Scene.
-    pub scene: String,
-    /// Model kind: `in`, `vanilla` or `propnet`.
-    pub model: String,
+    pub scene: Scene,
+    /// Architecture.
+    pub model: Arch,
     /// Propagation steps L (1 for IN).
     pub steps: u8,
     /// Widths.
@@ -246,19 +269,9 @@ impl TrainState {
     }
 }
 
-/// Scene by name.
-pub fn scene_named(s: &str) -> Result<Scene> {
-    match s {
-        "cradle" => Ok(Scene::Cradle),
-        "rope" => Ok(Scene::Rope),
-        "box" => Ok(Scene::Box),
-        _ => Err(HostError::Input(format!("unknown scene {s}"))),
-    }
-}
-
 /// The spec to train for `cfg` with statistics `norm`.
 pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
-    let scene = scene_named(&cfg.scene)?;
+    let scene = cfg.scene;
     let d = scene.dims();
     let dims = Dims {
         attr: d.attr as u8,
@@ -268,15 +281,10 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
         pos: 2,
     };
     let (p, v) = (cfg.size.propnet_shape(), cfg.size.vanilla_shape());
-    let spec = match cfg.model.as_str() {
-        "propnet" => ModelSpec::propnet(dims, norm, scene.dt(), cfg.steps, &p)?,
-        "vanilla" => ModelSpec::vanilla(dims, norm, scene.dt(), cfg.steps, &v)?,
-        "in" => ModelSpec::interaction(dims, norm, scene.dt(), &v)?,
-        m => {
-            return Err(HostError::Input(format!(
-                "unknown model {m} (in, vanilla, propnet)"
-            )))
-        }
+    let spec = match cfg.model {
+        Arch::Propnet => ModelSpec::propnet(dims, norm, scene.dt(), cfg.steps, &p)?,
+        Arch::Vanilla => ModelSpec::vanilla(dims, norm, scene.dt(), cfg.steps, &v)?,
+        Arch::In => ModelSpec::interaction(dims, norm, scene.dt(), &v)?,
     };
     Ok(spec.with_relations(relations_of(cfg, scene)))
 }
@@ -486,7 +494,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     } else {
         cfg
     };
-    let scene = scene_named(&cfg.scene)?;
+    let scene = cfg.scene;
     if scene == Scene::Box {
         return partial::train_partial(cfg, out, resume, progress);
     }
@@ -862,20 +870,60 @@ pub fn curve(path: &Path, st: &TrainState, labels: &CurveLabels) -> Result<()> {
     )
 }
 
-/// The kind a model name means.
-pub fn kind_named(s: &str) -> Result<ModelKind> {
-    match s {
-        "in" => Ok(ModelKind::Interaction),
-        "vanilla" => Ok(ModelKind::VanillaPropNet),
-        "propnet" => Ok(ModelKind::PropNet),
-        _ => Err(HostError::Input(format!("unknown model {s}"))),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::dataset::generate_cradle;
+
+    /// A one-iteration cradle config for the unit tests.
+    fn tiny_config() -> TrainConfig {
+        TrainConfig {
+            scene: Scene::Cradle,
+            model: Arch::Propnet,
+            steps: 1,
+            size: Size::Tiny,
+            data: vec![],
+            valid: None,
+            valid_frac: 0.1,
+            valid_rollouts: 1,
+            epochs: 1,
+            iters: 1,
+            batch: 1,
+            lr: 1e-3,
+            patience: 1,
+            stop_patience: 1,
+            noise: 0.0,
+            focus: 0.0,
+            event_dv: 50.0,
+            loss: Loss::L1,
+            seed: 1,
+            unroll: 2,
+            init: None,
+            forward_weight: 1.0,
+            rope_graph: RopeGraph::Full,
+        }
+    }
+
+    /// The scene and the architecture are typed, and the configs saved before, which named
+    /// them as strings, still resume.
+    #[test]
+    fn a_saved_config_names_the_scene_and_architecture_in_lowercase() {
+        let cfg = TrainConfig {
+            scene: Scene::Rope,
+            model: Arch::In,
+            ..tiny_config()
+        };
+        let j = serde_json::to_value(&cfg).unwrap();
+        assert_eq!(j["scene"], "rope");
+        assert_eq!(j["model"], "in");
+        let mut old = serde_json::to_value(tiny_config()).unwrap();
+        old["scene"] = "cradle".into();
+        old["model"] = "propnet".into();
+        let back: TrainConfig = serde_json::from_value(old.clone()).unwrap();
+        assert_eq!((back.scene, back.model), (Scene::Cradle, Arch::Propnet));
+        old["model"] = "gnn".into();
+        assert!(serde_json::from_value::<TrainConfig>(old).is_err());
+    }
 
     /// The one-step validation samples: every step of every held-out rollout when they
     /// fit, else at most `VALID_SAMPLES` spread over all of them in order.
@@ -945,31 +993,7 @@ mod tests {
         let (dir, path) = cradle_file("propnet-unroll", 2);
         let data = Rollouts::load(&path, Scene::Cradle).unwrap();
         let norm = data.norm(&[0, 1]);
-        let cfg = TrainConfig {
-            scene: "cradle".into(),
-            model: "propnet".into(),
-            steps: 1,
-            size: Size::Tiny,
-            data: vec![],
-            valid: None,
-            valid_frac: 0.1,
-            valid_rollouts: 1,
-            epochs: 1,
-            iters: 1,
-            batch: 1,
-            lr: 1e-3,
-            patience: 1,
-            stop_patience: 1,
-            noise: 0.0,
-            focus: 0.0,
-            event_dv: 50.0,
-            loss: Loss::L1,
-            seed: 1,
-            unroll: 2,
-            init: None,
-            forward_weight: 1.0,
-            rope_graph: RopeGraph::Full,
-        };
+        let cfg = tiny_config();
         let spec = spec_for(&cfg, norm).unwrap();
         let rels = data.relations(cfg.rope_graph).unwrap();
         let dev = Device::flex();

@@ -9,7 +9,7 @@
 //! shrinking them. Checkpoints, resume, the curve and the config as for the dynamics models.
 
 use super::model::{mlp_forward, propnet_module, Batch, Net};
-use super::{ckpt_dir, Loss, Size, TrainConfig, TrainState};
+use super::{ckpt_dir, Arch, Loss, Size, TrainConfig, TrainState};
 use crate::blobio::{encode, write_atomic};
 use crate::error::{HostError, Result};
 use crate::tensors::TensorFile;
@@ -177,13 +177,13 @@ pub fn partial_spec(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
         Size::Compact => (32, 32),
         Size::Mcu | Size::Tiny => (8, 8),
     };
-    let steps = match cfg.model.as_str() {
-        "propnet" => cfg.steps,
-        "in" => 1,
-        m => {
-            return Err(HostError::Input(format!(
-                "box: unknown model {m} (in, propnet)"
-            )))
+    let steps = match cfg.model {
+        Arch::Propnet => cfg.steps,
+        Arch::In => 1,
+        Arch::Vanilla => {
+            return Err(HostError::Input(
+                "box: the latent model's encoder is in or propnet".into(),
+            ))
         }
     };
     Ok(ModelSpec::partial_obs(

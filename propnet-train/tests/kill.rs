@@ -1,6 +1,7 @@
 //! Nothing is lost on a kill: `propnet train` killed with SIGKILL at random points (also in
 //! the middle of a checkpoint write) and restarted with `--resume` each time ends with the
-//! weights, Adam's state and the progress of the same run done without interruption.
+//! weights, Adam's state, the weight average and the progress of the same run done without
+//! interruption.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -32,7 +33,7 @@ fn train_cmd(data: &Path, out: &Path, resume: bool) -> Command {
         "--noise",
         "0.01",
     ])
-    .args(["--seed", "9", "--stop-patience", "100"])
+    .args(["--seed", "9", "--stop-patience", "100", "--average", "0.5"])
     .arg("--data")
     .arg(data)
     .arg("--out")
@@ -52,8 +53,8 @@ fn ckpt(out: &Path) -> PathBuf {
     PathBuf::from(s)
 }
 
-/// The checkpoint's weights (the file its state.json names), its Adam state's bytes and its
-/// progress without the timings.
+/// The checkpoint's weights and weight average (the files its state.json names), its Adam
+/// state's bytes and its progress without the timings.
 fn snapshot(out: &Path) -> (Vec<f32>, Vec<u8>, serde_json::Value) {
     let dir = ckpt(out);
     let mut st: serde_json::Value =
@@ -61,10 +62,17 @@ fn snapshot(out: &Path) -> (Vec<f32>, Vec<u8>, serde_json::Value) {
     let w = st["weights_file"].as_str().unwrap().to_string();
     let o = st["optim_file"].as_str().unwrap().to_string();
     let blob = propnet_train::blobio::AlignedBlob::read(&dir.join(w)).unwrap();
-    let weights = propnet_core::blob::parse(blob.bytes())
+    let mut weights = propnet_core::blob::parse(blob.bytes())
         .unwrap()
         .weights
         .to_vec();
+    // The weight average's, after the weights.
+    let a = st["average_file"]
+        .as_str()
+        .expect("the runs average")
+        .to_string();
+    let avg = propnet_train::blobio::AlignedBlob::read(&dir.join(a)).unwrap();
+    weights.extend_from_slice(propnet_core::blob::parse(avg.bytes()).unwrap().weights);
     let optim = std::fs::read(dir.join(o)).unwrap();
     // Column 4 of each epoch is graphs/s, a timing.
     for h in st["history"].as_array_mut().unwrap() {
@@ -196,6 +204,7 @@ fn a_run_killed_at_random_points_resumes_to_the_same_state() {
     assert_eq!(
         names,
         [
+            &format!("avg-e{EPOCHS}.pnb"),
             "config.json",
             "curve.png",
             &format!("last-e{EPOCHS}.pnb"),

@@ -62,6 +62,7 @@ fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
         init: None,
         forward_weight: 1.0,
         rope_graph: RopeGraph::Full,
+        average: 0.0,
     }
 }
 
@@ -254,6 +255,7 @@ fn a_trained_rope_blob_records_its_graph() {
         TrainConfig {
             init: Some(chain.clone()),
             rope_graph: RopeGraph::Full,
+            average: 0.0,
             ..cfg.clone()
         },
         &dir.join("full.pnb"),

@@ -81,8 +81,12 @@ pub struct Args {
     /// Seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Continue from OUT.ckpt/ (its saved config is used, except --epochs); an error if
-    /// OUT.ckpt/ holds no checkpoint.
+    /// Dynamics models: validate, select and export an average of the weights over epochs,
+    /// `avg = β avg + (1 - β) w` after each epoch, with this β (0: the raw weights).
+    #[arg(long, default_value_t = 0.0)]
+    pub average: f64,
+    /// Continue from OUT.ckpt/ (its saved config is used, except --epochs and --average); an
+    /// error if OUT.ckpt/ holds no checkpoint.
     #[arg(long)]
     pub resume: bool,
 }
@@ -114,8 +118,14 @@ pub fn run(args: Args) -> Result<(), HostError> {
         valid_frac,
         valid_rollouts,
         seed,
+        average,
         resume,
     } = args;
+    if !(0.0..1.0).contains(&average) {
+        return Err(HostError::Input(format!(
+            "--average {average}: β must be in [0, 1)"
+        )));
+    }
     let steps = if model == propnet_train::train::Arch::In {
         1
     } else {
@@ -145,6 +155,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         init,
         forward_weight,
         rope_graph: rope_graph.unwrap_or_default(),
+        average,
     };
     let st = propnet_train::train::train(cfg, &out, resume, true)?;
     outln!(

@@ -198,6 +198,12 @@ pub struct TrainConfig {
     /// authors' full graph).
     #[serde(default)]
     pub rope_graph: crate::scene::RopeGraph,
+    /// Dynamics models: the decay β of an average of the weights over epochs (after each
+    /// epoch `avg = β avg + (1 - β) w`); the average is what is validated, selected and
+    /// exported, and training goes on from the raw weights. 0: no average (the raw weights
+    /// are validated).
+    #[serde(default)]
+    pub average: f64,
 }
 
 fn one() -> usize {
@@ -233,6 +239,22 @@ pub struct TrainState {
     /// The checkpoint's Adam state file (`optim-e<epoch>.bpk`; before: `optim.bpk`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub optim_file: Option<String>,
+    /// The checkpoint's weight average (`avg-e<epoch>.pnb`), with `TrainConfig::average`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub average_file: Option<String>,
+}
+
+/// One epoch's update of the weight average: `β avg + (1 - β) w` (in f64, rounded once), or
+/// `w` when there is no average yet.
+pub(crate) fn average_update(avg: Option<&[f32]>, w: &[f32], beta: f64) -> Vec<f32> {
+    match avg {
+        Some(a) if a.len() == w.len() => a
+            .iter()
+            .zip(w)
+            .map(|(&a, &w)| (beta * a as f64 + (1.0 - beta) * w as f64) as f32)
+            .collect(),
+        _ => w.to_vec(),
+    }
 }
 
 impl TrainState {
@@ -485,10 +507,12 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
             dir.display()
         )));
     }
-    // On resume the saved config is used, except for the number of epochs (to extend a run).
+    // On resume the saved config is used, except for the number of epochs (to extend a run)
+    // and the weight average (to start averaging a run in progress).
     let cfg = if resume {
         TrainConfig {
             epochs: cfg.epochs,
+            average: cfg.average,
             ..read_json::<TrainConfig>(&dir.join("config.json"))?
         }
     } else {
@@ -556,6 +580,14 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         None => crate::synth::random_weights(&spec, cfg.seed),
     };
     let (mut net, mut state, mut optim) = start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
+    let mut average = match (&state.average_file, cfg.average > 0.0) {
+        (Some(f), true) => {
+            let f = checked_name(f)?;
+            let b = AlignedBlob::read(&dir.join(f))?;
+            Some(propnet_core::blob::parse(b.bytes())?.weights.to_vec())
+        }
+        _ => None,
+    };
 
     let unroll = cfg.unroll.max(1);
     if unroll >= data.t {
@@ -657,8 +689,17 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         }
         bar.finish_and_clear();
         let gps = (cfg.iters * cfg.batch) as f64 / t0.elapsed().as_secs_f64();
-        let blob = encode(&spec, &net.weights())?;
-        let model = blob.model()?;
+        let raw = net.weights();
+        let blob = encode(&spec, &raw)?;
+        // The weights validated, selected and exported: the average when there is one.
+        if cfg.average > 0.0 {
+            average = Some(average_update(average.as_deref(), &raw, cfg.average));
+        }
+        let selected = match &average {
+            Some(a) => encode(&spec, a)?,
+            None => blob.clone(),
+        };
+        let model = selected.model()?;
         let mses = rollout_mse(
             &model,
             &valid_data,
@@ -673,7 +714,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         // diverging rollouts make the mean, the median says how accurate the rest are).
         let med = run::median(&mses);
         let train_loss = loss_sum / cfg.iters.max(1) as f64;
-        let eval_net = Net::from_weights(&spec, &net.weights(), &plain);
+        let eval_net = Net::from_weights(&spec, &raw, &plain);
         let mut vloss = 0.0;
         for vb in valid_one_step.chunks(VALID_BATCH) {
             let (b, y) = make_batch(
@@ -697,14 +738,16 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
             .history
             .push((epoch + 1, train_loss, val, state.lr, gps, vloss));
         if state.end_epoch(epoch, val, vloss, cfg.patience) {
-            write_atomic(out, blob.bytes())?;
+            write_atomic(out, selected.bytes())?;
         }
-        save_checkpoint(&dir, &blob, &optim, &state, &DYNAMICS_CURVE)?;
+        let avg_blob = average.is_some().then_some(&selected);
+        save_checkpoint(&dir, &blob, avg_blob, &optim, &state, &DYNAMICS_CURVE)?;
         eprintln!(
-            "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE {:.4} (best {:.4}; median {:.4})  lr {:.2e}  {:.0} graphs/s",
+            "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE{} {:.4} (best {:.4}; median {:.4})  lr {:.2e}  {:.0} graphs/s",
             epoch + 1,
             train_loss,
             vloss,
+            if average.is_some() { " (average)" } else { "" },
             val,
             state.best.unwrap_or(f64::NAN),
             med.min(1e30),
@@ -728,14 +771,17 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
 fn checkpoint_files(st: &TrainState) -> Result<(&str, &str)> {
     let w = st.weights_file.as_deref().unwrap_or("last.pnb");
     let o = st.optim_file.as_deref().unwrap_or("optim.bpk");
-    for f in [w, o] {
-        if f.is_empty() || f.contains(['/', '\\']) || f.starts_with('.') {
-            return Err(HostError::Input(format!(
-                "state.json names the checkpoint file `{f}`, not a file of its directory"
-            )));
-        }
+    Ok((checked_name(w)?, checked_name(o)?))
+}
+
+/// `f`, a file name `state.json` gives, if it names a file of the checkpoint's directory.
+fn checked_name(f: &str) -> Result<&str> {
+    if f.is_empty() || f.contains(['/', '\\']) || f.starts_with('.') {
+        return Err(HostError::Input(format!(
+            "state.json names the checkpoint file `{f}`, not a file of its directory"
+        )));
     }
-    Ok((w, o))
+    Ok(f)
 }
 
 /// Fault injection for the kill tests: with `PROPNET_FAULT_CHECKPOINT=EPOCH:STEP` the
@@ -759,6 +805,7 @@ fn fault_point(epoch: usize, step: u32) {
 pub(crate) fn save_checkpoint(
     dir: &Path,
     blob: &AlignedBlob,
+    average: Option<&AlignedBlob>,
     optim: &burn::optim::ModuleOptimizer,
     state: &TrainState,
     labels: &CurveLabels,
@@ -769,8 +816,12 @@ pub(crate) fn save_checkpoint(
     };
     let wfile = format!("last-e{}.pnb", state.epoch);
     let ofile = format!("optim-e{}.bpk", state.epoch);
+    let afile = average.map(|_| format!("avg-e{}.pnb", state.epoch));
     let fault = |at: u32| fault_point(state.epoch, at);
     write_atomic(&dir.join(&wfile), blob.bytes())?;
+    if let (Some(a), Some(f)) = (average, &afile) {
+        write_atomic(&dir.join(f), a.bytes())?;
+    }
     fault(1);
     // Adam's state: burnpack written to a uniquely named temporary path, synced, renamed.
     let tmp = tempfile::Builder::new()
@@ -792,6 +843,7 @@ pub(crate) fn save_checkpoint(
     let committed = TrainState {
         weights_file: Some(wfile.clone()),
         optim_file: Some(ofile.clone()),
+        average_file: afile.clone(),
         ..state.clone()
     };
     write_json(&dir.join("state.json"), &committed)?;
@@ -802,6 +854,9 @@ pub(crate) fn save_checkpoint(
             let name = e.file_name().to_string_lossy().to_string();
             let old_ckpt = (name.starts_with("last-e") && name.ends_with(".pnb") && name != wfile)
                 || (name.starts_with("optim-e") && name.ends_with(".bpk") && name != ofile)
+                || (name.starts_with("avg-e")
+                    && name.ends_with(".pnb")
+                    && Some(&name) != afile.as_ref())
                 || name == "optim.bpk"
                 || (name.starts_with('.') && name.ends_with(".tmp"));
             if old_ckpt {
@@ -901,7 +956,22 @@ mod tests {
             init: None,
             forward_weight: 1.0,
             rope_graph: RopeGraph::Full,
+            average: 0.0,
         }
+    }
+
+    /// The weight average starts at the weights and then moves by `1 - β` towards each
+    /// epoch's; a checkpoint of another length does not mix in.
+    #[test]
+    fn the_weight_average_is_an_exponential_average_over_epochs() {
+        let w1 = [1.0f32, -2.0, 4.0];
+        let w2 = [3.0f32, 2.0, 0.0];
+        let a1 = average_update(None, &w1, 0.75);
+        assert_eq!(a1, w1);
+        let a2 = average_update(Some(&a1), &w2, 0.75);
+        assert_eq!(a2, [1.5, -1.0, 3.0]);
+        assert_eq!(average_update(Some(&a2), &w2, 0.0), w2);
+        assert_eq!(average_update(Some(&[1.0]), &w2, 0.5), w2);
     }
 
     /// The scene and the architecture are typed, and the configs saved before, which named

@@ -475,7 +475,7 @@ pub fn train_partial(
         if state.end_epoch(epoch, val, val, cfg.patience) {
             write_atomic(out, blob.bytes())?;
         }
-        super::save_checkpoint(&dir, &blob, &optim, &state, &BOX_CURVE)?;
+        super::save_checkpoint(&dir, &blob, None, &optim, &state, &BOX_CURVE)?;
         eprintln!(
             "epoch {:3}: train loss {:.5}  valid L_encode {:.5}  L_forward {:.5} ({:.3} of the latents' spread {:.5})  best {:.5}  lr {:.2e}  {:.0} samples/s",
             epoch + 1,

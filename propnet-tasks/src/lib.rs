@@ -19,7 +19,7 @@
 //! With the `std` feature it adds the ground truth the controllers are run against: the
 //! simulators of the original scenes (`rope::Rope`, `cradle::Cradle`, `boxes::BoxScene`;
 //! deterministic: f64 state, libm, fixed iteration orders), the episodes and goals, the
-//! closed loops against the simulated plant, and [`out!`]/[`outln!`] for the host binaries.
+//! closed loops against the simulated plant, and `out!`/`outln!` for the host binaries.
 #![no_std]
 #![deny(missing_docs)]
 

@@ -79,6 +79,9 @@ box() {
     done
     rec accuracy-box-authors-train760 --note "original simulator" -- \
         propnet eval --model target/authors/box.pnb --data "$D/box_train.safetensors" --from 760 --json
+    rec box-latent-chamfer --note "per episode: 12 constant pushes over U(-600, 100), ranked by latent distance and by Chamfer distance to the goal" -- \
+        propnet box-latent --model PropNet=models/box-propnet.pnb --model IN=models/box-in.pnb \
+        --model authors=target/authors/box.pnb --episodes 20 --speeds 12 --json
 }
 
 sizes() {

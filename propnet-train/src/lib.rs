@@ -13,6 +13,7 @@ pub mod demo;
 pub mod error;
 pub mod eval;
 pub mod import;
+pub mod latent;
 pub mod plot;
 pub mod progress;
 pub mod reference;

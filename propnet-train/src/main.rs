@@ -35,6 +35,7 @@ enum Cmd {
     Report(cli::report::Args),
     Demo(cli::demo::Args),
     Control(cli::control::Args),
+    BoxLatent(cli::box_latent::Args),
 }
 
 fn run(cli: Cli) -> Result<(), HostError> {
@@ -54,6 +55,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
         Cmd::Report(a) => cli::report::run(a),
         Cmd::Demo(a) => cli::demo::run(a),
         Cmd::Control(a) => cli::control::run(a),
+        Cmd::BoxLatent(a) => cli::box_latent::run(a),
     }
 }
 

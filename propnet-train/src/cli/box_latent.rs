@@ -1,0 +1,66 @@
+//! `propnet box-latent`.
+
+use super::prelude::*;
+
+/// Whether box latent models' distances rank piles as the Chamfer distance does: per
+/// episode, the pile pushed at `--speeds` constant velocities over the scene's range, ranked
+/// by latent distance to the goal's latent and by Chamfer distance to the goal's visible
+/// boxes; prints Spearman's correlation (mean, median, min over episodes) and how often the
+/// latent's nearest candidate is the Chamfer-nearest.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Models as LABEL=PATH (repeatable); default: the shipped box PropNet and IN models.
+    #[arg(long = "model")]
+    pub models: Vec<String>,
+    /// Episodes.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// Candidate velocities per episode.
+    #[arg(long, default_value_t = 12)]
+    pub speeds: usize,
+    /// Seed of the episodes.
+    #[arg(long, default_value_t = 2019)]
+    pub seed: u64,
+    /// End with one JSON line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `propnet box-latent`.
+pub fn run(args: Args) -> Result<(), HostError> {
+    let Args {
+        models,
+        episodes,
+        speeds,
+        seed,
+        json,
+    } = args;
+    let models = parse_models(&models, TaskArg::Box)?;
+    let mut text = format!(
+        "latent distance against Chamfer distance to the goal: {episodes} episodes (seed {seed}), {speeds} constant pushes each\n\n| model | Spearman mean | median | min | latent-nearest = Chamfer-nearest |\n|---|---|---|---|---|\n"
+    );
+    let mut js = serde_json::Map::new();
+    for (label, path) in &models {
+        let blob = AlignedBlob::read(path)?;
+        let r = propnet_train::latent::latent_ranking(&blob.model()?, seed, episodes, speeds)?;
+        let min = r.spearman.iter().copied().fold(f64::INFINITY, f64::min);
+        text += &format!(
+            "| {label} | {:.3} | {:.3} | {:.3} | {:.0} % |\n",
+            r.mean(),
+            r.median(),
+            min,
+            100.0 * r.nearest_rate()
+        );
+        js.insert(
+            label.clone(),
+            serde_json::json!({
+                "spearman": r.spearman, "spearman_mean": r.mean(), "spearman_median": r.median(),
+                "nearest_rate": r.nearest_rate(),
+            }),
+        );
+    }
+    js.insert("episodes".into(), episodes.into());
+    js.insert("speeds".into(), speeds.into());
+    print_then_json(&text, json, || serde_json::Value::Object(js));
+    Ok(())
+}

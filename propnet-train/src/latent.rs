@@ -1,0 +1,166 @@
+//! Does a box latent model's distance rank piles as the Chamfer distance does? The latent MPC
+//! plans the pusher so that the latent of the final pile comes near the goal's; that only
+//! brings the pile near the goal if, among the piles a plan can reach, the latent distance to
+//! the goal's latent orders them as the Chamfer distance to the goal's visible boxes does.
+//!
+//! For each episode (`propnet_tasks::boxes::episode`), the candidates are the episode's pile
+//! pushed for the whole episode at `speeds` constant velocities evenly spaced over the
+//! scene's range (the goal's own speed is not among them: it would rank first for any
+//! model). Per episode: the Spearman rank correlation between the candidates' latent
+//! distances and their Chamfer distances, and whether the latent's nearest candidate is the
+//! Chamfer-nearest.
+
+use crate::error::{HostError, Result};
+use crate::run::{boxed_workspace, BOX_F};
+use crate::scene::{BOX_N, BOX_R};
+use propnet_core::{Engine, Model, ModelKind};
+use propnet_tasks::boxes::{self, chamfer, pile, visible_states, EPISODE};
+use propnet_tasks::BoxParams;
+
+/// The correlation of one model over the episodes.
+#[derive(Clone, Debug)]
+pub struct LatentRanking {
+    /// Spearman's rank correlation per episode (1: the same order as Chamfer).
+    pub spearman: Vec<f64>,
+    /// Per episode, whether the latent's nearest candidate is the Chamfer-nearest.
+    pub nearest_agrees: Vec<bool>,
+}
+
+impl LatentRanking {
+    /// Mean of the per-episode correlations.
+    pub fn mean(&self) -> f64 {
+        self.spearman.iter().sum::<f64>() / self.spearman.len().max(1) as f64
+    }
+
+    /// Median of the per-episode correlations.
+    pub fn median(&self) -> f64 {
+        crate::run::median(&self.spearman)
+    }
+
+    /// Fraction of episodes whose latent-nearest candidate is the Chamfer-nearest.
+    pub fn nearest_rate(&self) -> f64 {
+        let n = self.nearest_agrees.iter().filter(|&&a| a).count();
+        n as f64 / self.nearest_agrees.len().max(1) as f64
+    }
+}
+
+/// The visible boxes after pushing episode `index` of `seed` for the whole episode at `xdot`
+/// (the first step still, as the goal is made).
+fn pushed(seed: u64, index: u64, xdot: f32) -> Vec<[f32; 6]> {
+    let (mut s, _) = pile(seed, index);
+    let mut st = s.step(0.0);
+    for _ in 1..EPISODE {
+        st = s.step(xdot);
+    }
+    let vis = s.visible(&st);
+    visible_states(&st, &vis)
+}
+
+/// Ranks (1-based, ties averaged) of `v`.
+fn ranks(v: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..v.len()).collect();
+    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut r = vec![0.0; v.len()];
+    let mut i = 0;
+    while i < idx.len() {
+        let mut j = i;
+        while j + 1 < idx.len() && v[idx[j + 1]] == v[idx[i]] {
+            j += 1;
+        }
+        let avg = (i + j) as f64 / 2.0 + 1.0;
+        for &k in &idx[i..=j] {
+            r[k] = avg;
+        }
+        i = j + 1;
+    }
+    r
+}
+
+/// Spearman's rank correlation of `a` and `b` (the Pearson correlation of their ranks); 0
+/// when either is constant.
+pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    let (ra, rb) = (ranks(a), ranks(b));
+    let n = ra.len() as f64;
+    let (ma, mb) = (ra.iter().sum::<f64>() / n, rb.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in ra.iter().zip(&rb) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma) * (x - ma);
+        sbb += (y - mb) * (y - mb);
+    }
+    if saa == 0.0 || sbb == 0.0 {
+        0.0
+    } else {
+        sab / (saa * sbb).sqrt()
+    }
+}
+
+/// The ranking of `model` (a partial-observation latent model) over `episodes` episodes of
+/// `seed` with `speeds` candidate velocities each.
+pub fn latent_ranking(
+    model: &Model<'_>,
+    seed: u64,
+    episodes: usize,
+    speeds: usize,
+) -> Result<LatentRanking> {
+    if model.kind() != ModelKind::PartialObs {
+        return Err(HostError::Input(
+            "the latent ranking needs a box latent model".into(),
+        ));
+    }
+    if speeds < 2 {
+        return Err(HostError::Input("--speeds: at least 2 candidates".into()));
+    }
+    let mut ws = boxed_workspace::<BOX_N, BOX_R, BOX_F>();
+    let mut engine = Engine::new(model.clone(), &mut ws)?;
+    let mut latent = |vis: &[[f32; 6]]| -> Result<Vec<f32>> {
+        let g = boxes::graph(vis)?;
+        Ok(engine.encode(&g)?.latent.to_vec())
+    };
+    let range = BoxParams::default().xdot;
+    let mut out = LatentRanking {
+        spearman: Vec::new(),
+        nearest_agrees: Vec::new(),
+    };
+    for e in 0..episodes as u64 {
+        let ep = boxes::episode(seed, e);
+        let goal = ep.goal_visible();
+        let zg = latent(&goal)?;
+        let (mut dl, mut dc) = (Vec::new(), Vec::new());
+        for k in 0..speeds {
+            let xdot = range[0] + (range[1] - range[0]) * k as f32 / (speeds - 1) as f32;
+            let vis = pushed(seed, e, xdot);
+            let z = latent(&vis)?;
+            let d = z
+                .iter()
+                .zip(&zg)
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>();
+            dl.push(d.sqrt());
+            dc.push(chamfer(&vis, &goal));
+        }
+        let argmin = |v: &[f64]| {
+            (0..v.len())
+                .min_by(|&a, &b| v[a].total_cmp(&v[b]))
+                .unwrap_or(0)
+        };
+        out.spearman.push(spearman(&dl, &dc));
+        out.nearest_agrees.push(argmin(&dl) == argmin(&dc));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spearman_is_one_for_the_same_order_and_minus_one_for_the_reverse() {
+        let a = [1.0, 5.0, 2.0, 9.0];
+        assert!((spearman(&a, &[10.0, 50.0, 20.0, 90.0]) - 1.0).abs() < 1e-12);
+        assert!((spearman(&a, &[4.0, 2.0, 3.0, 1.0]) + 1.0).abs() < 1e-12);
+        assert_eq!(spearman(&a, &[1.0; 4]), 0.0);
+        // Ties take the average rank.
+        assert_eq!(ranks(&[3.0, 1.0, 3.0]), [2.5, 1.0, 2.5]);
+    }
+}

@@ -164,23 +164,20 @@ pub fn angle_mse(out: &[CradleOutcome]) -> f64 {
 }
 
 /// Runs `work` on every `(label, _)` item, one thread each (64 MiB stacks: planners are
-/// large), with a progress bar of `units` per item (hidden with `json`); results in item order.
+/// large), with a progress bar of `units` per item on stderr (drawn when stderr is a
+/// terminal, so also under `--json`, whose line goes to stdout); results in item order.
 fn on_threads<I: Sync, T: Send>(
     items: &[(String, I)],
     units: u64,
-    json: bool,
     work: impl Fn(&(String, I), &indicatif::ProgressBar) -> Result<T> + Sync,
 ) -> Vec<Result<T>> {
     let multi = indicatif::MultiProgress::new();
-    if json {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
     let work = &work;
     std::thread::scope(|s| {
         let handles: Vec<_> = items
             .iter()
             .map(|item| {
-                let bar = multi.add(crate::progress::bar(units, &item.0, !json));
+                let bar = multi.add(crate::progress::bar(units, &item.0, true));
                 std::thread::Builder::new()
                     .stack_size(64 << 20)
                     .spawn_scoped(s, move || {
@@ -216,7 +213,7 @@ pub fn cradle_report(
         .iter()
         .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
         .collect::<Result<Vec<_>>>()?;
-    let results = on_threads(&blobs, targets.len() as u64, json, |(_, blob), bar| {
+    let results = on_threads(&blobs, targets.len() as u64, |(_, blob), bar| {
         let model = blob.model()?;
         run_cradle(&model, task, &targets, bar)
     });
@@ -470,7 +467,7 @@ pub fn rope_report(
     ctls.extend(blobs);
     let conds = rope_conditions(task);
     let per_ctl: u64 = conds.iter().map(|c| c.3.len() as u64).sum();
-    let results = on_threads(&ctls, per_ctl, json, |(_, blob), bar| {
+    let results = on_threads(&ctls, per_ctl, |(_, blob), bar| {
         let mut frames = Vec::new();
         let mut rows = Vec::new();
         for (ci, c) in conds.iter().enumerate() {
@@ -660,7 +657,7 @@ pub fn box_report(
             (Some(crate::blobio::AlignedBlob::read(p)?), guess),
         ));
     }
-    let results = on_threads(&items, eps.len() as u64, json, |(_, (blob, v)), bar| {
+    let results = on_threads(&items, eps.len() as u64, |(_, (blob, v)), bar| {
         box_runs(blob.as_ref(), *v, task, &eps, bar)
     });
     let mut s = String::new();

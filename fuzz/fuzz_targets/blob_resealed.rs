@@ -6,6 +6,9 @@
 
 use libfuzzer_sys::fuzz_target;
 
+#[path = "../../tests/src/exercise.rs"]
+mod exercise;
+
 fuzz_target!(|data: &[u8]| {
-    let _ = propnet_tests::exercise_blob(data, true);
+    let _ = exercise::exercise_blob(data, true);
 });

@@ -81,7 +81,7 @@ pub struct Args {
     /// Seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Dynamics models: validate, select and export an average of the weights over epochs,
+    /// Validate, select and export an average of the weights over epochs,
     /// `avg = β avg + (1 - β) w` after each epoch, with this β (0: the raw weights).
     #[arg(long, default_value_t = 0.0)]
     pub average: f64,

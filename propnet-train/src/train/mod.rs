@@ -5,15 +5,16 @@
 //! PNG and the config saved beside the checkpoint. The best model is exported as a blob.
 
 pub mod data;
+mod epochs;
 pub mod model;
 pub mod partial;
 
-use crate::blobio::{encode, write_atomic, AlignedBlob};
+use crate::blobio::{write_atomic, AlignedBlob};
 use crate::error::{HostError, Result};
 use crate::plot::{xy_plot, Series};
 use crate::run::{self, position_mse, Drive};
 use crate::scene::{self, RopeGraph, Scene, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::AdamConfig;
 use burn::tensor::{Device, Tensor};
 use data::{make_batch, valid_samples, Rollouts, Sample};
 use model::{forward, Batch, Net};
@@ -23,7 +24,6 @@ use propnet_core::{Model, ModelKind, ModelSpec};
 use propnet_tasks::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// Loss on the normalised next velocity.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -198,7 +198,7 @@ pub struct TrainConfig {
     /// authors' full graph).
     #[serde(default)]
     pub rope_graph: crate::scene::RopeGraph,
-    /// Dynamics models: the decay β of an average of the weights over epochs (after each
+    /// The decay β of an average of the weights over epochs (after each
     /// epoch `avg = β avg + (1 - β) w`); the average is what is validated, selected and
     /// exported, and training goes on from the raw weights. 0: no average (the raw weights
     /// are validated).
@@ -579,8 +579,8 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         Some((_, w)) => w,
         None => crate::synth::random_weights(&spec, cfg.seed),
     };
-    let (mut net, mut state, mut optim) = start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
-    let mut average = match (&state.average_file, cfg.average > 0.0) {
+    let (net, state, optim) = start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
+    let average = match (&state.average_file, cfg.average > 0.0) {
         (Some(f), true) => {
             let f = checked_name(f)?;
             let b = AlignedBlob::read(&dir.join(f))?;
@@ -630,81 +630,115 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     let valid_one_step = valid_samples(&valid_idx, valid_data.t);
     let valid_rels = valid_data.relations(cfg.rope_graph)?;
     let plain = Device::flex();
-    for epoch in state.epoch..cfg.epochs {
-        // One sample stream per epoch: a resumed run draws what an uninterrupted one would.
-        let mut rng = Rng::for_rollout(cfg.seed, epoch as u64);
-        let bar = crate::progress::bar(
-            cfg.iters as u64,
-            &format!("epoch {}/{}", epoch + 1, cfg.epochs),
-            progress,
+    let mut trainee = Dynamics {
+        cfg: &cfg,
+        spec: &spec,
+        data: &data,
+        rels: &rels,
+        train_idx: &train_idx,
+        events: &events,
+        n_focus,
+        t_max,
+        unroll,
+        dims,
+        device: &device,
+        valid_data: &valid_data,
+        valid_idx: &valid_idx,
+        valid_one_step: &valid_one_step,
+        valid_rels: &valid_rels,
+        plain: &plain,
+    };
+    let run = epochs::Run {
+        cfg: &cfg,
+        dir: &dir,
+        out,
+        spec: &spec,
+        labels: &DYNAMICS_CURVE,
+        progress,
+    };
+    epochs::run_epochs(run, net, state, optim, average, &mut trainee)
+}
+
+/// The dynamics models' part in the epoch loop: one-step (or unrolled) losses on sampled
+/// steps, event-focused; validated by rolling the selected blob out in the core (the
+/// criterion) and by the raw weights' one-step loss (the plateau).
+struct Dynamics<'a> {
+    cfg: &'a TrainConfig,
+    spec: &'a ModelSpec,
+    data: &'a Rollouts,
+    rels: &'a [(usize, usize, Vec<f32>)],
+    train_idx: &'a [usize],
+    events: &'a [Sample],
+    n_focus: usize,
+    t_max: usize,
+    unroll: usize,
+    dims: propnet_core::GraphDims,
+    device: &'a Device,
+    valid_data: &'a Rollouts,
+    valid_idx: &'a [usize],
+    valid_one_step: &'a [Sample],
+    valid_rels: &'a [(usize, usize, Vec<f32>)],
+    plain: &'a Device,
+}
+
+impl epochs::Trainee for Dynamics<'_> {
+    const UNIT: &'static str = "graphs";
+    const CRITERION: &'static str = "rollout-MSE";
+
+    fn batch_loss(&mut self, net: &Net, rng: &mut Rng) -> Result<Tensor<1>> {
+        let (cfg, spec, data) = (self.cfg, self.spec, self.data);
+        let samples: Vec<Sample> = (0..cfg.batch)
+            .map(|k| {
+                if k < self.n_focus {
+                    self.events[rng.next_u64() as usize % self.events.len()]
+                } else {
+                    (
+                        self.train_idx[rng.next_u64() as usize % self.train_idx.len()],
+                        rng.next_u64() as usize % self.t_max,
+                    )
+                }
+            })
+            .collect();
+        let (batch, target) = make_batch(
+            data,
+            self.rels,
+            &spec.norm,
+            &samples,
+            cfg.noise,
+            rng,
+            self.device,
         );
-        let t0 = Instant::now();
-        let mut loss_sum = 0.0;
-        for it in 0..cfg.iters {
-            let samples: Vec<Sample> = (0..cfg.batch)
-                .map(|k| {
-                    if k < n_focus {
-                        events[rng.next_u64() as usize % events.len()]
-                    } else {
-                        (
-                            train_idx[rng.next_u64() as usize % train_idx.len()],
-                            rng.next_u64() as usize % t_max,
-                        )
-                    }
-                })
-                .collect();
-            let (batch, target) = make_batch(
-                &data, &rels, &spec.norm, &samples, cfg.noise, &mut rng, &device,
-            );
-            let mut pred = forward(&net, &spec, &batch)?;
-            let step_loss = |d: Tensor<2>| match cfg.loss {
-                Loss::L1 => d.abs().mean(),
-                Loss::L2 => d.powi_scalar(2).mean(),
-            };
-            let mut loss = step_loss(pred.clone() - target);
-            let mut x = batch.x;
-            for k in 1..unroll {
-                // Step k's input: recorded attributes and actions, the predicted state.
-                let shifted: Vec<Sample> = samples.iter().map(|&(r, t)| (r, t + k)).collect();
-                let (b2, y2) =
-                    make_batch(&data, &rels, &spec.norm, &shifted, 0.0, &mut rng, &device);
-                x = unrolled_input(&spec, x, pred, b2.x.clone(), dims);
-                pred = forward(&net, &spec, &Batch { x: x.clone(), ..b2 })?;
-                loss = loss + step_loss(pred.clone() - y2);
-            }
-            let loss = loss.div_scalar(unroll as f32);
-            let lv = loss.clone().into_scalar::<f32>() as f64;
-            loss_sum += lv;
-            let grads = GradientsParams::from_grads(loss.backward(), &net);
-            net = optim.step(state.lr, net, grads);
-            bar.inc(1);
-            if it % 10 == 0 {
-                bar.set_message(format!(
-                    "epoch {}/{} loss {:.4}",
-                    epoch + 1,
-                    cfg.epochs,
-                    loss_sum / (it + 1) as f64
-                ));
-            }
-        }
-        bar.finish_and_clear();
-        let gps = (cfg.iters * cfg.batch) as f64 / t0.elapsed().as_secs_f64();
-        let raw = net.weights();
-        let blob = encode(&spec, &raw)?;
-        // The weights validated, selected and exported: the average when there is one.
-        if cfg.average > 0.0 {
-            average = Some(average_update(average.as_deref(), &raw, cfg.average));
-        }
-        let selected = match &average {
-            Some(a) => encode(&spec, a)?,
-            None => blob.clone(),
+        let mut pred = forward(net, spec, &batch)?;
+        let step_loss = |d: Tensor<2>| match cfg.loss {
+            Loss::L1 => d.abs().mean(),
+            Loss::L2 => d.powi_scalar(2).mean(),
         };
+        let mut loss = step_loss(pred.clone() - target);
+        let mut x = batch.x;
+        for k in 1..self.unroll {
+            // Step k's input: recorded attributes and actions, the predicted state.
+            let shifted: Vec<Sample> = samples.iter().map(|&(r, t)| (r, t + k)).collect();
+            let (b2, y2) = make_batch(data, self.rels, &spec.norm, &shifted, 0.0, rng, self.device);
+            x = unrolled_input(spec, x, pred, b2.x.clone(), self.dims);
+            pred = forward(net, spec, &Batch { x: x.clone(), ..b2 })?;
+            loss = loss + step_loss(pred.clone() - y2);
+        }
+        Ok(loss.div_scalar(self.unroll as f32))
+    }
+
+    fn validate(
+        &mut self,
+        raw: &[f32],
+        selected: &AlignedBlob,
+        rng: &mut Rng,
+    ) -> Result<epochs::Validation> {
+        let (cfg, spec) = (self.cfg, self.spec);
         let model = selected.model()?;
         let mses = rollout_mse(
             &model,
-            &valid_data,
-            &valid_idx,
-            valid_data.t,
+            self.valid_data,
+            self.valid_idx,
+            self.valid_data.t,
             cfg.rope_graph,
         )?;
         // A diverged rollout counts as 1e30 (JSON cannot hold infinity).
@@ -712,57 +746,40 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
         let val = if val.is_nan() { 1e30 } else { val };
         // The typical rollout, printed beside the mean that selects (heavy tails: a few
         // diverging rollouts make the mean, the median says how accurate the rest are).
-        let med = run::median(&mses);
-        let train_loss = loss_sum / cfg.iters.max(1) as f64;
-        let eval_net = Net::from_weights(&spec, &raw, &plain);
+        let med = run::median(&mses).min(1e30);
+        let eval_net = Net::from_weights(spec, raw, self.plain);
         let mut vloss = 0.0;
-        for vb in valid_one_step.chunks(VALID_BATCH) {
+        let n = self.valid_one_step.len();
+        for vb in self.valid_one_step.chunks(VALID_BATCH) {
             let (b, y) = make_batch(
-                &valid_data,
-                &valid_rels,
+                self.valid_data,
+                self.valid_rels,
                 &spec.norm,
                 vb,
                 0.0,
-                &mut rng,
-                &plain,
+                rng,
+                self.plain,
             );
-            let d = forward(&eval_net, &spec, &b)? - y;
+            let d = forward(&eval_net, spec, &b)? - y;
             let l = match cfg.loss {
                 Loss::L1 => d.abs().mean(),
                 Loss::L2 => d.powi_scalar(2).mean(),
             };
             // Each batch weighted by its samples: the mean over all of them.
-            vloss += l.into_scalar::<f32>() as f64 * vb.len() as f64 / valid_one_step.len() as f64;
+            vloss += l.into_scalar::<f32>() as f64 * vb.len() as f64 / n as f64;
         }
-        state
-            .history
-            .push((epoch + 1, train_loss, val, state.lr, gps, vloss));
-        if state.end_epoch(epoch, val, vloss, cfg.patience) {
-            write_atomic(out, selected.bytes())?;
-        }
-        let avg_blob = average.is_some().then_some(&selected);
-        save_checkpoint(&dir, &blob, avg_blob, &optim, &state, &DYNAMICS_CURVE)?;
-        eprintln!(
-            "epoch {:3}: train loss {:.5}  valid loss {:.5}  valid rollout MSE{} {:.4} (best {:.4}; median {:.4})  lr {:.2e}  {:.0} graphs/s",
-            epoch + 1,
-            train_loss,
-            vloss,
-            if average.is_some() { " (average)" } else { "" },
-            val,
-            state.best.unwrap_or(f64::NAN),
-            med.min(1e30),
-            state.lr,
-            gps
-        );
-        if state.since_best >= cfg.stop_patience {
-            eprintln!(
-                "stopping: no rollout-MSE improvement for {} epochs",
-                cfg.stop_patience
-            );
-            break;
-        }
+        let what = if cfg.average > 0.0 { " (average)" } else { "" };
+        Ok(epochs::Validation {
+            select: val,
+            plateau: vloss,
+            column: vloss,
+            describe: Box::new(move |best| {
+                format!(
+                    "valid loss {vloss:.5}  valid rollout MSE{what} {val:.4} (best {best:.4}; median {med:.4})"
+                )
+            }),
+        })
     }
-    Ok(state)
 }
 
 /// The weights and Adam-state files a checkpoint's `state.json` names (`last.pnb` and

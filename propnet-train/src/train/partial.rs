@@ -10,16 +10,14 @@
 
 use super::model::{mlp_forward, propnet_module, Batch, Net};
 use super::{ckpt_dir, Arch, Loss, Size, TrainConfig, TrainState};
-use crate::blobio::{encode, write_atomic};
+use crate::blobio::AlignedBlob;
 use crate::error::{HostError, Result};
 use crate::tensors::TensorFile;
-use burn::optim::GradientsParams;
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use propnet_core::blob::{Norm, Stat};
 use propnet_core::ModelSpec;
 use propnet_tasks::Rng;
 use std::path::Path;
-use std::time::Instant;
 
 /// MLP index of the encoder module (the blob's layer table).
 const ENCODER: usize = 0;
@@ -394,8 +392,7 @@ pub fn train_partial(
     let spec = partial_spec(&cfg, norm)?;
     let device = Device::flex().autodiff();
     let fresh = || crate::synth::random_weights(&spec, cfg.seed);
-    let (mut net, mut state, mut optim) =
-        super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
+    let (net, state, optim) = super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
     let lambda = cfg.forward_weight;
     // Fixed validation samples (the selection criterion's).
     let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
@@ -412,89 +409,99 @@ pub fn train_partial(
         })
         .collect();
     let plain = Device::flex();
-    for epoch in state.epoch..cfg.epochs {
-        // One sample stream per epoch: a resumed run draws what an uninterrupted one would.
-        let mut rng = Rng::for_rollout(cfg.seed, epoch as u64);
-        let bar = crate::progress::bar(
-            cfg.iters as u64,
-            &format!("epoch {}/{}", epoch + 1, cfg.epochs),
-            progress,
-        );
-        let t0 = Instant::now();
-        let mut loss_sum = 0.0;
-        for it in 0..cfg.iters {
-            let samples: Vec<(usize, usize)> = (0..cfg.batch)
-                .map(|_| {
-                    (
-                        train_idx[rng.next_u64() as usize % train_idx.len()],
-                        FIRST_END + rng.next_u64() as usize % (data.t - FIRST_END),
-                    )
-                })
-                .collect();
-            let fr = make_frames(&data, &spec.norm, &samples, &device);
-            let (le, lf, spread) = losses(&net, &spec, &fr, cfg.loss);
-            let loss = le + (lf / spread.add_scalar(1e-12)).mul_scalar(lambda);
-            loss_sum += loss.clone().into_scalar::<f32>() as f64;
-            let grads = GradientsParams::from_grads(loss.backward(), &net);
-            net = optim.step(state.lr, net, grads);
-            bar.inc(1);
-            if it % 10 == 0 {
-                bar.set_message(format!(
-                    "epoch {}/{} loss {:.4}",
-                    epoch + 1,
-                    cfg.epochs,
-                    loss_sum / (it + 1) as f64
-                ));
-            }
+    let mut trainee = Latent {
+        cfg: &cfg,
+        spec: &spec,
+        data: &data,
+        train_idx: &train_idx,
+        device: &device,
+        lambda,
+        valid_data: &valid_data,
+        valid_batches: &valid_batches,
+        plain: &plain,
+    };
+    // The average, when a resumed run has one and the config averages.
+    let average = match (&state.average_file, cfg.average > 0.0) {
+        (Some(f), true) => {
+            let b = AlignedBlob::read(&dir.join(super::checked_name(f)?))?;
+            Some(propnet_core::blob::parse(b.bytes())?.weights.to_vec())
         }
-        bar.finish_and_clear();
-        let gps = (cfg.iters * cfg.batch) as f64 / t0.elapsed().as_secs_f64();
-        let eval_net = Net::from_weights(&spec, &net.weights(), &plain);
+        _ => None,
+    };
+    let run = super::epochs::Run {
+        cfg: &cfg,
+        dir: &dir,
+        out,
+        spec: &spec,
+        labels: &BOX_CURVE,
+        progress,
+    };
+    super::epochs::run_epochs(run, net, state, optim, average, &mut trainee)
+}
+
+/// The latent model's part in the epoch loop: `L_encode + λ L_forward / spread` on sampled
+/// windows, validated on fixed validation windows (criterion and plateau alike).
+struct Latent<'a> {
+    cfg: &'a TrainConfig,
+    spec: &'a ModelSpec,
+    data: &'a BoxRollouts,
+    train_idx: &'a [usize],
+    device: &'a Device,
+    lambda: f32,
+    valid_data: &'a BoxRollouts,
+    valid_batches: &'a [Vec<(usize, usize)>],
+    plain: &'a Device,
+}
+
+impl super::epochs::Trainee for Latent<'_> {
+    const UNIT: &'static str = "samples";
+    const CRITERION: &'static str = "validation";
+
+    fn batch_loss(&mut self, net: &Net, rng: &mut Rng) -> Result<Tensor<1>> {
+        let data = self.data;
+        let samples: Vec<(usize, usize)> = (0..self.cfg.batch)
+            .map(|_| {
+                (
+                    self.train_idx[rng.next_u64() as usize % self.train_idx.len()],
+                    FIRST_END + rng.next_u64() as usize % (data.t - FIRST_END),
+                )
+            })
+            .collect();
+        let fr = make_frames(data, &self.spec.norm, &samples, self.device);
+        let (le, lf, spread) = losses(net, self.spec, &fr, self.cfg.loss);
+        Ok(le + (lf / spread.add_scalar(1e-12)).mul_scalar(self.lambda))
+    }
+
+    fn validate(
+        &mut self,
+        _raw: &[f32],
+        selected: &AlignedBlob,
+        _rng: &mut Rng,
+    ) -> Result<super::epochs::Validation> {
+        let w = propnet_core::blob::parse(selected.bytes())?.weights;
+        let eval_net = Net::from_weights(self.spec, w, self.plain);
         let (mut ve, mut vf, mut vs) = (0.0, 0.0, 0.0);
-        for vb in &valid_batches {
-            let fr = make_frames(&valid_data, &spec.norm, vb, &plain);
-            let (le, lf, sp) = losses(&eval_net, &spec, &fr, cfg.loss);
-            let k = valid_batches.len() as f64;
+        let k = self.valid_batches.len() as f64;
+        for vb in self.valid_batches {
+            let fr = make_frames(self.valid_data, &self.spec.norm, vb, self.plain);
+            let (le, lf, sp) = losses(&eval_net, self.spec, &fr, self.cfg.loss);
             ve += le.into_scalar::<f32>() as f64 / k;
             vf += lf.into_scalar::<f32>() as f64 / k;
             vs += sp.into_scalar::<f32>() as f64 / k;
         }
-        let val = ve + lambda as f64 * vf / vs.max(1e-12);
+        let val = ve + self.lambda as f64 * vf / vs.max(1e-12);
         let val = if val.is_finite() { val } else { 1e30 };
-        let train_loss = loss_sum / cfg.iters.max(1) as f64;
-        state.history.push((
-            epoch + 1,
-            train_loss,
-            val,
-            state.lr,
-            gps,
-            vf / vs.max(1e-12),
-        ));
-        let blob = encode(&spec, &net.weights())?;
+        let rel = vf / vs.max(1e-12);
         // The validation loss is both the selection criterion and the plateau signal.
-        if state.end_epoch(epoch, val, val, cfg.patience) {
-            write_atomic(out, blob.bytes())?;
-        }
-        super::save_checkpoint(&dir, &blob, None, &optim, &state, &BOX_CURVE)?;
-        eprintln!(
-            "epoch {:3}: train loss {:.5}  valid L_encode {:.5}  L_forward {:.5} ({:.3} of the latents' spread {:.5})  best {:.5}  lr {:.2e}  {:.0} samples/s",
-            epoch + 1,
-            train_loss,
-            ve,
-            vf,
-            vf / vs.max(1e-12),
-            vs,
-            state.best.unwrap_or(f64::NAN),
-            state.lr,
-            gps
-        );
-        if state.since_best >= cfg.stop_patience {
-            eprintln!(
-                "stopping: no validation improvement for {} epochs",
-                cfg.stop_patience
-            );
-            break;
-        }
+        Ok(super::epochs::Validation {
+            select: val,
+            plateau: val,
+            column: rel,
+            describe: Box::new(move |best| {
+                format!(
+                    "valid L_encode {ve:.5}  L_forward {vf:.5} ({rel:.3} of the latents' spread {vs:.5})  best {best:.5}"
+                )
+            }),
+        })
     }
-    Ok(state)
 }

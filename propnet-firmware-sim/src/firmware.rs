@@ -18,7 +18,8 @@
 //! The box controller keeps one window entry per tick: a tick without a usable reading holds
 //! the last latent with the action applied.
 
-use crate::qemu::{self, LinkError, Reply};
+use crate::qemu::{self, Reply};
+use crate::SimError;
 use propnet_core::control::{LatentPlanner, Planner};
 use propnet_core::graph::MAX_STATE;
 use propnet_core::{Error, GraphGrad, Workspace};
@@ -168,32 +169,6 @@ pub struct LinkStats {
     pub budget: u64,
 }
 
-/// Why an episode of the bench did not run to its end.
-#[derive(Debug)]
-pub enum SimError {
-    /// The core refused (a corrupted blob at boot, a model that does not fit).
-    Core(Error),
-    /// The firmware in the loop failed.
-    Link(LinkError),
-}
-
-impl From<Error> for SimError {
-    fn from(e: Error) -> Self {
-        SimError::Core(e)
-    }
-}
-
-impl std::fmt::Display for SimError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            SimError::Core(e) => write!(f, "{e}"),
-            SimError::Link(e) => write!(f, "{e}"),
-        }
-    }
-}
-
-impl std::error::Error for SimError {}
-
 /// The simulated sensor bus, clock and bookkeeping shared by the task loops.
 struct Bench<'f> {
     faults: &'f Faults,
@@ -206,11 +181,13 @@ struct Bench<'f> {
     last: Option<Reading>,
     rep: Report,
     planned: usize,
-    budget_us: u64,
+    /// The tick budget in the clock's unit (µs of host time, or the firmware's
+    /// instructions when it is in the loop).
+    budget: u64,
 }
 
 impl<'f> Bench<'f> {
-    fn new(faults: &'f Faults, budget_us: u64) -> Self {
+    fn new(faults: &'f Faults, budget: u64) -> Self {
         Self {
             faults,
             noise_rng: Rng::new(faults.seed),
@@ -222,7 +199,7 @@ impl<'f> Bench<'f> {
                 ..Default::default()
             },
             planned: 0,
-            budget_us,
+            budget,
         }
     }
 
@@ -276,7 +253,7 @@ impl<'f> Bench<'f> {
     ) -> Command<P::Action> {
         let start = std::time::Instant::now();
         let overrun = self.faults.overrun_ticks.contains(&t);
-        let budget = self.budget_us;
+        let budget = self.budget;
         let mut clock = || {
             let us = start.elapsed().as_micros() as u64;
             if overrun {
@@ -323,7 +300,7 @@ impl<'f> Bench<'f> {
         };
         let link = self.rep.link.get_or_insert_with(|| LinkStats {
             instructions: (u64::MAX, 0.0, 0),
-            budget: self.budget_us,
+            budget: self.budget,
             ..Default::default()
         });
         link.ticks += 1;
@@ -442,9 +419,7 @@ pub fn run(
             let (iters, lr) = (settings.iters, settings.lr);
             let mpc = McuRopeMpc::new(model, mem, &task, settings)?;
             let fw = match firmware {
-                Some(elf) => {
-                    Some(qemu::Qemu::start(elf, &task, iters, lr, budget).map_err(SimError::Link)?)
-                }
+                Some(elf) => Some(qemu::Qemu::start(elf, &task, iters, lr, budget)?),
                 None => None,
             };
             rope_loop(Controller::new(mpc, budget), ep, faults, budget, fw)
@@ -476,9 +451,7 @@ fn rope_loop<P: Policy<Action = [[f32; 2]; 2]>>(
             None => bench.tick(t, &mut ctl, delivered.as_ref()),
             Some(q) => {
                 let overrun = faults.overrun_ticks.contains(&t);
-                let reply = q
-                    .tick(delivered.as_ref(), overrun)
-                    .map_err(SimError::Link)?;
+                let reply = q.tick(delivered.as_ref(), overrun)?;
                 let host = bench.tick_linked(t, &mut ctl, delivered.as_ref(), &reply);
                 // The firmware's command drives the plant.
                 Command {
@@ -502,7 +475,7 @@ fn rope_loop<P: Policy<Action = [[f32; 2]; 2]>>(
         vel = rope.step(&imp);
     }
     if let Some(q) = fw {
-        q.finish().map_err(SimError::Link)?;
+        q.finish()?;
     }
     Ok(bench.finish(rope::goal_mse(&rope.pos, &ep.goal)))
 }

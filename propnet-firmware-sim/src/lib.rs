@@ -16,6 +16,45 @@ pub mod qemu;
 pub use propnet_core;
 pub use propnet_tasks;
 
+/// Why an episode of the bench did not run to its end.
+#[derive(Debug)]
+pub enum SimError {
+    /// The core refused (a corrupted blob at boot, a model that does not fit).
+    Core(propnet_core::Error),
+    /// The firmware in the loop could not be built or started.
+    FirmwareStart(String),
+    /// It exited, or closed the link, before the episode ended.
+    FirmwareDied(String),
+    /// It did not answer this tick within [`qemu::TICK_TIMEOUT`] (and was killed).
+    FirmwareHung(usize),
+    /// It answered out of protocol.
+    FirmwareProtocol(String),
+}
+
+impl From<propnet_core::Error> for SimError {
+    fn from(e: propnet_core::Error) -> Self {
+        SimError::Core(e)
+    }
+}
+
+impl std::fmt::Display for SimError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SimError::Core(e) => write!(f, "{e}"),
+            SimError::FirmwareStart(s) => write!(f, "firmware did not start: {s}"),
+            SimError::FirmwareDied(s) => write!(f, "firmware died: {s}"),
+            SimError::FirmwareHung(t) => write!(
+                f,
+                "firmware did not answer tick {t} within {} s (killed)",
+                qemu::TICK_TIMEOUT.as_secs()
+            ),
+            SimError::FirmwareProtocol(s) => write!(f, "firmware answered out of protocol: {s}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
+
 /// Copies `bytes` into memory that lives for the rest of the program, 4-byte aligned (the
 /// blob's weights are read in place as f32): the simulated flash.
 pub fn leak_aligned(bytes: &[u8]) -> &'static [u8] {

@@ -98,7 +98,7 @@ struct Cli {
 const CRADLE_SPARE_TICKS: usize = 20;
 
 /// One episode's report, or the boot refusal.
-type Outcome = Result<firmware::Report, firmware::SimError>;
+type Outcome = Result<firmware::Report, propnet_firmware_sim::SimError>;
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
@@ -355,16 +355,16 @@ fn main() -> ExitCode {
                 }
                 js.push(j);
             }
-            Err(firmware::SimError::Link(err)) => {
-                eprintln!("propnet-firmware-sim: episode {e}: {err}");
-                return ExitCode::FAILURE;
-            }
-            Err(firmware::SimError::Core(err)) => {
+            Err(propnet_firmware_sim::SimError::Core(err)) => {
                 outln!("boot refused: {err}");
                 if cli.json {
                     outln!("{}", serde_json::json!({ "boot_refused": err.to_string() }));
                 }
                 return ExitCode::from(3);
+            }
+            Err(err) => {
+                eprintln!("propnet-firmware-sim: episode {e}: {err}");
+                return ExitCode::FAILURE;
             }
         }
     }

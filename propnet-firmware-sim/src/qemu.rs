@@ -6,6 +6,7 @@
 //! (QEMU `-icount shift=0`). A firmware that dies is an error with QEMU's exit status and its
 //! output; one that stops answering is killed after [`TICK_TIMEOUT`].
 
+use crate::SimError;
 use propnet_tasks::rope::RopeGoal;
 use propnet_tasks::tick::{Flags, Reading};
 use std::fmt::Write as _;
@@ -32,36 +33,6 @@ pub struct Reply {
     pub action: [[f32; 2]; 2],
 }
 
-/// Why the loop with the firmware failed.
-#[derive(Debug)]
-pub enum LinkError {
-    /// The firmware could not be built or started.
-    Start(String),
-    /// It exited, or closed the link, before the episode ended.
-    Died(String),
-    /// It did not answer within [`TICK_TIMEOUT`].
-    Hung(usize),
-    /// An answer that does not parse.
-    Protocol(String),
-}
-
-impl std::fmt::Display for LinkError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            LinkError::Start(s) => write!(f, "firmware did not start: {s}"),
-            LinkError::Died(s) => write!(f, "firmware died: {s}"),
-            LinkError::Hung(t) => write!(
-                f,
-                "firmware did not answer tick {t} within {} s (killed)",
-                TICK_TIMEOUT.as_secs()
-            ),
-            LinkError::Protocol(s) => write!(f, "firmware answered out of protocol: {s}"),
-        }
-    }
-}
-
-impl std::error::Error for LinkError {}
-
 /// The firmware directory of this crate.
 pub fn firmware_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware")
@@ -69,11 +40,11 @@ pub fn firmware_dir() -> PathBuf {
 
 /// Builds the closed-loop rope firmware embedding `blob` (a file); returns the ELF's path.
 /// Its own target directory, so that the bench build's is left as it is.
-pub fn build(blob: &Path) -> Result<PathBuf, LinkError> {
+pub fn build(blob: &Path) -> Result<PathBuf, SimError> {
     let dir = firmware_dir();
     let target = dir.join("target/loop");
     let blob = std::fs::canonicalize(blob)
-        .map_err(|e| LinkError::Start(format!("{}: {e}", blob.display())))?;
+        .map_err(|e| SimError::FirmwareStart(format!("{}: {e}", blob.display())))?;
     let out = Command::new("cargo")
         .args(["build", "--release", "-q"])
         .current_dir(&dir)
@@ -83,9 +54,9 @@ pub fn build(blob: &Path) -> Result<PathBuf, LinkError> {
         .env("CARGO_TARGET_DIR", &target)
         .env_remove("RUSTFLAGS")
         .output()
-        .map_err(|e| LinkError::Start(format!("cargo: {e}")))?;
+        .map_err(|e| SimError::FirmwareStart(format!("cargo: {e}")))?;
     if !out.status.success() {
-        return Err(LinkError::Start(format!(
+        return Err(SimError::FirmwareStart(format!(
             "cargo build in {} ({}):\n{}",
             dir.display(),
             out.status,
@@ -117,16 +88,19 @@ impl Qemu {
         iters: usize,
         lr: f32,
         budget: u64,
-    ) -> Result<Self, LinkError> {
-        let dir = tempfile::tempdir().map_err(|e| LinkError::Start(e.to_string()))?;
+    ) -> Result<Self, SimError> {
+        let dir = tempfile::tempdir().map_err(|e| SimError::FirmwareStart(e.to_string()))?;
         for name in ["to-firmware", "from-firmware"] {
             let p = dir.path().join(name);
             let st = Command::new("mkfifo")
                 .arg(&p)
                 .status()
-                .map_err(|e| LinkError::Start(format!("mkfifo: {e}")))?;
+                .map_err(|e| SimError::FirmwareStart(format!("mkfifo: {e}")))?;
             if !st.success() {
-                return Err(LinkError::Start(format!("mkfifo {}: {st}", p.display())));
+                return Err(SimError::FirmwareStart(format!(
+                    "mkfifo {}: {st}",
+                    p.display()
+                )));
             }
         }
         let mut child = Command::new("qemu-system-arm")
@@ -145,7 +119,7 @@ impl Qemu {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .map_err(|e| LinkError::Start(format!("qemu-system-arm: {e}")))?;
+            .map_err(|e| SimError::FirmwareStart(format!("qemu-system-arm: {e}")))?;
         // The firmware opens its reading end first; opening ours blocks until it does, so
         // a firmware that dies before is seen by a thread that can time out.
         let (tx, rx) = channel();
@@ -157,8 +131,8 @@ impl Qemu {
             if opener.is_finished() {
                 break opener
                     .join()
-                    .map_err(|_| LinkError::Start("pipe opener panicked".into()))?
-                    .map_err(|e| LinkError::Start(format!("to-firmware: {e}")))?;
+                    .map_err(|_| SimError::FirmwareStart("pipe opener panicked".into()))?
+                    .map_err(|e| SimError::FirmwareStart(format!("to-firmware: {e}")))?;
             }
             if let Ok(Some(st)) = child.try_wait() {
                 return Err(died(&mut child, st.to_string()));
@@ -199,12 +173,14 @@ impl Qemu {
         }
         match q.exchange(&line)?.as_str() {
             "ok" => Ok(q),
-            other => Err(LinkError::Protocol(format!("to the task: {other:?}"))),
+            other => Err(SimError::FirmwareProtocol(format!(
+                "to the task: {other:?}"
+            ))),
         }
     }
 
     /// Sends a line, returns the answer.
-    fn exchange(&mut self, line: &str) -> Result<String, LinkError> {
+    fn exchange(&mut self, line: &str) -> Result<String, SimError> {
         if writeln!(self.to, "{line}")
             .and_then(|()| self.to.flush())
             .is_err()
@@ -217,13 +193,13 @@ impl Qemu {
             Err(RecvTimeoutError::Timeout) => {
                 let _ = self.child.kill();
                 let _ = self.child.wait();
-                Err(LinkError::Hung(self.tick))
+                Err(SimError::FirmwareHung(self.tick))
             }
         }
     }
 
     /// The error of a firmware that closed the link: its exit status and output.
-    fn dead(&mut self) -> LinkError {
+    fn dead(&mut self) -> SimError {
         let st = match self.child.wait_timeout_or_kill() {
             Some(st) => st.to_string(),
             None => "still running; killed".into(),
@@ -233,7 +209,7 @@ impl Qemu {
 
     /// One tick: the reading (`None`: none arrived), and whether the bench injects an
     /// overrun.
-    pub fn tick(&mut self, reading: Option<&Reading>, overrun: bool) -> Result<Reply, LinkError> {
+    pub fn tick(&mut self, reading: Option<&Reading>, overrun: bool) -> Result<Reply, SimError> {
         let o = overrun as u8;
         let line = match reading {
             None => format!("D {o}"),
@@ -249,11 +225,11 @@ impl Qemu {
         };
         let ans = self.exchange(&line)?;
         self.tick += 1;
-        parse_reply(&ans).ok_or(LinkError::Protocol(ans))
+        parse_reply(&ans).ok_or(SimError::FirmwareProtocol(ans))
     }
 
     /// Ends the episode: the firmware exits with status 0, or the error says how it ended.
-    pub fn finish(mut self) -> Result<(), LinkError> {
+    pub fn finish(mut self) -> Result<(), SimError> {
         let _ = writeln!(self.to, "Q").and_then(|()| self.to.flush());
         match self.child.wait_timeout_or_kill() {
             Some(st) if st.success() => Ok(()),
@@ -288,7 +264,7 @@ fn parse_reply(s: &str) -> Option<Reply> {
 }
 
 /// A firmware that ended: its status, and what it printed.
-fn died(child: &mut Child, status: String) -> LinkError {
+fn died(child: &mut Child, status: String) -> SimError {
     let mut out = String::new();
     if let Some(mut s) = child.stdout.take() {
         let _ = std::io::Read::read_to_string(&mut s, &mut out);
@@ -296,7 +272,7 @@ fn died(child: &mut Child, status: String) -> LinkError {
     if let Some(mut s) = child.stderr.take() {
         let _ = std::io::Read::read_to_string(&mut s, &mut out);
     }
-    LinkError::Died(format!("QEMU exit status {status}; output:\n{out}"))
+    SimError::FirmwareDied(format!("QEMU exit status {status}; output:\n{out}"))
 }
 
 /// Waiting for a child with a deadline.

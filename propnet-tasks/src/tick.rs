@@ -123,7 +123,8 @@ pub struct Controller<P> {
 }
 
 impl<P: Policy> Controller<P> {
-    /// A controller over `policy` with a compute budget per tick, in the unit of the clock given to [`Controller::tick`] (MCU cycles, or µs of host time).
+    /// A controller over `policy` with a compute budget per tick, in the unit of the clock
+    /// given to [`Controller::tick`] (the MCU's instructions, or µs of host time).
     pub fn new(policy: P, budget: u64) -> Self {
         Self {
             policy,
@@ -133,15 +134,15 @@ impl<P: Policy> Controller<P> {
         }
     }
 
-    /// One tick: `reading` is the latest measurement (None if none arrived); `elapsed_us`
+    /// One tick: `reading` is the latest measurement (None if none arrived); `elapsed`
     /// reports the tick's compute time once planning is done (the MCU's clock, or the
     /// simulator's), judged against the budget given to [`Controller::new`].
     pub fn tick(
         &mut self,
         reading: Option<&Reading>,
-        elapsed_us: &mut dyn FnMut() -> u64,
+        elapsed: &mut dyn FnMut() -> u64,
     ) -> Command<P::Action> {
-        let cmd = self.decide(reading, elapsed_us);
+        let cmd = self.decide(reading, elapsed);
         self.policy.emitted(&cmd.action);
         cmd
     }
@@ -149,7 +150,7 @@ impl<P: Policy> Controller<P> {
     fn decide(
         &mut self,
         reading: Option<&Reading>,
-        elapsed_us: &mut dyn FnMut() -> u64,
+        elapsed: &mut dyn FnMut() -> u64,
     ) -> Command<P::Action> {
         let t = self.tick;
         self.tick += 1;
@@ -182,7 +183,7 @@ impl<P: Policy> Controller<P> {
         let cmd = match self.policy.act(t, r) {
             Err(_) => safe(Flags::PLAN_FAILED),
             // Late: the command would miss its slot; the plan stays as the next warm start.
-            Ok(_) if elapsed_us() > self.budget => safe(Flags::OVERRUN),
+            Ok(_) if elapsed() > self.budget => safe(Flags::OVERRUN),
             Ok(a) => Command {
                 action: a,
                 flags: Flags::default(),

@@ -57,6 +57,8 @@ accuracy() {
     done
     rec accuracy-rope-authors-train760 --note "original simulator" -- \
         propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 760 --json
+    rec accuracy-rope-authors-train700 --note "original simulator; the rope test split (rope_train 700-799): never trained or selected on by the rope runs to come (the shipped rope models saw 0-759)" -- \
+        propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 700 --json
     for m in models/rope-propnet.pnb target/authors/rope.pnb; do
         local l; l=$(basename "$m" .pnb); [ "$l" = rope ] && l=authors || l=propnet
         rec accuracy-rope-$l-selstart200 --note "our generator from the held-out starts; used to select" -- \

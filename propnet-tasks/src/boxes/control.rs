@@ -49,8 +49,9 @@ pub struct BoxMpc<'b, 'w> {
 
 impl<'b, 'w> BoxMpc<'b, 'w> {
     /// An MPC with `model` in `mem` towards the pile whose visible boxes are `goal_visible`
-    /// (the goal latent is their encoding); the plan starts at `settings.guess`. A model of another kind, latent
-    /// width or history, or one whose encoder or roller gradient does not fit, is refused.
+    /// (the goal latent is their encoding); the plan starts at `settings.guess`. A model of
+    /// another kind, latent width or history, or one whose encoder or roller gradient does
+    /// not fit, is refused.
     pub fn new(
         model: Model<'b>,
         mem: MpcMemory<'w>,

@@ -81,7 +81,8 @@ pub struct MpcSettings {
     /// Adaptation learning rate.
     pub adapt_lr: f32,
     /// The relations of the model's graph: the one it was trained on ([`RopeMpc::new`]
-    /// refuses another layout than the blob records; [`graph_for`](super::graph_for) picks the blob's).
+    /// refuses another layout than the blob records; [`graph_for`](super::graph_for) picks
+    /// the blob's).
     pub graph: RopeGraph,
     /// Planning horizon: [`HORIZON`] or [`MCU_HORIZON`] (the planner's memory is sized
     /// by it at compile time).

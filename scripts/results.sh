@@ -44,11 +44,10 @@ accuracy() {
     done
     rec accuracy-cradle-authors-gen2028 --note "$gen" -- propnet eval --model target/authors/cradle.pnb \
         --data target/data/cradle_valid2028.safetensors --limit 100 --json
-    for m in models/cradle-propnet.pnb target/authors/cradle.pnb; do
-        local l; l=$(basename "$m" .pnb); [ "$l" = cradle ] && l=authors || l=propnet
-        rec accuracy-cradle-$l-train66 --note "original simulator; never trained or selected on" -- \
-            propnet eval --model "$m" --data "$D/cradle_train.safetensors" --from 66 --json
-    done
+    rec accuracy-cradle-authors-train66 --note "original simulator; never trained or selected on" -- \
+        propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train.safetensors" --from 66 --json
+    rec accuracy-cradle-propnet-extra500 --note "original simulator; the test split of the cradle runs: never trained or selected on" -- \
+        propnet eval --model models/cradle-propnet.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-cradle-authors-extra500 --note "original simulator; the test split of the cradle runs" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     for m in propnet in mcu; do

@@ -44,7 +44,10 @@ const fn parse(s: &str) -> usize {
     let mut i = 0;
     let mut v = 0;
     while i < b.len() {
-        assert!(b[i].is_ascii_digit(), "a build-time setting is not a decimal integer");
+        assert!(
+            b[i].is_ascii_digit(),
+            "a build-time setting is not a decimal integer"
+        );
         v = v * 10 + (b[i] - b'0') as usize;
         i += 1;
     }
@@ -334,28 +337,29 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
         });
         let spent = clock.instructions(clock.now() - t0);
         let a = cmd.action;
-        let sent = match seen {
-            Some(c) => link.send(format_args!(
-                "C {} {} {} {:08x} {:08x} {:08x} {:08x}",
-                cmd.flags.0,
-                c,
-                spent,
-                a[0][0].to_bits(),
-                a[0][1].to_bits(),
-                a[1][0].to_bits(),
-                a[1][1].to_bits()
-            )),
-            None => link.send(format_args!(
-                "C {} - {} {:08x} {:08x} {:08x} {:08x}",
-                cmd.flags.0,
-                spent,
-                a[0][0].to_bits(),
-                a[0][1].to_bits(),
-                a[1][0].to_bits(),
-                a[1][1].to_bits()
-            )),
-        };
+        let sent = link.send(format_args!(
+            "C {} {} {} {:08x} {:08x} {:08x} {:08x}",
+            cmd.flags.0,
+            ClockField(seen),
+            spent,
+            a[0][0].to_bits(),
+            a[0][1].to_bits(),
+            a[1][0].to_bits(),
+            a[1][1].to_bits()
+        ));
         sent.unwrap_or_else(|_| fail("host link"));
+    }
+}
+
+/// The clock field of a `C` line: the value the overrun check read, or `-` when it did not run.
+struct ClockField(Option<u64>);
+
+impl core::fmt::Display for ClockField {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            Some(c) => write!(f, "{c}"),
+            None => f.write_str("-"),
+        }
     }
 }
 

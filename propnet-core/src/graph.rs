@@ -2,6 +2,7 @@
 //! relations (receiver, sender, relation attributes). Capacity is a const generic.
 
 use crate::error::{Error, Result};
+use crate::part::Part;
 
 /// Largest per-object state a graph can hold (box pushing uses 6).
 pub const MAX_STATE: usize = 8;
@@ -71,7 +72,7 @@ fn copy_checked(dst: &mut [f32], src: &[f32], what: &'static str, len: usize) ->
             found: src.len(),
         });
     }
-    dst[..len].copy_from_slice(src);
+    crate::part::copy(dst, src);
     Ok(())
 }
 
@@ -176,30 +177,40 @@ impl<const N: usize, const R: usize> Graph<N, R> {
 
     fn check_obj(&self, i: usize) -> Result<()> {
         if i >= self.n_obj {
-            return Err(Error::GraphNoSuchObject {
-                index: i,
-                count: self.n_obj,
-            });
+            return Err(self.no_such_object(i));
         }
         Ok(())
+    }
+
+    fn no_such_object(&self, i: usize) -> Error {
+        Error::GraphNoSuchObject {
+            index: i,
+            count: self.n_obj,
+        }
     }
 
     /// Overwrites the state of object `i`.
     pub fn set_state(&mut self, i: usize, state: &[f32]) -> Result<()> {
         self.check_obj(i)?;
-        copy_checked(&mut self.state[i], state, "state", self.dims.state)
+        let err = self.no_such_object(i);
+        let row = self.state.get_mut(i).ok_or(err)?;
+        copy_checked(row, state, "state", self.dims.state)
     }
 
     /// Overwrites the attributes of object `i`.
     pub fn set_attr(&mut self, i: usize, attr: &[f32]) -> Result<()> {
         self.check_obj(i)?;
-        copy_checked(&mut self.attr[i], attr, "attr", self.dims.attr)
+        let err = self.no_such_object(i);
+        let row = self.attr.get_mut(i).ok_or(err)?;
+        copy_checked(row, attr, "attr", self.dims.attr)
     }
 
     /// Overwrites the action of object `i`.
     pub fn set_action(&mut self, i: usize, action: &[f32]) -> Result<()> {
         self.check_obj(i)?;
-        copy_checked(&mut self.action[i], action, "action", self.dims.action)
+        let err = self.no_such_object(i);
+        let row = self.action.get_mut(i).ok_or(err)?;
+        copy_checked(row, action, "action", self.dims.action)
     }
 
     /// State of object `i` (length `dims().state`), or `None` if it does not exist.
@@ -228,40 +239,40 @@ impl<const N: usize, const R: usize> Graph<N, R> {
     }
 
     pub(crate) fn receivers(&self) -> &[u16] {
-        &self.receivers[..self.n_rel]
+        self.receivers.part(..self.n_rel)
     }
 
     pub(crate) fn senders(&self) -> &[u16] {
-        &self.senders[..self.n_rel]
+        self.senders.part(..self.n_rel)
     }
 
     /// Relation attributes as rows of stride [`MAX_REL_ATTR`].
     pub(crate) fn rel_attr_rows(&self) -> &[f32] {
-        self.rel_attr[..self.n_rel].as_flattened()
+        self.rel_attr.part(..self.n_rel).as_flattened()
     }
 
     pub(crate) fn state_rows(&self) -> &[[f32; MAX_STATE]] {
-        &self.state[..self.n_obj]
+        self.state.part(..self.n_obj)
     }
 
     pub(crate) fn state_rows_mut(&mut self) -> &mut [[f32; MAX_STATE]] {
-        &mut self.state[..self.n_obj]
+        self.state.part_mut(..self.n_obj)
     }
 
     pub(crate) fn attr_rows(&self) -> &[[f32; MAX_ATTR]] {
-        &self.attr[..self.n_obj]
+        self.attr.part(..self.n_obj)
     }
 
     pub(crate) fn action_rows_mut(&mut self) -> &mut [[f32; MAX_ACTION]] {
-        &mut self.action[..self.n_obj]
+        self.action.part_mut(..self.n_obj)
     }
 
     pub(crate) fn attr_rows_mut(&mut self) -> &mut [[f32; MAX_ATTR]] {
-        &mut self.attr[..self.n_obj]
+        self.attr.part_mut(..self.n_obj)
     }
 
     pub(crate) fn action_rows(&self) -> &[[f32; MAX_ACTION]] {
-        &self.action[..self.n_obj]
+        self.action.part(..self.n_obj)
     }
 }
 

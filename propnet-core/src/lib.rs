@@ -62,6 +62,7 @@ pub mod error;
 pub mod graph;
 pub mod model;
 pub mod nn;
+mod part;
 
 pub use blob::{write_blob, ModelKind, ModelSpec};
 pub use error::{Error, Result};

@@ -556,6 +556,7 @@ pub fn run_cradle(
         model,
         (&mut ws, &mut planner),
         target,
+        Default::default(),
         start_deg.to_radians(),
         lr,
     )?;

@@ -8,9 +8,12 @@
 //!   period, a defined outcome for every fault) for the rope, the cradle and box pushing.
 //! - [`qemu`]: the firmware in the loop: the rope controller inside the Cortex-M4F firmware
 //!   under QEMU, tick for tick against the host's copy.
+//! - [`panics`]: the panic-path check of that firmware's tick and model load, over its
+//!   disassembly.
 #![deny(missing_docs)]
 
 pub mod firmware;
+pub mod panics;
 pub mod qemu;
 
 pub use propnet_core;

@@ -89,6 +89,11 @@ struct Cli {
     /// cycle).
     #[arg(long, default_value_t = 3_360_000)]
     budget_instructions: u64,
+    /// Rope --mcu: instead of running episodes, build the closed-loop firmware and check
+    /// that nothing its model load and control tick reach can panic (the call graph of its
+    /// disassembly, `arm-none-eabi-objdump`); exit status 1 if something can.
+    #[arg(long)]
+    panic_path: bool,
     /// Print one JSON object of the numbers as the last line.
     #[arg(long)]
     json: bool,
@@ -108,8 +113,8 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     }
-    if cli.qemu && !(matches!(cli.task, Task::Rope) && cli.mcu) {
-        eprintln!("propnet-firmware-sim: --qemu runs the rope's microcontroller configuration: --task rope --mcu");
+    if (cli.qemu || cli.panic_path) && !(matches!(cli.task, Task::Rope) && cli.mcu) {
+        eprintln!("propnet-firmware-sim: --qemu and --panic-path are for the rope's microcontroller configuration: --task rope --mcu");
         return ExitCode::from(2);
     }
     let seed = cli.seed;
@@ -123,6 +128,35 @@ fn main() -> ExitCode {
             Task::Rope => "models/rope-propnet.pnb",
         })
     });
+    if cli.panic_path {
+        let report = propnet_firmware_sim::qemu::build(&model)
+            .and_then(|elf| propnet_firmware_sim::panics::check_elf(&elf));
+        return match report {
+            Ok(r) => {
+                outln!("{r}");
+                if cli.json {
+                    outln!(
+                        "{}",
+                        serde_json::json!({
+                            "reachable_functions": r.reachable,
+                            "panic_branches": r.sites.len(),
+                            "indirect_calls": r.indirect.len(),
+                            "missing_roots": r.missing,
+                        })
+                    );
+                }
+                if r.clean() {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::FAILURE
+                }
+            }
+            Err(e) => {
+                eprintln!("propnet-firmware-sim: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let blob = match propnet_firmware_sim::read_flash(&model) {
         Ok(b) => b,
         Err(e) => {

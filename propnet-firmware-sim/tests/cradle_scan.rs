@@ -18,6 +18,7 @@ fn scan_moves_to_the_cheapest_angle() {
         Model::from_blob(blob).unwrap(),
         (&mut ws, &mut planner),
         target,
+        Default::default(),
         45f32.to_radians(),
         0.1,
     )

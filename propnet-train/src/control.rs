@@ -50,6 +50,8 @@ pub struct CradleTask {
     pub scan: usize,
     /// Seed of the target angles.
     pub seed: u64,
+    /// How the cost reads the right ball's highest height, and over how many steps.
+    pub cost: propnet_tasks::cradle::CostSettings,
 }
 
 impl Default for CradleTask {
@@ -61,6 +63,7 @@ impl Default for CradleTask {
             start_deg: 45.0,
             scan: 0,
             seed: 2019,
+            cost: Default::default(),
         }
     }
 }
@@ -110,6 +113,7 @@ pub fn run_cradle(
             model.clone(),
             (&mut ws, &mut planner),
             target,
+            task.cost,
             start,
             task.lr,
         )?;
@@ -232,6 +236,20 @@ pub fn cradle_report(
         },
         CRADLE_HORIZON
     ));
+    let c = &task.cost;
+    s.push_str(&format!(
+        "cost: ({} of the right ball over the first {} predicted steps - target)^2; d(height)/d(angle) bounded at {} per rad before Adam\n",
+        match c.reading {
+            propnet_tasks::cradle::HeightReading::Peak => "highest y",
+            propnet_tasks::cradle::HeightReading::Apex => "highest apex height y + |v|^2 / 2g",
+        },
+        c.until,
+        if c.slope_bound.is_finite() {
+            format!("{}", c.slope_bound)
+        } else {
+            "no bound".into()
+        }
+    ));
     s.push_str(&format!(
         "memory per planner: workspace {} bytes (Workspace<{CRADLE_N}, {CRADLE_R}, {CRADLE_GRAD_F}>) + planner {} bytes (Planner<{CRADLE_N}, {CRADLE_R}, {CRADLE_HORIZON}>: the {CRADLE_HORIZON} predicted states, plan, Adam moments)\n",
         propnet_core::Workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>::BYTES,
@@ -249,6 +267,14 @@ pub fn cradle_report(
     let mut js = serde_json::Map::new();
     js.insert("task".into(), "cradle".into());
     js.insert("targets".into(), task.targets.into());
+    js.insert(
+        "slope_bound_per_rad".into(),
+        if task.cost.slope_bound.is_finite() {
+            serde_json::json!(task.cost.slope_bound)
+        } else {
+            serde_json::Value::Null
+        },
+    );
     let mut found_first = Vec::new();
     for ((label, _), r) in blobs.iter().zip(results) {
         let (out, per_iter) = r?;
@@ -296,6 +322,167 @@ pub fn cradle_report(
         ));
     }
     if json {
+        s.push_str(&serde_json::Value::Object(js).to_string());
+        s.push('\n');
+    }
+    Ok(s)
+}
+
+/// One release angle of a cradle sweep: the right ball's peak height over the horizon,
+/// the step it peaks at, and the peak's slope in the angle.
+#[derive(Clone, Copy, Debug)]
+pub struct SweepPoint {
+    /// Peak height of the right ball.
+    pub peak: f64,
+    /// Step of the peak (1-based).
+    pub argmax: usize,
+    /// d(peak)/d(angle), per degree (the model's gradient through the rollout; the ground
+    /// truth's by central differences of 0.01°).
+    pub slope: f64,
+}
+
+/// The ground truth's sweep point at `theta_deg` over `steps` steps.
+pub fn true_sweep_point(theta_deg: f64, steps: usize) -> SweepPoint {
+    let mut c = propnet_tasks::cradle::Cradle::new(Default::default(), theta_deg);
+    let nb = c.params.balls;
+    let (mut peak, mut argmax) = (f64::NEG_INFINITY, 0);
+    for t in 0..steps {
+        c.step();
+        let y = c.positions()[nb - 1][1];
+        if y > peak {
+            (peak, argmax) = (y, t + 1);
+        }
+    }
+    let h = 0.01;
+    let slope = (true_peak(theta_deg + h, steps) - true_peak(theta_deg - h, steps)) / (2.0 * h);
+    SweepPoint {
+        peak,
+        argmax,
+        slope,
+    }
+}
+
+/// The model's sweep point at `theta_deg`: one rollout of [`CRADLE_HORIZON`] steps and its
+/// gradient, through the planner the cradle task uses.
+fn model_sweep_point(
+    engine: &mut propnet_core::Engine<'_, '_, CRADLE_N, CRADLE_R, CRADLE_GRAD_F>,
+    planner: &mut Planner<CRADLE_N, CRADLE_R, CRADLE_HORIZON>,
+    cost: &propnet_tasks::cradle::CostSettings,
+    theta_deg: f64,
+) -> Result<SweepPoint> {
+    let (g, dpos) = propnet_tasks::cradle::start_graph(theta_deg.to_radians())?;
+    // Target far below: cost = (peak - target)^2, so d(cost) = 2 (peak - target) d(peak).
+    let target = -1000.0f32;
+    let mut obj = cost.objective(target);
+    planner.cost_and_grad(engine, &mut (), &g, &mut obj)?;
+    let (peak, argmax) = (obj.max(), obj.argmax());
+    let d0 = planner.initial_state_grad()[0];
+    let dcost = d0[0] as f64 * dpos[0] + d0[1] as f64 * dpos[1];
+    Ok(SweepPoint {
+        peak: peak as f64,
+        argmax,
+        slope: dcost / (2.0 * (peak - target) as f64) * std::f64::consts::PI / 180.0,
+    })
+}
+
+/// `propnet control --task cradle --sweep STEP`: for release angles from 10° to 80° every
+/// `step_deg`, the right ball's peak height, the step of the peak and the peak's slope in
+/// the angle, for the ground truth and each model: where the planner's cost has the shape
+/// gradient descent needs (one peak rising with the angle) and where it does not. With
+/// `json`, the last line is one JSON object of the columns.
+pub fn cradle_sweep(
+    models: &[(String, std::path::PathBuf)],
+    cost: &propnet_tasks::cradle::CostSettings,
+    step_deg: f64,
+    json: bool,
+) -> Result<String> {
+    if step_deg.is_nan() || step_deg <= 0.0 {
+        return Err(HostError::Input("--sweep needs a positive step".into()));
+    }
+    let angles: Vec<f64> = (0..)
+        .map(|k| 10.0 + step_deg * k as f64)
+        .take_while(|a| *a <= 80.0 + 1e-9)
+        .collect();
+    let truth: Vec<SweepPoint> = angles
+        .iter()
+        .map(|a| true_sweep_point(*a, CRADLE_HORIZON))
+        .collect();
+    let blobs = models
+        .iter()
+        .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let results = on_threads(&blobs, angles.len() as u64, |(_, blob), bar| {
+        let model = blob.model()?;
+        let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>();
+        let mut engine = propnet_core::Engine::new(model, &mut ws)?;
+        let mut planner = Box::new(Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::new(
+            propnet_tasks::cradle::DIMS,
+        ));
+        angles
+            .iter()
+            .map(|a| {
+                let p = model_sweep_point(&mut engine, &mut planner, cost, *a);
+                bar.inc(1);
+                p
+            })
+            .collect::<Result<Vec<_>>>()
+    });
+    let mut cols = vec![("truth".to_string(), truth)];
+    for ((label, _), r) in blobs.iter().zip(results) {
+        cols.push((label.clone(), r?));
+    }
+    let mut s = format!(
+        "cradle sweep: the right ball's peak height over {CRADLE_HORIZON} steps from release angles \
+         10-80 deg, the step of the peak and d(peak)/d(angle) per degree (the models' gradient \
+         through the rollout, the truth's by central differences)\n\n| angle |"
+    );
+    for (l, _) in &cols {
+        s.push_str(&format!(" {l}: peak | step | slope |"));
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|---|---|".repeat(cols.len()));
+    s.push('\n');
+    for (i, a) in angles.iter().enumerate() {
+        s.push_str(&format!("| {a:.1} |"));
+        for (_, c) in &cols {
+            let p = c[i];
+            s.push_str(&format!(" {:.3} | {} | {:.4} |", p.peak, p.argmax, p.slope));
+        }
+        s.push('\n');
+    }
+    // Where the peak does not rise with the angle (the cost's gradient points the wrong way).
+    for (l, c) in &cols {
+        let bad: Vec<String> = angles
+            .iter()
+            .zip(c)
+            .filter(|(_, p)| p.slope.is_nan() || p.slope <= 0.0)
+            .map(|(a, _)| format!("{a:.1}"))
+            .collect();
+        s.push_str(&format!(
+            "{l}: slope <= 0 at {} of {} angles{}
+",
+            bad.len(),
+            angles.len(),
+            if bad.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", bad.join(", "))
+            }
+        ));
+    }
+    if json {
+        let mut js = serde_json::Map::new();
+        js.insert("angles_deg".into(), serde_json::json!(angles));
+        for (l, c) in &cols {
+            js.insert(
+                l.clone(),
+                serde_json::json!({
+                    "peak": c.iter().map(|p| p.peak).collect::<Vec<_>>(),
+                    "argmax": c.iter().map(|p| p.argmax).collect::<Vec<_>>(),
+                    "slope_per_deg": c.iter().map(|p| p.slope).collect::<Vec<_>>(),
+                }),
+            );
+        }
         s.push_str(&serde_json::Value::Object(js).to_string());
         s.push('\n');
     }

@@ -36,6 +36,7 @@ enum Cmd {
     Demo(cli::demo::Args),
     Control(cli::control::Args),
     BoxLatent(cli::box_latent::Args),
+    Curve(cli::curve::Args),
 }
 
 fn run(cli: Cli) -> Result<(), HostError> {
@@ -56,6 +57,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
         Cmd::Demo(a) => cli::demo::run(a),
         Cmd::Control(a) => cli::control::run(a),
         Cmd::BoxLatent(a) => cli::box_latent::run(a),
+        Cmd::Curve(a) => cli::curve::run(a),
     }
 }
 

@@ -147,7 +147,7 @@ pub fn xy_plot(
     }
     if log_y {
         draw!(builder
-            .build_cartesian_2d(x0..x1, (y0 * 0.9..y1 * 1.1).log_scale())
+            .build_cartesian_2d(x0..x1, (y0 / 1.5..y1 * 1.5).log_scale())
             .map_err(|e| err(e.to_string()))?);
     } else {
         draw!(builder

@@ -555,6 +555,69 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
         provenance(&mut s, &refs.iter().map(|&(_, n)| n).collect::<Vec<_>>());
     }
 
+    // Training progress against samples seen (`propnet curve`).
+    let curves: Vec<(usize, &Named)> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| kind(&n.record) == "curve")
+        .collect();
+    if !curves.is_empty() {
+        s.push_str(
+            "## Training against samples seen\n\n\
+             `propnet curve`: a run's validation rollout MSE (the selection criterion, on \
+             rollouts held out from training) and its speed per epoch, from its checkpoint's \
+             history, with reference models at the samples their own training saw.\n\n",
+        );
+        for &(i, n) in &curves {
+            used[i] = true;
+            let o = &n.record.output;
+            let _ = writeln!(s, "### `{}`\n", n.name);
+            for flag in ["--png", "--speed-png"] {
+                if let Some(png) = arg(&n.record.command, flag) {
+                    let rel = png.strip_prefix("docs/").unwrap_or(png);
+                    let _ = writeln!(s, "![{flag}]({rel})\n");
+                }
+            }
+            let per = o["samples_per_epoch"].as_f64().unwrap_or(0.0);
+            let epochs: Vec<f64> = numbers(&o["epoch"]);
+            let valid = numbers(&o["valid_mean"]);
+            let speed = numbers(&o["graphs_per_s"]);
+            let best = o["best_epoch"].as_f64().unwrap_or(0.0);
+            s.push_str("| epoch | samples seen (M) | validation MSE (mean) | graphs/s |\n|---|---|---|---|\n");
+            let last = epochs.last().copied().unwrap_or(0.0);
+            for ((e, v), g) in epochs.iter().zip(&valid).zip(&speed) {
+                if (*e as usize) % 20 == 0 || *e == 1.0 || *e == best || *e == last {
+                    let _ = writeln!(
+                        s,
+                        "| {}{} | {} | {} | {} |",
+                        *e as usize,
+                        if *e == best { " (best)" } else { "" },
+                        num(e * per / 1e6),
+                        num(*v),
+                        num(*g)
+                    );
+                }
+            }
+            for r in o["references"].as_array().into_iter().flatten() {
+                let f = |k: &str| r[k].as_f64().map_or("?".into(), num);
+                let _ = writeln!(
+                    s,
+                    "| {} | {} | {} (median {}) | — |",
+                    r["label"].as_str().unwrap_or("?"),
+                    num(r["samples"].as_f64().unwrap_or(0.0) / 1e6),
+                    f("mean"),
+                    f("median")
+                );
+            }
+            let _ = writeln!(
+                s,
+                "\nMean training speed over the epochs: {} graphs/s.\n",
+                o["mean_graphs_per_s"].as_f64().map_or("?".into(), num)
+            );
+            provenance(&mut s, &[n]);
+        }
+    }
+
     // Memory and work per model (`propnet info`).
     let infos: Vec<(usize, &Named)> = records
         .iter()
@@ -803,11 +866,11 @@ pub fn headline(records: &[Named]) -> String {
             "7.85 / 336.46 (their test set)",
         ),
         (
-            "cradle: 1000-step position MSE on `cradle_train` 66–199 (original scene; IN trained on them)",
+            "cradle: 1000-step position MSE on `cradle_train_extra` 500–599 (original scene; never trained or selected on by our PropNet; IN trained on them)",
             [
-                "accuracy-cradle-propnet-train66",
+                "accuracy-cradle-propnet-extra500",
                 "",
-                "accuracy-cradle-authors-train66",
+                "accuracy-cradle-authors-extra500",
             ],
             "—",
         ),

@@ -295,3 +295,27 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
     assert_eq!(alone.counts, linked.counts);
     eprintln!("firmware in the loop: {link:?}, goal MSE {}", linked.metric);
 }
+
+/// Nothing the loop firmware's model load, MPC binding and control tick reach can panic:
+/// the call graph of its thumbv7em binary, from those functions, has no branch into a panic
+/// and no indirect call it cannot follow.
+#[test]
+fn the_control_tick_has_no_panic_path() {
+    if !firmware_tools() {
+        return;
+    }
+    if !program_runs("arm-none-eabi-objdump") {
+        skip(
+            "panic-path check (the loop firmware's disassembly)",
+            "arm-none-eabi-objdump",
+            "`apt-get install binutils-arm-none-eabi`",
+        );
+        return;
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
+    let elf = propnet_firmware_sim::qemu::build(&path).expect("the loop firmware builds");
+    let report = propnet_firmware_sim::panics::check_elf(&elf).expect("objdump reads the ELF");
+    assert!(report.missing.is_empty(), "{report}");
+    assert!(report.reachable > 10, "{report}");
+    assert!(report.clean(), "{report}");
+}

@@ -156,21 +156,25 @@ impl ModelSpec {
     /// `(first layer, layer count)` of MLP `m` in the layer table. Only meaningful after
     /// [`ModelSpec::validate`] succeeded.
     pub fn mlp_range(&self, m: usize) -> (usize, usize) {
-        let start: usize = self.mlps[..m].iter().map(|&c| c as usize).sum();
-        (start, self.mlps[m] as usize)
+        let start: usize = self.mlps.iter().take(m).map(|&c| c as usize).sum();
+        (start, self.mlps.get(m).map_or(0, |&c| c as usize))
+    }
+
+    /// The first and the last layer of MLP `m` (`None` for an empty or missing MLP).
+    fn mlp_ends(&self, m: usize) -> Option<(&LayerSpec, &LayerSpec)> {
+        let (s, c) = self.mlp_range(m);
+        let layers = self.layers.get(s..s + c)?;
+        Some((layers.first()?, layers.last()?))
     }
 
     fn mlp_in_out(&self, m: usize) -> (usize, usize) {
-        let (s, c) = self.mlp_range(m);
-        (
-            self.layers[s].n_in as usize,
-            self.layers[s + c - 1].n_out as usize,
-        )
+        self.mlp_ends(m)
+            .map_or((0, 0), |(a, b)| (a.n_in as usize, b.n_out as usize))
     }
 
     fn expect_in(&self, m: usize, expected: usize) -> Result<()> {
         let (s, _) = self.mlp_range(m);
-        let found = self.layers[s].n_in as u32;
+        let found = self.mlp_ends(m).map_or(0, |(a, _)| a.n_in as u32);
         if found as usize != expected {
             return Err(Error::BlobShape {
                 layer: s as u16,
@@ -183,7 +187,7 @@ impl ModelSpec {
 
     fn expect_out(&self, m: usize, expected: usize) -> Result<()> {
         let (s, c) = self.mlp_range(m);
-        let found = self.layers[s + c - 1].n_out as u32;
+        let found = self.mlp_ends(m).map_or(0, |(_, b)| b.n_out as u32);
         if found as usize != expected {
             return Err(Error::BlobShape {
                 layer: (s + c - 1) as u16,
@@ -361,8 +365,9 @@ impl ModelSpec {
         }
         for m in 0..self.mlps.len() {
             let (s, c) = self.mlp_range(m);
-            for k in s + 1..s + c {
-                let (prev, cur) = (self.layers[k - 1], self.layers[k]);
+            let layers = self.layers.get(s..s + c).unwrap_or_default();
+            for (k, pair) in (s + 1..).zip(layers.windows(2)) {
+                let (prev, cur) = (pair[0], pair[1]);
                 if prev.n_out != cur.n_in {
                     return Err(Error::BlobShape {
                         layer: k as u16,

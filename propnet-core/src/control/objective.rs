@@ -78,8 +78,15 @@ impl<const N: usize> Objective<N> for GoalL2<N> {
     }
 }
 
-/// L2 to a target height: `(max over t of state[object][coord] - target)^2`, e.g. the right
-/// ball of a cradle reaching a height. The gradient flows to the step of the maximum.
+/// L2 to a target height: `(max over t of h_t - target)^2`, e.g. the right ball of a cradle
+/// reaching a height. The gradient flows to the step of the maximum.
+///
+/// The height read at step `t` is the state's coordinate `coord` (`y`), or with
+/// [`TargetHeight::apex`] the apex height `y + (vx^2 + vy^2) / (2 g)`: where a body of that
+/// energy swinging or flying freely under gravity `g` comes to rest (the `[x, y, vx, vy]`
+/// layout: velocities at coordinates 2 and 3). The apex is reached as soon as the body has
+/// its energy, so the rollout can stop there ([`TargetHeight::until`]) instead of following
+/// the body up.
 #[derive(Clone, Debug)]
 pub struct TargetHeight {
     /// The object whose height counts.
@@ -88,25 +95,61 @@ pub struct TargetHeight {
     pub coord: usize,
     /// The target height.
     pub target: f32,
+    /// Gravity of the apex reading; 0: the plain height.
+    pub gravity: f32,
+    /// Only the states after steps `1..=until` count.
+    pub until: usize,
     argmax: usize,
     max: f32,
 }
 
 impl TargetHeight {
-    /// A target height for `object`'s coordinate `coord`.
+    /// A target height for `object`'s coordinate `coord`, over the whole rollout.
     pub const fn new(object: usize, coord: usize, target: f32) -> Self {
         Self {
             object,
             coord,
             target,
+            gravity: 0.0,
+            until: usize::MAX,
             argmax: 0,
             max: f32::NEG_INFINITY,
         }
     }
 
+    /// Reads the apex height under gravity `g` (> 0) instead of the height.
+    pub const fn apex(mut self, g: f32) -> Self {
+        self.gravity = g;
+        self
+    }
+
+    /// Counts only the states after the first `until` steps.
+    pub const fn until(mut self, until: usize) -> Self {
+        self.until = until;
+        self
+    }
+
     /// The highest predicted value of the last rollout.
     pub fn max(&self) -> f32 {
         self.max
+    }
+
+    /// The step (1-based) of the highest predicted value of the last rollout (0: none).
+    pub fn argmax(&self) -> usize {
+        self.argmax
+    }
+
+    /// The height read from one object's state, and its velocity coordinates' weight
+    /// `1 / g` in it (0 for the plain height).
+    fn read(&self, s: &[f32; MAX_STATE]) -> Option<(f32, f32)> {
+        let y = *s.get(self.coord)?;
+        if self.gravity > 0.0 {
+            let inv = 1.0 / self.gravity;
+            let (vx, vy) = (*s.get(2)?, *s.get(3)?);
+            Some((y + 0.5 * (vx * vx + vy * vy) * inv, inv))
+        } else {
+            Some((y, 0.0))
+        }
     }
 }
 
@@ -114,10 +157,10 @@ impl<const N: usize> Objective<N> for TargetHeight {
     fn prepare(&mut self, traj: &[[[f32; MAX_STATE]; N]]) {
         self.max = f32::NEG_INFINITY;
         self.argmax = 0;
-        for (t, s) in traj.iter().enumerate() {
-            if let Some(v) = s.get(self.object).and_then(|o| o.get(self.coord)) {
-                if *v > self.max {
-                    self.max = *v;
+        for (t, s) in traj.iter().take(self.until).enumerate() {
+            if let Some((v, _)) = s.get(self.object).and_then(|o| self.read(o)) {
+                if v > self.max {
+                    self.max = v;
                     self.argmax = t + 1;
                 }
             }
@@ -127,18 +170,24 @@ impl<const N: usize> Objective<N> for TargetHeight {
     fn stage(
         &self,
         t: usize,
-        _state: &[[f32; MAX_STATE]; N],
+        state: &[[f32; MAX_STATE]; N],
         grad: &mut [[f32; MAX_STATE]; N],
     ) -> f32 {
         if t != self.argmax {
             return 0.0;
         }
         let d = self.max - self.target;
-        if let Some(g) = grad
-            .get_mut(self.object)
-            .and_then(|o| o.get_mut(self.coord))
-        {
-            *g += 2.0 * d;
+        let (Some(s), Some(g)) = (state.get(self.object), grad.get_mut(self.object)) else {
+            return d * d;
+        };
+        let inv = self.read(s).map_or(0.0, |r| r.1);
+        if let Some(gy) = g.get_mut(self.coord) {
+            *gy += 2.0 * d;
+        }
+        if inv > 0.0 {
+            for (gk, v) in g.iter_mut().zip(s).skip(2).take(2) {
+                *gk += 2.0 * d * v * inv;
+            }
         }
         d * d
     }

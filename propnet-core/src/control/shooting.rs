@@ -6,6 +6,7 @@ use super::objective::{Objective, Relations};
 use crate::error::{Error, Result};
 use crate::graph::{Graph, GraphDims, MAX_ACTION, MAX_ATTR, MAX_STATE};
 use crate::model::{Engine, GraphGrad};
+use crate::part::{copy, Part};
 
 /// How to plan: iterations, step size, which objects' actions are controls, and bounds.
 #[derive(Clone, Debug)]
@@ -130,16 +131,12 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         rel: &mut impl Relations<N, R>,
     ) -> Result<()> {
         self.graph.clone_from(g0);
-        if t > 0 {
-            let n = self.graph.n_objects();
-            self.graph
-                .state_rows_mut()
-                .copy_from_slice(&self.traj[t - 1][..n]);
+        if let Some(prev) = t.checked_sub(1).and_then(|p| self.traj.get(p)) {
+            copy(self.graph.state_rows_mut(), prev);
         }
-        let n = self.graph.n_objects();
-        self.graph
-            .action_rows_mut()
-            .copy_from_slice(&self.plan[t][..n]);
+        if let Some(plan) = self.plan.get(t) {
+            copy(self.graph.action_rows_mut(), plan);
+        }
         rel.update(&mut self.graph)
     }
 
@@ -155,7 +152,7 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         for t in 0..T {
             self.load_step(g0, t, rel)?;
             let mut next = [[0f32; MAX_STATE]; N];
-            engine.predict_next(&self.graph, &mut next[..n])?;
+            engine.predict_next(&self.graph, next.part_mut(..n))?;
             self.traj[t] = next;
         }
         Ok(())
@@ -202,7 +199,7 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
             c += obj.stage(t + 1, &self.traj[t], &mut dstate);
             self.load_step(g0, t, rel)?;
             self.grad.clear();
-            engine.step_vjp(&self.graph, &dstate[..n], &mut self.grad)?;
+            engine.step_vjp(&self.graph, dstate.part(..n), &mut self.grad)?;
             self.dplan[t] = self.grad.action;
             dstate = self.grad.state;
             for (a, g) in self.dattr.iter_mut().zip(&self.grad.attr) {

@@ -5,6 +5,7 @@ use super::{carve, max_out, partial, vanilla, Model};
 use crate::blob::ModelKind;
 use crate::error::{Error, Result};
 use crate::graph::{Graph, MAX_ACTION, MAX_ATTR, MAX_REL_ATTR, MAX_STATE};
+use crate::part::{copy, Part};
 
 /// The activation memory of inference: an arena of `F` f32, for graphs of at most `N`
 /// objects and `R` relations. Its size is fixed at compile time and it can be a `static`:
@@ -203,7 +204,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         let norm = &spec.norm;
         let with_action = spec.kind != ModelKind::PartialObs;
         let d = spec.object_input();
-        let x = &mut self.ws.arena[..g.n_objects() * d];
+        let x = self.ws.arena.part_mut(..g.n_objects() * d);
         let rows = g
             .attr_rows()
             .iter()
@@ -216,17 +217,19 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
             let mut c = 0;
             let mut put = |v: f32, s: &crate::blob::Stat| {
                 bad |= !v.is_finite();
-                row[c] = (v - s.mean) / s.std;
+                if let Some(x) = row.get_mut(c) {
+                    *x = (v - s.mean) / s.std;
+                }
                 c += 1;
             };
-            for (v, s) in attr[..MAX_ATTR].iter().zip(&norm.attr) {
+            for (v, s) in attr.part(..MAX_ATTR).iter().zip(&norm.attr) {
                 put(*v, s);
             }
-            for (v, s) in state[..MAX_STATE].iter().zip(&norm.state) {
+            for (v, s) in state.part(..MAX_STATE).iter().zip(&norm.state) {
                 put(*v, s);
             }
             if with_action {
-                for (v, s) in action[..MAX_ACTION].iter().zip(&norm.action) {
+                for (v, s) in action.part(..MAX_ACTION).iter().zip(&norm.action) {
                     put(*v, s);
                 }
             }
@@ -236,7 +239,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         }
         let rad = spec.dims.rel_attr as usize;
         for (k, row) in g.rel_attr_rows().chunks_exact(MAX_REL_ATTR).enumerate() {
-            if row[..rad].iter().any(|v| !v.is_finite()) {
+            if row.part(..rad).iter().any(|v| !v.is_finite()) {
                 return Err(Error::InputRelationNotFinite { index: k });
             }
         }
@@ -307,21 +310,22 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         let out = self.predict(g)?;
         let mut bad = None;
         for (i, ((row, st), nx)) in out
-            .chunks_exact(pos)
+            .chunks_exact(pos.max(1))
             .zip(g.state_rows())
             .zip(next.iter_mut())
             .enumerate()
         {
             *nx = *st;
-            for k in 0..pos {
-                let s = &vel[k];
-                let v = row[k] * s.std + s.mean;
-                let p = st[k] + v * dt;
+            let (np, nv) = nx.split_at_mut(pos.min(MAX_STATE));
+            let terms = row.iter().zip(vel.iter()).zip(st.iter());
+            for (((o, s), x), (np, nv)) in terms.zip(np.iter_mut().zip(nv.iter_mut())) {
+                let v = o * s.std + s.mean;
+                let p = x + v * dt;
                 if !(v.is_finite() && p.is_finite()) && bad.is_none() {
                     bad = Some(i);
                 }
-                nx[k] = p;
-                nx[pos + k] = v;
+                *np = p;
+                *nv = v;
             }
         }
         match bad {
@@ -335,8 +339,8 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
     pub fn step(&mut self, g: &mut Graph<N, R>) -> Result<()> {
         let mut next = [[0f32; MAX_STATE]; N];
         let n = g.n_objects();
-        self.predict_next(g, &mut next[..n])?;
-        g.state_rows_mut().copy_from_slice(&next[..n]);
+        self.predict_next(g, next.part_mut(..n))?;
+        g.state_rows_mut().copy_from_slice(next.part(..n));
         Ok(())
     }
 
@@ -364,7 +368,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         if with_decode {
             let gd = GraphIn {
                 n,
-                x: &enc[..n * z],
+                x: enc.part(..n * z),
                 ..gi
             };
             partial::decode(model, &gd, arena, dec);
@@ -432,8 +436,9 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
         let norm = &model.spec().norm.action;
         let regions = carve(&mut self.ws.arena, plan(model, 0, 0).sizes).ok_or(err)?;
         let [.., input, ra, rb, out] = regions;
-        input[..h * z].copy_from_slice(latents);
-        for (dst, src) in input[h * z..]
+        copy(input.part_mut(..h * z), latents);
+        for (dst, src) in input
+            .part_mut(h * z..)
             .chunks_exact_mut(a.max(1))
             .zip(actions.chunks_exact(a.max(1)))
         {

@@ -13,6 +13,7 @@ use crate::blob::{ModelKind, Stat};
 use crate::error::{Error, Result};
 use crate::graph::{Graph, MAX_ACTION, MAX_ATTR, MAX_REL_ATTR, MAX_STATE};
 use crate::nn::{mlp_act_floats, mlp_backward, mlp_forward_save};
+use crate::part::{copy, Part};
 
 /// Gradients with respect to every input of a [`Graph<N, R>`], in the graph's raw units.
 #[derive(Clone, Debug)]
@@ -108,11 +109,12 @@ fn unnormalise_row(
     norm: (&[Stat], &[Stat], &[Stat]),
     rows: (&mut [f32], &mut [f32], &mut [f32]),
 ) {
-    let mut c = 0;
+    let mut dx = dx.iter();
     for (stats, dst) in [(norm.0, rows.0), (norm.1, rows.1), (norm.2, rows.2)] {
         for (g, s) in dst.iter_mut().zip(stats) {
-            *g += dx[c] / s.std;
-            c += 1;
+            if let Some(v) = dx.next() {
+                *g += v / s.std;
+            }
         }
     }
 }
@@ -178,15 +180,16 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         // d out = (d v' + d p' dt) std_v and d p += d p'.
         let fill = |d: &mut [f32]| {
             for (drow, row) in d.chunks_exact_mut(pos.max(1)).zip(dnext) {
-                for k in 0..pos {
-                    drow[k] = (row[pos + k] + row[k] * dt) * vstd[k];
+                let (p, v) = row.split_at(pos.min(row.len()));
+                for (((dk, pk), vk), sk) in drow.iter_mut().zip(p).zip(v).zip(&vstd) {
+                    *dk = (vk + pk * dt) * sk;
                 }
             }
         };
         self.dynamics_vjp(g, fill, grad)?;
         for (gs, row) in grad.state.iter_mut().zip(dnext) {
-            for k in 0..pos {
-                gs[k] += row[k];
+            for (a, b) in gs.iter_mut().zip(row).take(pos) {
+                *a += b;
             }
         }
         Ok(())
@@ -341,8 +344,9 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
             });
         };
         let norm = &model.spec().norm.action;
-        input[..h * z].copy_from_slice(latents);
-        for (dst, src) in input[h * z..]
+        copy(input.part_mut(..h * z), latents);
+        for (dst, src) in input
+            .part_mut(h * z..)
             .chunks_exact_mut(a.max(1))
             .zip(actions.chunks_exact(a.max(1)))
         {
@@ -353,12 +357,12 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         mlp_forward_save(acts, input, n_in, mlp, 1);
         dinput.fill(0.0);
         mlp_backward(dinput, n_in, dout, acts, mlp, 1, dpre, ga, gb);
-        for (d, g) in dlatents.iter_mut().zip(&dinput[..h * z]) {
+        for (d, g) in dlatents.iter_mut().zip(dinput.part(..h * z)) {
             *d += *g;
         }
         for (drow, grow) in dactions
             .chunks_exact_mut(a.max(1))
-            .zip(dinput[h * z..].chunks_exact(a.max(1)))
+            .zip(dinput.part(h * z..).chunks_exact(a.max(1)))
         {
             for ((d, g), s) in drow.iter_mut().zip(grow).zip(norm) {
                 *d += *g / s.std;
@@ -388,24 +392,29 @@ fn add_input_grads<const N: usize, const R: usize>(
         dims.action as usize
     };
     let norm = &spec.norm;
-    for i in 0..n {
+    let rows = grad
+        .attr
+        .iter_mut()
+        .zip(grad.state.iter_mut())
+        .zip(grad.action.iter_mut());
+    for (i, ((ga, gs), gact)) in rows.enumerate().take(n) {
         unnormalise_row(
-            &dx[i * d..(i + 1) * d],
+            dx.part(i * d..(i + 1) * d),
             (
                 &norm.attr,
                 &norm.state,
-                &norm.action[..nact.min(norm.action.len())],
+                norm.action.part(..nact.min(norm.action.len())),
             ),
-            (
-                &mut grad.attr[i][..na],
-                &mut grad.state[i][..ns],
-                &mut grad.action[i][..nact],
-            ),
+            (ga.part_mut(..na), gs.part_mut(..ns), gact.part_mut(..nact)),
         );
     }
     let rad = dims.rel_attr as usize;
-    for (k, row) in drel.chunks_exact(MAX_REL_ATTR).take(r).enumerate() {
-        for (g, v) in grad.rel_attr[k][..rad].iter_mut().zip(row) {
+    for (row, gr) in drel
+        .chunks_exact(MAX_REL_ATTR)
+        .take(r)
+        .zip(grad.rel_attr.iter_mut())
+    {
+        for (g, v) in gr.part_mut(..rad).iter_mut().zip(row) {
             *g += *v;
         }
     }

@@ -12,7 +12,8 @@ pub use grad::GraphGrad;
 use crate::blob::spec::{ModelSpec, MAX_LAYERS, MAX_MLPS};
 use crate::blob::{parse, ModelKind, Relations};
 use crate::error::{Error, Result};
-use crate::nn::Linear;
+use crate::nn::{Layers, Linear};
+use crate::part::Part;
 use heapless::Vec;
 
 /// A model read from a blob: the spec and every layer, whose weights stay in the blob
@@ -33,8 +34,8 @@ impl<'a> Model<'a> {
         let mut off = 0usize;
         for l in &spec.layers {
             let (i, o) = (l.n_in as usize, l.n_out as usize);
-            let w = &parsed.weights[off..off + i * o];
-            let b = &parsed.weights[off + i * o..off + i * o + o];
+            let w = parsed.weights.part(off..off + i * o);
+            let b = parsed.weights.part(off + i * o..off + i * o + o);
             off += i * o + o;
             // Cannot fail: validate() bounded the table at MAX_LAYERS.
             let _ = linears.push(Linear {
@@ -46,8 +47,10 @@ impl<'a> Model<'a> {
             });
         }
         let mut mlp_start = [0usize; MAX_MLPS + 1];
-        for (m, &c) in spec.mlps.iter().enumerate() {
-            mlp_start[m + 1] = mlp_start[m] + c as usize;
+        let mut start = 0;
+        for (slot, &c) in mlp_start.iter_mut().skip(1).zip(spec.mlps.iter()) {
+            start += c as usize;
+            *slot = start;
         }
         Ok(Self {
             spec,
@@ -81,7 +84,10 @@ impl<'a> Model<'a> {
 
     /// The layers of MLP `m` (in the kind's order, see [`ModelKind`]).
     pub(crate) fn mlp(&self, m: usize) -> &[Linear<'a>] {
-        &self.linears[self.mlp_start[m]..self.mlp_start[m + 1]]
+        match (self.mlp_start.get(m), self.mlp_start.get(m + 1)) {
+            (Some(&a), Some(&b)) => self.linears.part(a..b),
+            _ => &[],
+        }
     }
 
     /// Multiply-adds of one forward step on a graph of `n` objects and `r` relations, as
@@ -127,8 +133,10 @@ pub(crate) fn carve<const K: usize>(buf: &mut [f32], sizes: [usize; K]) -> Optio
         return None;
     }
     let mut rest = buf;
-    Some(core::array::from_fn(|i| {
-        let (a, b) = core::mem::take(&mut rest).split_at_mut(sizes[i]);
+    Some(sizes.map(|size| {
+        let (a, b) = core::mem::take(&mut rest)
+            .split_at_mut_checked(size)
+            .unwrap_or_default();
         rest = b;
         a
     }))
@@ -176,7 +184,7 @@ pub(crate) fn relation_tail_scatter(
 ) {
     let ee = layers.last().map_or(first.n_out, |l| l.n_out);
     if first.relu {
-        crate::nn::relu_inplace(&mut ra[..mb * first.n_out]);
+        crate::nn::relu_inplace(ra.part_mut(..mb * first.n_out));
     }
     let eff: &[f32] = if mlp_tail(ra, rb, layers, mb, false) {
         ra
@@ -200,13 +208,13 @@ pub(crate) fn relation_mlp_save(
     (k0, k1): (usize, usize),
 ) -> usize {
     let mb = k1 - k0;
-    let l0 = &mlp[0];
+    let l0 = mlp.first_layer();
     let w1 = l0.n_out;
-    let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
+    let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
     crate::nn::fill_rows(acts, l0.b, mb); // (mb, w1)
     crate::nn::gather_add(acts, pe.0, recv, w1);
     crate::nn::gather_add(acts, pe.1, send, w1);
-    let attrs = &g.rel_attr[k0 * crate::graph::MAX_REL_ATTR..];
+    let attrs = g.rel_attr.part(k0 * crate::graph::MAX_REL_ATTR..);
     let wa = l0.rows(2 * d, 2 * d + g.rad);
     crate::nn::matmul_acc(acts, attrs, crate::graph::MAX_REL_ATTR, wa, mb, g.rad, w1);
     if let Some((p3, p4)) = ph {
@@ -214,7 +222,7 @@ pub(crate) fn relation_mlp_save(
         crate::nn::gather_add(acts, p4, send, w1);
     }
     crate::nn::mlp_finish_save(acts, mlp, mb, false);
-    crate::nn::mlp_act_floats(mlp, mb) - mb * mlp[mlp.len() - 1].n_out
+    crate::nn::mlp_act_floats(mlp, mb) - mb * mlp.last_layer().n_out
 }
 
 /// Backward of the `[x_receiver, x_sender, attr]` part of a relation first layer `l0` on one
@@ -231,10 +239,10 @@ pub(crate) fn relation_input_backward(
     drel: &mut [f32],
 ) {
     let (mb, w1) = (k1 - k0, l0.n_out);
-    crate::nn::scatter_add(dq.0, dpb, &g.recv[k0..k1], w1);
-    crate::nn::scatter_add(dq.1, dpb, &g.send[k0..k1], w1);
+    crate::nn::scatter_add(dq.0, dpb, g.recv.part(k0..k1), w1);
+    crate::nn::scatter_add(dq.1, dpb, g.send.part(k0..k1), w1);
     let wa = l0.rows(2 * d, 2 * d + g.rad);
-    let dr = &mut drel[k0 * crate::graph::MAX_REL_ATTR..];
+    let dr = drel.part_mut(k0 * crate::graph::MAX_REL_ATTR..);
     crate::nn::matmul_t_acc(dr, crate::graph::MAX_REL_ATTR, dpb, wa, mb, g.rad, w1);
 }
 

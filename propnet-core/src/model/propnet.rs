@@ -14,8 +14,9 @@ use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
     fill_rows, gather_add, linear_forward, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
     mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project, relu_backward,
-    relu_inplace, scatter_add, Linear,
+    relu_inplace, scatter_add, Layers, Linear,
 };
+use crate::part::{copy, Part};
 
 /// Number of object-level buffers: `a, b, c_o, h, agg, p1, p2, oc`.
 const OBJ_BUFS: usize = 8;
@@ -40,13 +41,22 @@ fn mlps<'m, 'a>(model: &'m Model<'a>, m: usize) -> [&'m [Linear<'a>]; 5] {
 /// Row widths of the module's buffers: `(object-level, relation-level)`.
 fn widths(model: &Model<'_>, m: usize) -> ([usize; OBJ_BUFS], [usize; REL_BUFS]) {
     let [oe, re, rp, op, _] = mlps(model, m);
-    let last = |x: &[Linear<'_>]| x[x.len() - 1].n_out;
+    let last = |x: &[Linear<'_>]| x.last_layer().n_out;
     let pp = max_out(model, &[m, m + 3, m + 4]);
-    let proj = re[0].n_out.max(rp[0].n_out);
+    let proj = re.first_layer().n_out.max(rp.first_layer().n_out);
     let e = last(op);
-    let obj = [pp, pp, last(oe), e, last(rp), proj, proj, op[0].n_out];
+    let obj = [
+        pp,
+        pp,
+        last(oe),
+        e,
+        last(rp),
+        proj,
+        proj,
+        op.first_layer().n_out,
+    ];
     let rr = max_out(model, &[m + 1, m + 2]);
-    (obj, [rr, rr, rp[0].n_out])
+    (obj, [rr, rr, rp.first_layer().n_out])
 }
 
 /// Relation-level buffers in floats: the two scratch blocks hold [`REL_BLOCK`] rows, the
@@ -72,22 +82,23 @@ pub(crate) fn multiply_adds(
 ) -> usize {
     let [oe, re, rp, op, pr] = mlps(model, m);
     let sum = |x: &[Linear<'_>]| x.iter().map(|l| l.n_in * l.n_out).sum::<usize>();
-    let d = oe[0].n_in;
-    let rad = re[0].n_in - 2 * d;
-    let wcr = re[re.len() - 1].n_out;
-    let wco = oe[oe.len() - 1].n_out;
-    let e = op[op.len() - 1].n_out;
-    let ee = rp[rp.len() - 1].n_out;
-    let mut total = n * sum(oe) + 2 * n * d * re[0].n_out + r * rad * re[0].n_out;
-    total += r * (sum(re) - re[0].n_in * re[0].n_out);
-    total += r * wcr * rp[0].n_out + n * wco * op[0].n_out;
-    let rp_tail = sum(rp) - rp[0].n_in * rp[0].n_out;
-    let op_tail = sum(op) - op[0].n_in * op[0].n_out;
+    let d = oe.first_layer().n_in;
+    let rad = re.first_layer().n_in - 2 * d;
+    let wcr = re.last_layer().n_out;
+    let wco = oe.last_layer().n_out;
+    let e = op.last_layer().n_out;
+    let ee = rp.last_layer().n_out;
+    let mut total =
+        n * sum(oe) + 2 * n * d * re.first_layer().n_out + r * rad * re.first_layer().n_out;
+    total += r * (sum(re) - re.first_layer().n_in * re.first_layer().n_out);
+    total += r * wcr * rp.first_layer().n_out + n * wco * op.first_layer().n_out;
+    let rp_tail = sum(rp) - rp.first_layer().n_in * rp.first_layer().n_out;
+    let op_tail = sum(op) - op.first_layer().n_in * op.first_layer().n_out;
     for step in 0..steps {
         if step > 0 {
-            total += 2 * n * e * rp[0].n_out;
+            total += 2 * n * e * rp.first_layer().n_out;
         }
-        total += r * rp_tail + n * ee * op[0].n_out + n * op_tail;
+        total += r * rp_tail + n * ee * op.first_layer().n_out + n * op_tail;
     }
     total + n * sum(pr)
 }
@@ -132,28 +143,28 @@ pub(crate) fn forward(
         return;
     };
     let [oe, re, rp, op, pr] = mlps(model, m);
-    let d = oe[0].n_in;
+    let d = oe.first_layer().n_in;
 
     // c_o = f_O^enc(x)                                             (n, wco)
     mlp_forward(c_o, a, b, g.x, d, oe, n);
-    let wco = oe[oe.len() - 1].n_out;
+    let wco = oe.last_layer().n_out;
 
     // c_r = f_R^enc([x_recv, x_send, attr]), then crel = W_c · c_r + b, the step-invariant
     // part of the relation propagator, in blocks of REL_BLOCK relations.     (r, wr)
-    let l0 = &re[0];
+    let l0 = re.first_layer();
     let w1 = l0.n_out;
     project(p1, g.x, d, l0.rows(0, d), n, d, w1); // (n, w1)
     project(p2, g.x, d, l0.rows(d, 2 * d), n, d, w1); // (n, w1)
-    let wcr = re[re.len() - 1].n_out;
-    let rp0 = &rp[0];
+    let wcr = re.last_layer().n_out;
+    let rp0 = rp.first_layer();
     let wr = rp0.n_out;
     for (k0, k1) in blocks(r) {
         let mb = k1 - k0;
-        let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
+        let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
         fill_rows(ra, l0.b, mb); // (mb, w1)
         gather_add(ra, p1, recv, w1);
         gather_add(ra, p2, send, w1);
-        let attrs = &g.rel_attr[k0 * MAX_REL_ATTR..];
+        let attrs = g.rel_attr.part(k0 * MAX_REL_ATTR..);
         matmul_acc(
             ra,
             attrs,
@@ -164,28 +175,28 @@ pub(crate) fn forward(
             w1,
         );
         if l0.relu {
-            relu_inplace(&mut ra[..mb * w1]);
+            relu_inplace(ra.part_mut(..mb * w1));
         }
-        let cr: &[f32] = if mlp_tail(ra, rb, &re[1..], mb, false) {
+        let cr: &[f32] = if mlp_tail(ra, rb, re.part(1..), mb, false) {
             ra
         } else {
             rb
         }; // (mb, wcr)
-        let cb = &mut crel[k0 * wr..k1 * wr];
+        let cb = crel.part_mut(k0 * wr..k1 * wr);
         fill_rows(cb, rp0.b, mb);
         matmul_acc(cb, cr, wcr, rp0.rows(0, wcr), mb, wcr, wr);
     }
 
     // oc = W_c · c_o + b  (the step-invariant part of the object propagator)       (n, wo)
-    let op0 = &op[0];
+    let op0 = op.first_layer();
     let wo = op0.n_out;
     fill_rows(oc, op0.b, n);
     matmul_acc(oc, c_o, wco, op0.rows(0, wco), n, wco, wo);
 
-    let e = op[op.len() - 1].n_out;
-    let ee = rp[rp.len() - 1].n_out;
-    let op_last_relu = op[op.len() - 1].relu;
-    h[..n * e].fill(0.0); // h^0 = 0                                   (n, e)
+    let e = op.last_layer().n_out;
+    let ee = rp.last_layer().n_out;
+    let op_last_relu = op.last_layer().relu;
+    h.part_mut(..n * e).fill(0.0); // h^0 = 0                                   (n, e)
     for step in 0..steps {
         // e_k = f_R(c_r, h_recv, h_send), summed into its receiver:
         // agg_i = sum of e_k over relations received by i, in relation order.   (n, ee)
@@ -193,42 +204,42 @@ pub(crate) fn forward(
             project(p1, h, e, rp0.rows(wcr, wcr + e), n, e, wr); // (n, wr)
             project(p2, h, e, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr); // (n, wr)
         }
-        agg[..n * ee].fill(0.0);
+        agg.part_mut(..n * ee).fill(0.0);
         for (k0, k1) in blocks(r) {
             let mb = k1 - k0;
-            let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
-            ra[..mb * wr].copy_from_slice(&crel[k0 * wr..k1 * wr]); // (mb, wr)
+            let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
+            copy(ra.part_mut(..mb * wr), crel.part(k0 * wr..k1 * wr)); // (mb, wr)
             if step > 0 {
                 gather_add(ra, p1, recv, wr);
                 gather_add(ra, p2, send, wr);
             }
-            relation_tail_scatter(ra, rb, rp0, &rp[1..], mb, recv, agg);
+            relation_tail_scatter(ra, rb, rp0, rp.part(1..), mb, recv, agg);
         }
         // h = act(f_O(c_o, agg) + h)                            (n, e)
-        a[..n * wo].copy_from_slice(&oc[..n * wo]);
+        copy(a.part_mut(..n * wo), oc.part(..n * wo));
         matmul_acc(a, agg, ee, op0.rows(wco, wco + ee), n, ee, wo);
         let yv: &[f32] = if op.len() == 1 {
             a
         } else {
             if op0.relu {
-                relu_inplace(&mut a[..n * wo]);
+                relu_inplace(a.part_mut(..n * wo));
             }
-            if mlp_tail(a, b, &op[1..], n, true) {
+            if mlp_tail(a, b, op.part(1..), n, true) {
                 a
             } else {
                 b
             }
         };
-        for (hv, yv) in h[..n * e].iter_mut().zip(&yv[..n * e]) {
+        for (hv, yv) in h.part_mut(..n * e).iter_mut().zip(yv.part(..n * e)) {
             *hv += *yv;
         }
         if op_last_relu {
-            relu_inplace(&mut h[..n * e]);
+            relu_inplace(h.part_mut(..n * e));
         }
     }
     // out = f_O^out(h)                                             (n, out)
     if pr.len() == 1 {
-        linear_forward(out, h, e, &pr[0], n);
+        linear_forward(out, h, e, pr.first_layer(), n);
     } else {
         mlp_forward(out, a, b, h, e, pr, n);
     }
@@ -249,10 +260,14 @@ const GRAD_BUFS: usize = 24;
 /// Floats of each backward buffer for the module at MLP `m`.
 fn grad_sizes(model: &Model<'_>, m: usize, steps: usize, n: usize, r: usize) -> [usize; GRAD_BUFS] {
     let [oe, re, rp, op, pr] = mlps(model, m);
-    let last = |x: &[Linear<'_>]| x[x.len() - 1].n_out;
+    let last = |x: &[Linear<'_>]| x.last_layer().n_out;
     let sum = |x: &[Linear<'_>]| x.iter().map(|l| l.n_out).sum::<usize>();
     let (wco, wcr, e, ee) = (last(oe), last(re), last(op), last(rp));
-    let (w1, wr, wo) = (re[0].n_out, rp[0].n_out, op[0].n_out);
+    let (w1, wr, wo) = (
+        re.first_layer().n_out,
+        rp.first_layer().n_out,
+        op.first_layer().n_out,
+    );
     let proj = w1.max(wr);
     let maxw = max_out(model, &[m, m + 1, m + 2, m + 3, m + 4]);
     let rb = r.min(REL_BLOCK);
@@ -302,14 +317,14 @@ fn rel_prop_save(
     (k0, k1): (usize, usize),
 ) -> usize {
     let mb = k1 - k0;
-    let wr = rp[0].n_out;
-    acts[..mb * wr].copy_from_slice(&crel[k0 * wr..k1 * wr]); // (mb, wr)
+    let wr = rp.first_layer().n_out;
+    copy(acts.part_mut(..mb * wr), crel.part(k0 * wr..k1 * wr)); // (mb, wr)
     if let Some((q1, q2)) = q {
-        gather_add(acts, q1, &g.recv[k0..k1], wr);
-        gather_add(acts, q2, &g.send[k0..k1], wr);
+        gather_add(acts, q1, g.recv.part(k0..k1), wr);
+        gather_add(acts, q2, g.send.part(k0..k1), wr);
     }
     mlp_finish_save(acts, rp, mb, false);
-    mlp_act_floats(rp, mb) - mb * rp[rp.len() - 1].n_out
+    mlp_act_floats(rp, mb) - mb * rp.last_layer().n_out
 }
 
 /// The object propagator `oc + agg · W_agg` then its layers, the last activation left for
@@ -322,12 +337,12 @@ fn obj_prop_save(
     (wco, ee): (usize, usize),
     n: usize,
 ) -> usize {
-    let op0 = &op[0];
+    let op0 = op.first_layer();
     let wo = op0.n_out;
-    acts[..n * wo].copy_from_slice(&oc[..n * wo]); // (n, wo)
+    copy(acts.part_mut(..n * wo), oc.part(..n * wo)); // (n, wo)
     matmul_acc(acts, agg, ee, op0.rows(wco, wco + ee), n, ee, wo);
     mlp_finish_save(acts, op, n, true);
-    mlp_act_floats(op, n) - n * op[op.len() - 1].n_out
+    mlp_act_floats(op, n) - n * op.last_layer().n_out
 }
 
 /// Backward of [`forward`]: given `dout(n, out_width)`, the gradient of a scalar loss with
@@ -355,12 +370,12 @@ pub(crate) fn backward(
         return;
     };
     let [oe, re, rp, op, pr] = mlps(model, m);
-    let last = |x: &[Linear<'_>]| x[x.len() - 1].n_out;
-    let d = oe[0].n_in;
+    let last = |x: &[Linear<'_>]| x.last_layer().n_out;
+    let d = oe.first_layer().n_in;
     let (wco, wcr, e, ee) = (last(oe), last(re), last(op), last(rp));
-    let (l0, rp0, op0) = (&re[0], &rp[0], &op[0]);
+    let (l0, rp0, op0) = (re.first_layer(), rp.first_layer(), op.first_layer());
     let (w1, wr, wo) = (l0.n_out, rp0.n_out, op0.n_out);
-    let op_last_relu = op[op.len() - 1].relu;
+    let op_last_relu = op.last_layer().relu;
     let ne = n * e;
 
     // ---- forward again, keeping h^l, agg^l and crel ----
@@ -371,76 +386,87 @@ pub(crate) fn backward(
     for blk in blocks(r) {
         let mb = blk.1 - blk.0;
         let off = relation_mlp_save(racts, re, (pe1, pe2), None, g, d, blk); // c_r (mb, wcr)
-        let cb = &mut crel[blk.0 * wr..blk.1 * wr]; // (mb, wr)
+        let cb = crel.part_mut(blk.0 * wr..blk.1 * wr); // (mb, wr)
         fill_rows(cb, rp0.b, mb);
-        matmul_acc(cb, &racts[off..], wcr, rp0.rows(0, wcr), mb, wcr, wr);
+        matmul_acc(cb, racts.part(off..), wcr, rp0.rows(0, wcr), mb, wcr, wr);
     }
     fill_rows(oc, op0.b, n); // (n, wo)
-    matmul_acc(oc, &co_acts[co..], wco, op0.rows(0, wco), n, wco, wo);
-    hs[..ne].fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
+    matmul_acc(oc, co_acts.part(co..), wco, op0.rows(0, wco), n, wco, wo);
+    hs.part_mut(..ne).fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
     for step in 0..steps {
-        let (done, next) = hs.split_at_mut((step + 1) * ne);
-        let hprev = &done[step * ne..];
+        let (done, next) = hs.split_at_mut_checked((step + 1) * ne).unwrap_or_default();
+        let hprev = done.part(step * ne..);
         if step > 0 {
             project(q1, hprev, e, rp0.rows(wcr, wcr + e), n, e, wr); // (n, wr)
             project(q2, hprev, e, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr); // (n, wr)
         }
-        let agg = &mut aggs[step * n * ee..(step + 1) * n * ee]; // (n, ee)
+        let agg = aggs.part_mut(step * n * ee..(step + 1) * n * ee); // (n, ee)
         agg.fill(0.0);
         for blk in blocks(r) {
             let mb = blk.1 - blk.0;
             let q = (step > 0).then_some((&*q1, &*q2));
             let off = rel_prop_save(racts, rp, crel, q, g, blk);
-            scatter_add(agg, &racts[off..off + mb * ee], &g.recv[blk.0..blk.1], ee);
+            scatter_add(
+                agg,
+                racts.part(off..off + mb * ee),
+                g.recv.part(blk.0..blk.1),
+                ee,
+            );
         }
         let yo = obj_prop_save(oacts, op, oc, agg, (wco, ee), n);
-        for ((hn, hp), y) in next[..ne].iter_mut().zip(hprev).zip(&oacts[yo..]) {
+        for ((hn, hp), y) in next
+            .part_mut(..ne)
+            .iter_mut()
+            .zip(hprev)
+            .zip(oacts.part(yo..))
+        {
             *hn = *hp + *y;
         }
         if op_last_relu {
-            relu_inplace(&mut next[..ne]);
+            relu_inplace(next.part_mut(..ne));
         }
     }
-    mlp_forward_save(pacts, &hs[steps * ne..], e, pr, n); // out (n, out)
+    mlp_forward_save(pacts, hs.part(steps * ne..), e, pr, n); // out (n, out)
 
     // ---- backward ----
-    dh[..ne].fill(0.0); // d h^L                                     (n, e)
+    dh.part_mut(..ne).fill(0.0); // d h^L                                     (n, e)
     mlp_backward(dh, e, dout, pacts, pr, n, dpre, ga, gb);
-    doc[..n * wo].fill(0.0);
-    dcrel[..r * wr].fill(0.0);
+    doc.part_mut(..n * wo).fill(0.0);
+    dcrel.part_mut(..r * wr).fill(0.0);
     for step in (0..steps).rev() {
-        let hprev = &hs[step * ne..(step + 1) * ne];
-        let hnext = &hs[(step + 1) * ne..(step + 2) * ne];
+        let hprev = hs.part(step * ne..(step + 1) * ne);
+        let hnext = hs.part((step + 1) * ne..(step + 2) * ne);
         // h^{l+1} = act(h^l + y): dh becomes d(h^l + y), which is also d h^l's residual part.
         if op_last_relu {
-            relu_backward(&mut dh[..ne], hnext);
+            relu_backward(dh.part_mut(..ne), hnext);
         }
-        let agg = &aggs[step * n * ee..(step + 1) * n * ee];
+        let agg = aggs.part(step * n * ee..(step + 1) * n * ee);
         obj_prop_save(oacts, op, oc, agg, (wco, ee), n);
         mlp_finish_backward(dpre, dh, oacts, op, n, true, ga, gb); // (n, wo)
-        for (a, b) in doc[..n * wo].iter_mut().zip(&dpre[..n * wo]) {
+        for (a, b) in doc.part_mut(..n * wo).iter_mut().zip(dpre.part(..n * wo)) {
             *a += *b;
         }
-        dagg[..n * ee].fill(0.0); // (n, ee)
+        dagg.part_mut(..n * ee).fill(0.0); // (n, ee)
         matmul_t_acc(dagg, ee, dpre, op0.rows(wco, wco + ee), n, ee, wo);
         let with_h = step > 0;
         if with_h {
             project(q1, hprev, e, rp0.rows(wcr, wcr + e), n, e, wr);
             project(q2, hprev, e, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr);
-            dq1[..n * wr].fill(0.0);
-            dq2[..n * wr].fill(0.0);
+            dq1.part_mut(..n * wr).fill(0.0);
+            dq2.part_mut(..n * wr).fill(0.0);
         }
         for blk in blocks(r) {
             let mb = blk.1 - blk.0;
-            let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
+            let (recv, send) = (g.recv.part(blk.0..blk.1), g.send.part(blk.0..blk.1));
             let q = with_h.then_some((&*q1, &*q2));
             rel_prop_save(racts, rp, crel, q, g, blk);
-            dyb[..mb * ee].fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
+            dyb.part_mut(..mb * ee).fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
             gather_add(dyb, dagg, recv, ee);
             mlp_finish_backward(dpb, dyb, racts, rp, mb, false, ga, gb); // (mb, wr)
-            for (a, b) in dcrel[blk.0 * wr..blk.1 * wr]
+            for (a, b) in dcrel
+                .part_mut(blk.0 * wr..blk.1 * wr)
                 .iter_mut()
-                .zip(&dpb[..mb * wr])
+                .zip(dpb.part(..mb * wr))
             {
                 *a += *b;
             }
@@ -456,20 +482,20 @@ pub(crate) fn backward(
         }
     }
     // c_o: d c_o = d oc · W_c^T, then through the object encoder   (n, wco)
-    dco[..n * wco].fill(0.0);
+    dco.part_mut(..n * wco).fill(0.0);
     matmul_t_acc(dco, wco, doc, op0.rows(0, wco), n, wco, wo);
     mlp_backward(dx, d, dco, co_acts, oe, n, dpre, ga, gb);
     // c_r: d c_r = d crel · W_c^T, then through the relation encoder, block by block.
-    dq1[..n * w1].fill(0.0);
-    dq2[..n * w1].fill(0.0);
+    dq1.part_mut(..n * w1).fill(0.0);
+    dq2.part_mut(..n * w1).fill(0.0);
     for blk in blocks(r) {
         let mb = blk.1 - blk.0;
         relation_mlp_save(racts, re, (pe1, pe2), None, g, d, blk);
-        dyb[..mb * wcr].fill(0.0); // (mb, wcr)
+        dyb.part_mut(..mb * wcr).fill(0.0); // (mb, wcr)
         matmul_t_acc(
             dyb,
             wcr,
-            &dcrel[blk.0 * wr..],
+            dcrel.part(blk.0 * wr..),
             rp0.rows(0, wcr),
             mb,
             wcr,

@@ -15,8 +15,9 @@ use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
     fill_rows, gather_add, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
     mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project, relu_inplace,
-    scatter_add, Linear,
+    scatter_add, Layers, Linear,
 };
+use crate::part::{copy, Part};
 
 /// Object-level buffers: `a, b, h, agg, p1, p2, p3, p4`.
 const OBJ_BUFS: usize = 8;
@@ -35,15 +36,15 @@ fn widths(model: &Model<'_>) -> ([usize; OBJ_BUFS], [usize; REL_BUFS]) {
     let nm = model.spec().mlps.len();
     let obj_mlps = [1usize, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21];
     let rel_mlps = [0usize, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20];
-    let objs = &obj_mlps[..(nm / 2).min(obj_mlps.len())];
-    let rels = &rel_mlps[..(nm / 2).min(rel_mlps.len())];
+    let objs = obj_mlps.part(..(nm / 2).min(obj_mlps.len()));
+    let rels = rel_mlps.part(..(nm / 2).min(rel_mlps.len()));
     let mut pp = max_out(model, objs);
     if !is_in(model) {
         pp = pp.max(max_out(model, &[nm - 1]));
     }
     let proj = rels
         .iter()
-        .map(|&m| model.mlp(m)[0].n_out)
+        .map(|&m| model.mlp(m).first_layer().n_out)
         .max()
         .unwrap_or(0);
     let e = model.mlp(1).last().map_or(0, |l| l.n_out);
@@ -73,12 +74,13 @@ pub(crate) fn multiply_adds(model: &Model<'_>, n: usize, r: usize) -> usize {
     for step in 0..steps {
         let rel = model.mlp(2 * step);
         let obj = model.mlp(2 * step + 1);
-        let ee = rel[rel.len() - 1].n_out;
-        total += 2 * n * d * rel[0].n_out + r * rad * rel[0].n_out;
-        total += r * (sum(rel) - rel[0].n_in * rel[0].n_out);
-        total += n * (d + ee) * obj[0].n_out + n * (sum(obj) - obj[0].n_in * obj[0].n_out);
+        let ee = rel.last_layer().n_out;
+        total += 2 * n * d * rel.first_layer().n_out + r * rad * rel.first_layer().n_out;
+        total += r * (sum(rel) - rel.first_layer().n_in * rel.first_layer().n_out);
+        total += n * (d + ee) * obj.first_layer().n_out
+            + n * (sum(obj) - obj.first_layer().n_in * obj.first_layer().n_out);
         if step > 0 {
-            total += 2 * n * e * rel[0].n_out + n * e * obj[0].n_out;
+            total += 2 * n * e * rel.first_layer().n_out + n * e * obj.first_layer().n_out;
         }
     }
     if !is_in(model) {
@@ -109,7 +111,7 @@ pub(crate) fn forward(model: &Model<'_>, g: &GraphIn<'_>, arena: &mut [f32], out
         0
     };
     let steps = n_steps(model);
-    h[..n * e].fill(0.0); // h^0 = 0                                  (n, e)
+    h.part_mut(..n * e).fill(0.0); // h^0 = 0                                  (n, e)
     for step in 0..steps {
         let rel = model.mlp(2 * step);
         let obj = model.mlp(2 * step + 1);
@@ -117,7 +119,7 @@ pub(crate) fn forward(model: &Model<'_>, g: &GraphIn<'_>, arena: &mut [f32], out
 
         // e_k = f_R^l(x_recv, x_send, attr, h_recv, h_send), summed into receivers in
         // relation order, in blocks of REL_BLOCK relations.             (n, ee)
-        let l0 = &rel[0];
+        let l0 = rel.first_layer();
         let w1 = l0.n_out;
         let kh = 2 * d + g.rad;
         project(p1, g.x, d, l0.rows(0, d), n, d, w1); // (n, w1)
@@ -126,25 +128,25 @@ pub(crate) fn forward(model: &Model<'_>, g: &GraphIn<'_>, arena: &mut [f32], out
             project(p3, h, e, l0.rows(kh, kh + e), n, e, w1); // (n, w1)
             project(p4, h, e, l0.rows(kh + e, kh + 2 * e), n, e, w1); // (n, w1)
         }
-        let ee = rel[rel.len() - 1].n_out;
-        agg[..n * ee].fill(0.0);
+        let ee = rel.last_layer().n_out;
+        agg.part_mut(..n * ee).fill(0.0);
         for (k0, k1) in blocks(r) {
             let mb = k1 - k0;
-            let (recv, send) = (&g.recv[k0..k1], &g.send[k0..k1]);
+            let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
             fill_rows(ra, l0.b, mb); // (mb, w1)
             gather_add(ra, p1, recv, w1);
             gather_add(ra, p2, send, w1);
-            let attrs = &g.rel_attr[k0 * MAX_REL_ATTR..];
+            let attrs = g.rel_attr.part(k0 * MAX_REL_ATTR..);
             matmul_acc(ra, attrs, MAX_REL_ATTR, l0.rows(2 * d, kh), mb, g.rad, w1);
             if use_h {
                 gather_add(ra, p3, recv, w1);
                 gather_add(ra, p4, send, w1);
             }
-            relation_tail_scatter(ra, rb, l0, &rel[1..], mb, recv, agg);
+            relation_tail_scatter(ra, rb, l0, rel.part(1..), mb, recv, agg);
         }
 
         // h_i = f_O^l(x_i, agg_i, h_i)                             (n, e) or the output
-        let o0 = &obj[0];
+        let o0 = obj.first_layer();
         let wo = o0.n_out;
         fill_rows(a, o0.b, n);
         matmul_acc(a, g.x, d, o0.rows(0, d), n, d, wo);
@@ -153,18 +155,18 @@ pub(crate) fn forward(model: &Model<'_>, g: &GraphIn<'_>, arena: &mut [f32], out
             matmul_acc(a, h, e, o0.rows(d + ee, d + ee + e), n, e, wo);
         }
         if o0.relu {
-            relu_inplace(&mut a[..n * wo]);
+            relu_inplace(a.part_mut(..n * wo));
         }
-        let res: &[f32] = if mlp_tail(a, b, &obj[1..], n, false) {
+        let res: &[f32] = if mlp_tail(a, b, obj.part(1..), n, false) {
             a
         } else {
             b
         };
-        let wl = obj[obj.len() - 1].n_out;
+        let wl = obj.last_layer().n_out;
         if has_h {
-            h[..n * wl].copy_from_slice(&res[..n * wl]);
+            copy(h.part_mut(..n * wl), res.part(..n * wl));
         } else {
-            out[..n * wl].copy_from_slice(&res[..n * wl]);
+            copy(out.part_mut(..n * wl), res.part(..n * wl));
         }
     }
     if has_h {
@@ -197,12 +199,16 @@ fn grad_sizes(model: &Model<'_>, n: usize, r: usize) -> [usize; GRAD_BUFS] {
     let sum = |x: &[Linear<'_>]| x.iter().map(|l| l.n_out).sum::<usize>();
     let rels = (0..steps).map(|s| model.mlp(2 * s));
     let objs = (0..steps).map(|s| model.mlp(2 * s + 1));
-    let proj = rels.clone().map(|x| x[0].n_out).max().unwrap_or(0);
+    let proj = rels
+        .clone()
+        .map(|x| x.first_layer().n_out)
+        .max()
+        .unwrap_or(0);
     let ee = max_effect(model);
     let rel_acts = rels.map(sum).max().unwrap_or(0);
     let obj_acts = objs.map(sum).max().unwrap_or(0);
     let all: [usize; 23] = core::array::from_fn(|i| i);
-    let maxw = max_out(model, &all[..model.spec().mlps.len().min(23)]);
+    let maxw = max_out(model, all.part(..model.spec().mlps.len().min(23)));
     let has_h = !is_in(model);
     let e = if has_h {
         model.mlp(1).last().map_or(0, |l| l.n_out)
@@ -253,7 +259,7 @@ fn projections(
     n: usize,
     pe: [&mut [f32]; 4],
 ) {
-    let l0 = &rel[0];
+    let l0 = rel.first_layer();
     let w1 = l0.n_out;
     let [pe1, pe2, pe3, pe4] = pe;
     project(pe1, x, d, l0.rows(0, d), n, d, w1);
@@ -276,7 +282,7 @@ fn obj_save(
     (d, ee): (usize, usize),
     n: usize,
 ) -> usize {
-    let o0 = &obj[0];
+    let o0 = obj.first_layer();
     let wo = o0.n_out;
     fill_rows(acts, o0.b, n); // (n, wo)
     matmul_acc(acts, x, d, o0.rows(0, d), n, d, wo);
@@ -285,7 +291,7 @@ fn obj_save(
         matmul_acc(acts, h, e, o0.rows(d + ee, d + ee + e), n, e, wo);
     }
     mlp_finish_save(acts, obj, n, false);
-    mlp_act_floats(obj, n) - n * obj[obj.len() - 1].n_out
+    mlp_act_floats(obj, n) - n * obj.last_layer().n_out
 }
 
 /// Backward of [`forward`]: given `dout(n, out_width)`, adds the gradient with respect to
@@ -319,13 +325,13 @@ pub(crate) fn backward(
     let ee_max = max_effect(model);
 
     // ---- forward again, keeping h^l and agg^l ----
-    hs[..ne].fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
+    hs.part_mut(..ne).fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
     for step in 0..steps {
         let (rel, obj) = (model.mlp(2 * step), model.mlp(2 * step + 1));
-        let ee = rel[rel.len() - 1].n_out;
+        let ee = rel.last_layer().n_out;
         let use_h = has_h && step > 0;
-        let (done, next) = hs.split_at_mut((step + 1) * ne);
-        let hprev = &done[step * ne..];
+        let (done, next) = hs.split_at_mut_checked((step + 1) * ne).unwrap_or_default();
+        let hprev = done.part(step * ne..);
         let h = use_h.then_some((hprev, e));
         projections(
             rel,
@@ -336,43 +342,48 @@ pub(crate) fn backward(
             n,
             [&mut *pe1, &mut *pe2, &mut *pe3, &mut *pe4],
         );
-        let agg = &mut aggs[step * n * ee_max..step * n * ee_max + n * ee]; // (n, ee)
+        let agg = aggs.part_mut(step * n * ee_max..step * n * ee_max + n * ee); // (n, ee)
         agg.fill(0.0);
         for blk in blocks(r) {
             let mb = blk.1 - blk.0;
             let ph = use_h.then_some((&*pe3, &*pe4));
             let off = relation_mlp_save(racts, rel, (&*pe1, &*pe2), ph, g, d, blk);
-            scatter_add(agg, &racts[off..off + mb * ee], &g.recv[blk.0..blk.1], ee);
+            scatter_add(
+                agg,
+                racts.part(off..off + mb * ee),
+                g.recv.part(blk.0..blk.1),
+                ee,
+            );
         }
         let off = obj_save(oacts, obj, g.x, agg, h, (d, ee), n);
         if has_h {
-            next[..ne].copy_from_slice(&oacts[off..off + ne]);
+            copy(next.part_mut(..ne), oacts.part(off..off + ne));
         }
     }
 
     // ---- backward ----
     if has_h {
         let pred = model.mlp(2 * steps);
-        mlp_forward_save(pacts, &hs[steps * ne..], e, pred, n); // out (n, out)
-        dh[..ne].fill(0.0); // d h^L                                 (n, e)
+        mlp_forward_save(pacts, hs.part(steps * ne..), e, pred, n); // out (n, out)
+        dh.part_mut(..ne).fill(0.0); // d h^L                                 (n, e)
         mlp_backward(dh, e, dout, pacts, pred, n, dpre, ga, gb);
     }
     for step in (0..steps).rev() {
         let (rel, obj) = (model.mlp(2 * step), model.mlp(2 * step + 1));
-        let ee = rel[rel.len() - 1].n_out;
-        let (w1, wo) = (rel[0].n_out, obj[0].n_out);
+        let ee = rel.last_layer().n_out;
+        let (w1, wo) = (rel.first_layer().n_out, obj.first_layer().n_out);
         let use_h = has_h && step > 0;
-        let hprev = &hs[step * ne..(step + 1) * ne];
+        let hprev = hs.part(step * ne..(step + 1) * ne);
         let h = use_h.then_some((hprev, e));
-        let agg = &aggs[step * n * ee_max..step * n * ee_max + n * ee];
+        let agg = aggs.part(step * n * ee_max..step * n * ee_max + n * ee);
         obj_save(oacts, obj, g.x, agg, h, (d, ee), n);
         let dy: &[f32] = if has_h { dh } else { dout };
         mlp_finish_backward(dpre, dy, oacts, obj, n, false, ga, gb); // (n, wo)
-        let o0 = &obj[0];
+        let o0 = obj.first_layer();
         matmul_t_acc(dx, d, dpre, o0.rows(0, d), n, d, wo);
-        dagg[..n * ee].fill(0.0); // (n, ee)
+        dagg.part_mut(..n * ee).fill(0.0); // (n, ee)
         matmul_t_acc(dagg, ee, dpre, o0.rows(d, d + ee), n, ee, wo);
-        dhp[..ne].fill(0.0); // d h^l                                 (n, e)
+        dhp.part_mut(..ne).fill(0.0); // d h^l                                 (n, e)
         if use_h {
             matmul_t_acc(dhp, e, dpre, o0.rows(d + ee, d + ee + e), n, e, wo);
         }
@@ -386,15 +397,15 @@ pub(crate) fn backward(
             [&mut *pe1, &mut *pe2, &mut *pe3, &mut *pe4],
         );
         for q in [&mut *dq1, &mut *dq2, &mut *dq3, &mut *dq4] {
-            q[..n * w1].fill(0.0);
+            q.part_mut(..n * w1).fill(0.0);
         }
-        let l0 = &rel[0];
+        let l0 = rel.first_layer();
         for blk in blocks(r) {
             let mb = blk.1 - blk.0;
-            let (recv, send) = (&g.recv[blk.0..blk.1], &g.send[blk.0..blk.1]);
+            let (recv, send) = (g.recv.part(blk.0..blk.1), g.send.part(blk.0..blk.1));
             let ph = use_h.then_some((&*pe3, &*pe4));
             relation_mlp_save(racts, rel, (&*pe1, &*pe2), ph, g, d, blk);
-            dyb[..mb * ee].fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
+            dyb.part_mut(..mb * ee).fill(0.0); // d e_k = d agg[recv_k]         (mb, ee)
             gather_add(dyb, dagg, recv, ee);
             mlp_finish_backward(dpb, dyb, racts, rel, mb, false, ga, gb); // (mb, w1)
             relation_input_backward(dpb, l0, g, d, blk, (&mut *dq1, &mut *dq2), drel);
@@ -409,6 +420,6 @@ pub(crate) fn backward(
             matmul_t_acc(dhp, e, dq3, l0.rows(kh, kh + e), n, e, w1);
             matmul_t_acc(dhp, e, dq4, l0.rows(kh + e, kh + 2 * e), n, e, w1);
         }
-        dh[..ne].copy_from_slice(&dhp[..ne]);
+        copy(dh.part_mut(..ne), dhp.part(..ne));
     }
 }

@@ -1,4 +1,10 @@
 //! `Linear` layers read in place from the blob, their forward kernels and MLP chaining.
+//!
+//! No kernel panics: each checks the lengths of what it is given once, on entry (a call
+//! that does not fit does nothing, or as much as fits; the engine's sizes make every call
+//! fit), and its loops then run on lengths the compiler sees, without bounds checks.
+
+use crate::part::{copy, Part};
 
 /// A dense layer `y = x · W + b` (then ReLU if `relu`), read in place from the blob.
 #[derive(Debug, Clone, Copy)]
@@ -20,7 +26,36 @@ impl<'a> Linear<'a> {
     /// segment of a concatenated input.
     #[inline]
     pub fn rows(&self, k0: usize, k1: usize) -> &'a [f32] {
-        &self.w[k0 * self.n_out..k1 * self.n_out]
+        self.w.part(k0 * self.n_out..k1 * self.n_out)
+    }
+}
+
+/// The layer an empty MLP's missing first or last layer reads as: no widths, no weights.
+static NO_LAYER: Linear<'static> = Linear {
+    w: &[],
+    b: &[],
+    n_in: 0,
+    n_out: 0,
+    relu: false,
+};
+
+/// The first and last layers of an MLP. The spec check at load makes every MLP of a model
+/// non-empty; an empty one reads as a layer of no widths (never a panic).
+pub trait Layers<'a> {
+    /// The first layer.
+    fn first_layer(&self) -> &Linear<'a>;
+    /// The last layer.
+    fn last_layer(&self) -> &Linear<'a>;
+}
+
+impl<'a> Layers<'a> for [Linear<'a>] {
+    #[inline(always)]
+    fn first_layer(&self) -> &Linear<'a> {
+        self.first().unwrap_or(&NO_LAYER)
+    }
+    #[inline(always)]
+    fn last_layer(&self) -> &Linear<'a> {
+        self.last().unwrap_or(&NO_LAYER)
     }
 }
 
@@ -55,67 +90,90 @@ pub fn matmul_acc(
     if ni == 0 || no == 0 {
         return;
     }
-    let w = &w[..ni * no];
+    let Some(w) = w.get(..ni * no) else {
+        return;
+    };
     let mut r = 0;
     while r + TR <= n {
-        tile_rows::<TR>(&mut out[r * no..(r + TR) * no], &x[r * xs..], xs, w, ni, no);
+        let x4: [&[f32]; TR] = core::array::from_fn(|rr| x.part((r + rr) * xs..(r + rr) * xs + ni));
+        // Column k of the 4 rows: one zipped iterator, so the loop has no bounds check.
+        let [x0, x1, x2, x3] = x4;
+        let cols = x0.iter().zip(x1).zip(x2).zip(x3);
+        let cols = cols.map(|(((a, b), c), d)| [*a, *b, *c, *d]);
+        tile_rows(out.part_mut(r * no..(r + TR) * no), cols, w, ni, no);
         r += TR;
     }
     while r < n {
-        tile_rows::<1>(&mut out[r * no..(r + 1) * no], &x[r * xs..], xs, w, ni, no);
+        let cols = x.part(r * xs..r * xs + ni).iter().map(|a| [*a]);
+        tile_rows(out.part_mut(r * no..(r + 1) * no), cols, w, ni, no);
         r += 1;
     }
 }
 
+/// Rows of `out` (`RR` of them, packed) += the rows of `x` given as `cols`, its columns
+/// (`cols` yields `x[..][k]` for `k = 0..ni`), times `w`.
 #[inline(always)]
-fn tile_rows<const RR: usize>(
+fn tile_rows<const RR: usize, I: Iterator<Item = [f32; RR]> + Clone>(
     out: &mut [f32],
-    x: &[f32],
-    xs: usize,
+    cols: I,
     w: &[f32],
     ni: usize,
     no: usize,
 ) {
-    let xr: [&[f32]; RR] = core::array::from_fn(|rr| &x[rr * xs..rr * xs + ni]);
+    if out.len() != RR * no || w.len() != ni * no {
+        return;
+    }
     let mut c = 0;
     while c + TC <= no {
-        tile::<RR, TC>(out, &xr, w, c, no);
+        tile::<RR, TC, I>(out, cols.clone(), w, c, no);
         c += TC;
     }
     if c + 4 <= no {
-        tile::<RR, 4>(out, &xr, w, c, no);
+        tile::<RR, 4, I>(out, cols.clone(), w, c, no);
         c += 4;
     }
     while c < no {
-        tile::<RR, 1>(out, &xr, w, c, no);
+        tile::<RR, 1, I>(out, cols.clone(), w, c, no);
         c += 1;
     }
 }
 
 /// `out[rr][c..c + CC] += sum_k x[rr][k] * w[k][c..c + CC]`, accumulated in registers.
 #[inline(always)]
-fn tile<const RR: usize, const CC: usize>(
+fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
     out: &mut [f32],
-    xr: &[&[f32]; RR],
+    cols: I,
     w: &[f32],
     c: usize,
     no: usize,
 ) {
-    let mut acc = [[0f32; CC]; RR];
-    for rr in 0..RR {
-        acc[rr].copy_from_slice(&out[rr * no + c..rr * no + c + CC]);
+    if c + CC > no {
+        return;
     }
-    for (k, wrow) in w.chunks_exact(no).enumerate() {
-        let wk = &wrow[c..c + CC];
+    let mut acc = [[0f32; CC]; RR];
+    for (rr, a) in acc.iter_mut().enumerate() {
+        if let Some(o) = out.get(rr * no + c..).and_then(|o| o.first_chunk::<CC>()) {
+            *a = *o;
+        }
+    }
+    for (xk, wrow) in cols.zip(w.chunks_exact(no)) {
+        let Some(wk) = wrow.get(c..).and_then(|v| v.first_chunk::<CC>()) else {
+            break;
+        };
         for rr in 0..RR {
-            let xv = xr[rr][k];
+            let xv = xk[rr];
             for j in 0..CC {
                 acc[rr][j] += xv * wk[j];
             }
         }
     }
-    for rr in 0..RR {
-        out[rr * no + c..rr * no + c + CC].copy_from_slice(&acc[rr]);
+    for (rr, a) in acc.iter().enumerate() {
+        if let Some(o) = out
+            .get_mut(rr * no + c..)
+            .and_then(|o| o.first_chunk_mut::<CC>())
+        {
+            *o = *a;
+        }
     }
 }
 
@@ -128,10 +186,10 @@ const LANES: usize = 8;
 ///
 /// Each `dx[r][k]` adds the dot product of `dy[r]` and `w[k]`, computed as 8 partial
 /// sums over `j = l, l + LANES, ...` (in order), reduced pairwise, then the tail `j` in order.
-pub fn matmul_t_acc(
+pub fn matmul_t_acc<'a>(
     dx: &mut [f32],
     dxs: usize,
-    dy: &[f32],
+    dy: &'a [f32],
     w: &[f32],
     n: usize,
     ni: usize,
@@ -139,50 +197,75 @@ pub fn matmul_t_acc(
 ) {
     debug_assert!(dy.len() >= n * no && w.len() >= ni * no);
     debug_assert!(n == 0 || dx.len() >= (n - 1) * dxs + ni);
-    if no == 0 {
+    if no == 0 || dy.len() < n * no || w.len() < ni * no {
         return;
     }
+    let rows = |r: usize| dy.part(r * no..(r + 1) * no);
     let mut r = 0;
     while r + TR <= n {
-        t_rows::<TR>(dx, dxs, dy, w, r, ni, no);
+        let dyr: [&[f32]; TR] = core::array::from_fn(|rr| rows(r + rr));
+        let [d0, d1, d2, d3] = dyr;
+        // Chunk c of the 4 rows: one zipped iterator, so the loop has no bounds check.
+        let chunks = || {
+            let c = |d: &'a [f32]| d.chunks_exact(LANES);
+            c(d0)
+                .zip(c(d1))
+                .zip(c(d2))
+                .zip(c(d3))
+                .map(|(((a, b), c), d)| [a, b, c, d])
+        };
+        t_rows(dx, dxs, dyr, chunks, w, r, (ni, no));
         r += TR;
     }
     while r < n {
-        t_rows::<1>(dx, dxs, dy, w, r, ni, no);
+        let d = rows(r);
+        t_rows(
+            dx,
+            dxs,
+            [d],
+            || d.chunks_exact(LANES).map(|a| [a]),
+            w,
+            r,
+            (ni, no),
+        );
         r += 1;
     }
 }
 
-/// Rows `r0..r0 + RR` of [`matmul_t_acc`]: each weight row is loaded once for `RR` rows.
+/// Rows `r0..r0 + RR` of [`matmul_t_acc`] (`dyr`, and `chunks()` yielding their chunks of
+/// [`LANES`] in order): each weight row is loaded once for `RR` rows.
 #[inline(always)]
-fn t_rows<const RR: usize>(
+fn t_rows<'a, const RR: usize, J: Iterator<Item = [&'a [f32]; RR]>>(
     dx: &mut [f32],
     dxs: usize,
-    dy: &[f32],
+    dyr: [&'a [f32]; RR],
+    chunks: impl Fn() -> J,
     w: &[f32],
     r0: usize,
-    ni: usize,
-    no: usize,
+    (ni, no): (usize, usize),
 ) {
-    let dyr: [&[f32]; RR] = core::array::from_fn(|rr| &dy[(r0 + rr) * no..(r0 + rr + 1) * no]);
+    if dyr.iter().any(|g| g.len() != no) {
+        return;
+    }
     let full = no - no % LANES;
     for (k, wk) in w.chunks_exact(no).take(ni).enumerate() {
         let mut acc = [[0f32; LANES]; RR];
-        for (c, wc) in wk[..full].chunks_exact(LANES).enumerate() {
+        for (wc, g) in wk.chunks_exact(LANES).zip(chunks()) {
             for rr in 0..RR {
-                let g = &dyr[rr][c * LANES..c * LANES + LANES];
                 for l in 0..LANES {
-                    acc[rr][l] += g[l] * wc[l];
+                    acc[rr][l] += g[rr][l] * wc[l];
                 }
             }
         }
         for rr in 0..RR {
             let a = &acc[rr];
             let mut sum = ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
-            for j in full..no {
-                sum += dyr[rr][j] * wk[j];
+            for (g, wj) in dyr[rr].part(full..).iter().zip(wk.part(full..)) {
+                sum += g * wj;
             }
-            dx[(r0 + rr) * dxs + k] += sum;
+            if let Some(d) = dx.get_mut((r0 + rr) * dxs + k) {
+                *d += sum;
+            }
         }
     }
 }
@@ -211,7 +294,7 @@ pub fn linear_backward(
 ) {
     let o = l.n_out;
     if l.relu {
-        relu_backward(&mut dy[..n * o], &y[..n * o]);
+        relu_backward(dy.part_mut(..n * o), y.part(..n * o));
     }
     matmul_t_acc(dx, dxs, dy, l.w, n, l.n_in, o);
 }
@@ -229,10 +312,8 @@ pub fn relu_inplace(x: &mut [f32]) {
 /// `out(n, o) = act(x(n, i) · W + b)` for one layer; rows of `x` are `xs` apart.
 pub fn linear_forward(out: &mut [f32], x: &[f32], xs: usize, l: &Linear<'_>, n: usize) {
     let o = l.n_out;
-    let out = &mut out[..n * o];
-    for row in out.chunks_exact_mut(o) {
-        row.copy_from_slice(l.b);
-    }
+    let out = out.part_mut(..n * o);
+    fill_rows(out, l.b, n);
     matmul_acc(out, x, xs, l.w, n, l.n_in, o);
     if l.relu {
         relu_inplace(out);
@@ -241,7 +322,7 @@ pub fn linear_forward(out: &mut [f32], x: &[f32], xs: usize, l: &Linear<'_>, n: 
 
 /// `out(n, no) = x(n, ni) · w(ni, no)`, no bias: a per-object projection of one input segment.
 pub fn project(out: &mut [f32], x: &[f32], xs: usize, w: &[f32], n: usize, ni: usize, no: usize) {
-    out[..n * no].fill(0.0);
+    out.part_mut(..n * no).fill(0.0);
     matmul_acc(out, x, xs, w, n, ni, no);
 }
 
@@ -250,16 +331,19 @@ pub fn fill_rows(out: &mut [f32], b: &[f32], n: usize) {
     if b.is_empty() {
         return;
     }
-    for row in out[..n * b.len()].chunks_exact_mut(b.len()) {
-        row.copy_from_slice(b);
+    for row in out.part_mut(..n * b.len()).chunks_exact_mut(b.len()) {
+        copy(row, b);
     }
 }
 
 /// `out(r, o) += src(idx[k], o)` for every row `k`: gathers per-object rows to relations.
 #[inline]
 pub fn gather_add(out: &mut [f32], src: &[f32], idx: &[u16], o: usize) {
+    if o == 0 {
+        return;
+    }
     for (row, &i) in out.chunks_exact_mut(o).zip(idx) {
-        let s = &src[i as usize * o..i as usize * o + o];
+        let s = src.part(i as usize * o..i as usize * o + o);
         for (a, b) in row.iter_mut().zip(s) {
             *a += *b;
         }
@@ -269,8 +353,11 @@ pub fn gather_add(out: &mut [f32], src: &[f32], idx: &[u16], o: usize) {
 /// `out(idx[k], o) += src(k, o)` in relation order: sums effects into their receivers.
 #[inline]
 pub fn scatter_add(out: &mut [f32], src: &[f32], idx: &[u16], o: usize) {
+    if o == 0 {
+        return;
+    }
     for (row, &i) in src.chunks_exact(o).zip(idx) {
-        let d = &mut out[i as usize * o..i as usize * o + o];
+        let d = out.part_mut(i as usize * o..i as usize * o + o);
         for (a, b) in d.iter_mut().zip(row) {
             *a += *b;
         }
@@ -288,28 +375,26 @@ pub fn mlp_forward(
     mlp: &[Linear<'_>],
     n: usize,
 ) {
-    let k = mlp.len();
-    if k == 0 {
+    let Some((first, rest)) = mlp.split_first() else {
         return;
-    }
-    if k == 1 {
-        linear_forward(out, x, xs, &mlp[0], n);
+    };
+    let Some((last, mid)) = rest.split_last() else {
+        linear_forward(out, x, xs, first, n);
         return;
-    }
-    linear_forward(a, x, xs, &mlp[0], n);
+    };
+    linear_forward(a, x, xs, first, n);
     // After layer i the result is in `a` when i is even, in `b` when odd.
-    for (i, l) in mlp.iter().enumerate().take(k - 1).skip(1) {
-        if i % 2 == 1 {
+    for (i, l) in mid.iter().enumerate() {
+        if i % 2 == 0 {
             linear_forward(b, a, l.n_in, l, n);
         } else {
             linear_forward(a, b, l.n_in, l, n);
         }
     }
-    let l = &mlp[k - 1];
-    if (k - 2) % 2 == 0 {
-        linear_forward(out, a, l.n_in, l, n);
+    if mid.len() % 2 == 0 {
+        linear_forward(out, a, last.n_in, last, n);
     } else {
-        linear_forward(out, b, l.n_in, l, n);
+        linear_forward(out, b, last.n_in, last, n);
     }
 }
 
@@ -335,14 +420,14 @@ pub fn mlp_finish_save(acts: &mut [f32], mlp: &[Linear<'_>], n: usize, defer_las
     for (i, l) in mlp.iter().enumerate() {
         let o = l.n_out;
         if i > 0 {
-            let (done, rest) = acts.split_at_mut(off);
-            let x = &done[off - n * l.n_in..];
+            let (done, rest) = acts.split_at_mut(off.min(acts.len()));
+            let x = done.part(off.wrapping_sub(n * l.n_in)..);
             let mut l = *l;
             l.relu = false;
             linear_forward(rest, x, l.n_in, &l, n);
         }
         if applies_relu(l, i, k, defer_last) {
-            relu_inplace(&mut acts[off..off + n * o]);
+            relu_inplace(acts.part_mut(off..off + n * o));
         }
         off += n * o;
     }
@@ -363,26 +448,25 @@ pub fn mlp_finish_backward(
     gb: &mut [f32],
 ) {
     let k = mlp.len();
-    if k == 0 {
+    let Some(last) = mlp.last() else {
         return;
-    }
+    };
     let mut off = mlp_act_floats(mlp, n);
-    let last = mlp[k - 1].n_out;
-    ga[..n * last].copy_from_slice(&dy[..n * last]);
+    let last = last.n_out;
+    copy(ga.part_mut(..n * last), dy.part(..n * last));
     let (mut g, mut h) = (ga, gb);
-    for i in (0..k).rev() {
-        let l = &mlp[i];
+    for (i, l) in mlp.iter().enumerate().rev() {
         let o = l.n_out;
-        off -= n * o;
+        off = off.wrapping_sub(n * o);
         if applies_relu(l, i, k, defer_last) {
-            relu_backward(&mut g[..n * o], &acts[off..off + n * o]);
+            relu_backward(g.part_mut(..n * o), acts.part(off..off + n * o));
         }
         if i == 0 {
-            dpre[..n * o].copy_from_slice(&g[..n * o]);
+            copy(dpre.part_mut(..n * o), g.part(..n * o));
             return;
         }
         // d input of layer i = g · W_i^T                          (n, n_in)
-        h[..n * l.n_in].fill(0.0);
+        h.part_mut(..n * l.n_in).fill(0.0);
         matmul_t_acc(h, l.n_in, g, l.w, n, l.n_in, o);
         core::mem::swap(&mut g, &mut h);
     }

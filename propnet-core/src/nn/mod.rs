@@ -11,5 +11,5 @@ pub mod linear;
 pub use linear::{
     fill_rows, gather_add, linear_backward, linear_forward, matmul_acc, matmul_t_acc,
     mlp_act_floats, mlp_backward, mlp_finish_backward, mlp_finish_save, mlp_forward,
-    mlp_forward_save, project, relu_backward, relu_inplace, scatter_add, Linear,
+    mlp_forward_save, project, relu_backward, relu_inplace, scatter_add, Layers, Linear,
 };

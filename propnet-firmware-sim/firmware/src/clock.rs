@@ -73,8 +73,11 @@ impl Clock {
         v
     }
 
-    /// Instructions in `counts` SysTick counts.
+    /// Instructions in `counts` SysTick counts; `u64::MAX` (an overrun) if the calibration
+    /// counted nothing.
     pub fn instructions(&self, counts: u64) -> u64 {
-        counts * 2_000_000 / self.per_2m
+        (counts * 2_000_000)
+            .checked_div(self.per_2m)
+            .unwrap_or(u64::MAX)
     }
 }

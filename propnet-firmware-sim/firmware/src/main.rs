@@ -31,7 +31,7 @@ use propnet_core::blob::Relations;
 use propnet_core::control::{Planner, TargetHeight};
 use propnet_core::{include_blob, Engine, Graph, GraphGrad, Model, Workspace};
 use propnet_tasks::rope::{self, McuRopeMpc, MpcSettings, RopeGoal};
-use propnet_tasks::tick::{Controller, Reading};
+use propnet_tasks::tick::{Command, Controller, Reading};
 use propnet_tasks::{cradle, RopeGraph};
 use static_cell::ConstStaticCell;
 
@@ -294,10 +294,9 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
         })();
         task.unwrap_or_else(|_| fail("task line fields"))
     };
-    let mem = (ROPE_WS.take(), ROPE_PLANNER.take(), ROPE_GRAD.take());
-    let mpc = match McuRopeMpc::new(model, mem, &task, settings) {
-        Ok(m) => m,
-        Err(_) => {
+    let mpc = match bind_mpc(model, &task, settings) {
+        Some(m) => m,
+        None => {
             let _ = link.send(format_args!("err mpc"));
             fail("the rope MPC refused the task");
         }
@@ -328,14 +327,7 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
             Ok("D") => (None, t.int().unwrap_or_else(|_| fail("D fields")) != 0),
             _ => fail("tick line kind"),
         };
-        let mut seen = None;
-        let t0 = clock.now();
-        let cmd = ctl.tick(reading.as_ref(), &mut || {
-            let c = clock.instructions(clock.now() - t0) + if overrun { budget + 1 } else { 0 };
-            seen = Some(c);
-            c
-        });
-        let spent = clock.instructions(clock.now() - t0);
+        let (cmd, seen, spent) = control_tick(&mut ctl, reading.as_ref(), clock, overrun, budget);
         let a = cmd.action;
         let sent = link.send(format_args!(
             "C {} {} {} {:08x} {:08x} {:08x} {:08x}",
@@ -349,6 +341,55 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
         ));
         sent.unwrap_or_else(|_| fail("host link"));
     }
+}
+
+/// Model load: reads the blob in place and checks it against the graphs this firmware builds
+/// (`layout`). Its own symbol, a root of the panic-path check (`propnet-firmware-sim
+/// --panic-path`): nothing it reaches may panic.
+#[inline(never)]
+fn load_model(blob: &'static [u8], layout: Relations) -> Option<Model<'static>> {
+    let model = Model::from_blob(blob).ok()?;
+    model.check_relations(layout).ok()?;
+    Some(model)
+}
+
+/// Binds the rope MPC to its static memory for `task` (`None`: refused). A root of the
+/// panic-path check, like the tick.
+#[inline(never)]
+fn bind_mpc(
+    model: Model<'static>,
+    task: &RopeGoal,
+    settings: MpcSettings,
+) -> Option<McuRopeMpc<'static, 'static>> {
+    let mem = (
+        ROPE_WS.try_take()?,
+        ROPE_PLANNER.try_take()?,
+        ROPE_GRAD.try_take()?,
+    );
+    McuRopeMpc::new(model, mem, task, settings).ok()
+}
+
+/// One control tick: the shared controller on `reading`, its overrun check on the
+/// firmware's instruction clock (`overrun`: the host's injected overrun, one instruction over
+/// `budget`). Returns the command, the value the check read (`None`: it did not run) and the
+/// tick's instructions. A root of the panic-path check: nothing it reaches may panic.
+#[inline(never)]
+fn control_tick(
+    ctl: &mut Controller<McuRopeMpc<'static, 'static>>,
+    reading: Option<&Reading>,
+    clock: &Clock,
+    overrun: bool,
+    budget: u64,
+) -> (Command<[[f32; 2]; 2]>, Option<u64>, u64) {
+    let mut seen = None;
+    let t0 = clock.now();
+    let cmd = ctl.tick(reading, &mut || {
+        let injected = if overrun { budget.saturating_add(1) } else { 0 };
+        let c = clock.instructions(clock.now() - t0).saturating_add(injected);
+        seen = Some(c);
+        c
+    });
+    (cmd, seen, clock.instructions(clock.now() - t0))
 }
 
 /// The clock field of a `C` line: the value the overrun check read, or `-` when it did not run.
@@ -366,16 +407,14 @@ impl core::fmt::Display for ClockField {
 #[entry]
 fn main() -> ! {
     let mut cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail("peripherals"));
-    let model = Model::from_blob(BLOB).unwrap_or_else(|_| fail("blob refused"));
     // The graphs built here: the rope's chain, or the cradle's full relation set.
     let layout = if ROPE {
         RopeGraph::Chain.layout()
     } else {
         Relations::Full
     };
-    model
-        .check_relations(layout)
-        .unwrap_or_else(|_| fail("blob trained on another relation layout"));
+    let model = load_model(BLOB, layout)
+        .unwrap_or_else(|| fail("blob refused (corrupt, or trained on another relation layout)"));
     let clock = Clock::start(&mut cp.SYST);
     match (ROPE, LOOP) {
         (true, true) => rope_loop(&clock, model),

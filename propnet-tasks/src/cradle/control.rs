@@ -12,23 +12,74 @@ use propnet_core::{Engine, Error, Model, Workspace};
 /// of the horizon).
 pub type Memory<'w> = (&'w mut Workspace<N, R, F>, &'w mut Planner<N, R, HORIZON>);
 
+/// How the cradle's cost reads the right ball's highest height from a predicted rollout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeightReading {
+    /// The highest `y` over the rollout (the paper's wording).
+    Peak,
+    /// The highest apex height `y + |v|^2 / (2 g)` (`g`: the scene's gravity): the height the
+    /// ball's energy carries it to, reached as soon as the ball leaves the collision, so the
+    /// rollout can stop there.
+    Apex,
+}
+
+/// The cradle's cost: `(highest height of the right ball - target)^2` over the first `until`
+/// predicted steps (at most [`HORIZON`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CostSettings {
+    /// How the height is read.
+    pub reading: HeightReading,
+    /// Steps of the rollout that count.
+    pub until: usize,
+    /// Bound on `|d(height)/d(angle)|` per radian before Adam (`f32::INFINITY`: none). The
+    /// ball's height at pin angle `phi` is `y_anchor - l cos(phi)`, so it moves at most `l`
+    /// (the pin length) per radian; a model gradient beyond that is a spike of the learned
+    /// collision, and one spike would fill Adam's second moment and stall every later step.
+    pub slope_bound: f32,
+}
+
+impl Default for CostSettings {
+    /// The paper's: the highest `y` over the whole rollout.
+    fn default() -> Self {
+        Self {
+            reading: HeightReading::Peak,
+            until: HORIZON,
+            slope_bound: f32::INFINITY,
+        }
+    }
+}
+
+impl CostSettings {
+    /// The objective for `target`.
+    pub fn objective(&self, target: f32) -> TargetHeight {
+        let p = CradleParams::default();
+        let t = TargetHeight::new(p.balls - 1, 1, target).until(self.until);
+        match self.reading {
+            HeightReading::Peak => t,
+            HeightReading::Apex => t.apex(p.gravity as f32),
+        }
+    }
+}
+
 /// Gradient descent on the release angle towards a target height of the right ball.
 pub struct AnglePlanner<'b, 'w> {
     engine: Engine<'b, 'w, N, R, F>,
     planner: &'w mut Planner<N, R, HORIZON>,
     adam: Adam<1>,
     obj: TargetHeight,
+    slope_bound: f32,
     theta: f32,
     best: (f32, f32),
 }
 
 impl<'b, 'w> AnglePlanner<'b, 'w> {
-    /// A planner for `target` starting from `start_rad`, Adam with learning rate `lr`
-    /// (radians). A model whose gradient calls do not fit the workspace is refused.
+    /// A planner for `target` under `cost`, starting from `start_rad`, Adam with learning
+    /// rate `lr` (radians). A model whose gradient calls do not fit the workspace is refused.
     pub fn new(
         model: Model<'b>,
         mem: Memory<'w>,
         target: f32,
+        cost: CostSettings,
         start_rad: f32,
         lr: f32,
     ) -> Result<Self, Error> {
@@ -44,7 +95,8 @@ impl<'b, 'w> AnglePlanner<'b, 'w> {
             engine: Engine::new(model, ws)?,
             planner,
             adam: Adam::new(lr),
-            obj: TargetHeight::new(CradleParams::default().balls - 1, 1, target),
+            obj: cost.objective(target),
+            slope_bound: cost.slope_bound,
             theta: start_rad,
             best: (f32::INFINITY, start_rad),
         })
@@ -67,6 +119,13 @@ impl<'b, 'w> AnglePlanner<'b, 'w> {
         }
         let d0 = self.planner.initial_state_grad()[0];
         let dtheta = (d0[0] as f64 * dpos[0] + d0[1] as f64 * dpos[1]) as f32;
+        // d(cost) = 2 (height - target) d(height): bound the d(height) factor.
+        let bound = 2.0 * libm::sqrtf(c) * self.slope_bound;
+        let dtheta = if dtheta.abs() > bound {
+            libm::copysignf(bound, dtheta)
+        } else {
+            dtheta
+        };
         let mut th = [self.theta];
         self.adam.step(&mut th, &[dtheta])?;
         self.theta = th[0].clamp(0.0, core::f32::consts::FRAC_PI_2);

@@ -12,7 +12,7 @@ pub mod control;
 #[cfg(feature = "std")]
 pub mod sim;
 
-pub use control::{AnglePlanner, CradleCommand, CradlePolicy, Memory};
+pub use control::{AnglePlanner, CostSettings, CradleCommand, CradlePolicy, HeightReading, Memory};
 #[cfg(feature = "std")]
 pub use sim::{true_peak, Cradle};
 

@@ -209,11 +209,21 @@ impl<'b, 'w, const H: usize, const NN: usize, const RR: usize, const F: usize>
             horizon: H,
             running: 1.0,
         };
-        goal.goal[..m].copy_from_slice(&task.goal[..m]);
-        goal.mask[..m].fill(true);
+        for ((g, on), t) in goal
+            .goal
+            .iter_mut()
+            .zip(&mut goal.mask)
+            .zip(&task.goal)
+            .take(m)
+        {
+            *g = *t;
+            *on = true;
+        }
         let mut controlled = [false; NN];
-        controlled[m - 2] = true;
-        controlled[m - 1] = true;
+        // The two free-end masses (m >= 2 above).
+        for c in controlled.iter_mut().take(m).skip(m - 2) {
+            *c = true;
+        }
         let cfg = PlanConfig {
             iters: settings.iters,
             lr: settings.lr,
@@ -274,8 +284,12 @@ impl<const H: usize, const NN: usize, const RR: usize, const F: usize> RopeContr
         )?;
         self.last = Some(rep);
         let a = self.planner.first_action();
-        let (i, j) = (self.m - 2, self.m - 1);
-        Ok([[a[i][0], a[i][1]], [a[j][0], a[j][1]]])
+        // The two free-end masses: the last two of the rope (`new` refuses fewer than 2).
+        let end = |k: usize| {
+            a.get(self.m.wrapping_sub(k))
+                .map_or([0.0; 2], |ak| [ak[0], ak[1]])
+        };
+        Ok([end(2), end(1)])
     }
 
     fn observe(

@@ -233,7 +233,7 @@ pub fn rope_graph<const NN: usize, const RR: usize>(
         g.add_object(&[0.0; 4], &[0.0, 1.0, c * radius_scale], &[0.0; 2])?;
     }
     for (rv, sd, t) in relations_of(m, graph) {
-        g.add_relation(rv, sd, &ONE_HOT[t])?;
+        g.add_relation(rv, sd, ONE_HOT.get(t).map_or(&[][..], |h| &h[..]))?;
     }
     Ok(g)
 }

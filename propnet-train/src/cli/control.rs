@@ -19,6 +19,23 @@ pub struct Args {
     /// best starts the Adam iterations; 0: start at 45°.
     #[arg(long, default_value_t = 0)]
     pub scan: usize,
+    /// Cradle: instead of planning, sweep the release angle from 10° to 80° every this many
+    /// degrees and print each model's peak height, its step and its slope in the angle beside
+    /// the ground truth's.
+    #[arg(long)]
+    pub sweep: Option<f64>,
+    /// Cradle: how the cost reads the right ball's highest height.
+    #[arg(long, value_enum, default_value_t = ReadingArg::Peak)]
+    pub reading: ReadingArg,
+    /// Cradle: predicted steps the cost counts (default: the whole horizon of 1000).
+    #[arg(long, default_value_t = propnet_tasks::cradle::HORIZON)]
+    pub until: usize,
+    /// Cradle: bound on |d(height)/d(angle)| per radian before Adam, in pin lengths (0:
+    /// none). The ball's height moves at most one pin length per radian of its angle; a
+    /// larger model gradient is a spike of the learned collision, which would fill Adam's
+    /// second moment and stall the later steps.
+    #[arg(long, default_value_t = 1.0)]
+    pub slope_bound: f32,
     /// Episodes per condition (rope; default 5), or episodes (box; default 10).
     #[arg(long)]
     pub episodes: Option<usize>,
@@ -50,6 +67,16 @@ pub struct Args {
     pub json: bool,
 }
 
+/// How the cradle's cost reads the right ball's highest height.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ReadingArg {
+    /// The highest `y` over the rollout (the paper's wording).
+    Peak,
+    /// The highest apex height `y + |v|^2 / (2 g)`: the height the ball's energy carries it
+    /// to, reached as it leaves the collision.
+    Apex,
+}
+
 /// Runs `propnet control`.
 pub fn run(args: Args) -> Result<(), HostError> {
     let Args {
@@ -57,6 +84,10 @@ pub fn run(args: Args) -> Result<(), HostError> {
         models,
         targets,
         scan,
+        sweep,
+        reading,
+        until,
+        slope_bound,
         episodes,
         lr_rope,
         graph: GraphArg { rope_graph },
@@ -75,7 +106,26 @@ pub fn run(args: Args) -> Result<(), HostError> {
             source,
         })?;
     }
+    let cost = propnet_tasks::cradle::CostSettings {
+        reading: match reading {
+            ReadingArg::Peak => propnet_tasks::cradle::HeightReading::Peak,
+            ReadingArg::Apex => propnet_tasks::cradle::HeightReading::Apex,
+        },
+        until: until.min(propnet_tasks::cradle::HORIZON),
+        slope_bound: if slope_bound > 0.0 {
+            slope_bound * propnet_tasks::cradle::CradleParams::default().length as f32
+        } else {
+            f32::INFINITY
+        },
+    };
     match task {
+        TaskArg::Cradle if sweep.is_some() => {
+            let step = sweep.unwrap_or(1.0);
+            out!(
+                "{}",
+                propnet_train::control::cradle_sweep(&models, &cost, step, json)?
+            );
+        }
         TaskArg::Cradle => {
             let t = propnet_train::control::CradleTask {
                 targets,
@@ -83,6 +133,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
                 iters: iters.unwrap_or(50),
                 lr,
                 seed,
+                cost,
                 ..Default::default()
             };
             out!(

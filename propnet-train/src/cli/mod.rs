@@ -4,6 +4,7 @@ pub mod average;
 pub mod box_latent;
 pub mod check_reference;
 pub mod control;
+pub mod curve;
 pub mod demo;
 pub mod eval;
 pub mod generate;

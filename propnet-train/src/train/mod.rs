@@ -8,6 +8,7 @@ pub mod data;
 mod epochs;
 pub mod model;
 pub mod partial;
+pub mod progress;
 
 use crate::blobio::{write_atomic, AlignedBlob};
 use crate::error::{HostError, Result};

@@ -50,6 +50,8 @@ accuracy() {
         propnet eval --model models/cradle-propnet.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-cradle-authors-extra500 --note "original simulator; the test split of the cradle runs" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
+    rec accuracy-cradle-authors-valid100 --note "original simulator; the cradle-long run's validation split (cradle_train 100-199)" -- \
+        propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train.safetensors" --from 100 --limit 100 --json
     for m in propnet in mcu; do
         rec accuracy-rope-$m-train760 --note "original simulator; held out from training, used to select" -- \
             propnet eval --model models/rope-$m.pnb --data "$D/rope_train.safetensors" --from 760 --json
@@ -111,6 +113,12 @@ scenes() {
     rec scene-box-train -- propnet validate-scene --scene box --data "$D/box_train.safetensors" --limit 200
 }
 
+curves() {
+    rec curve-cradle-long --note "the run that made models/cradle-propnet.pnb; validation = cradle_train 100-199, held out from training; the authors at the 440 M samples of their schedule" -- propnet curve --run runs/history/cradle-long \
+        --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 10 \
+        --png docs/figures/curve-cradle-propnet.png --speed-png docs/figures/speed-cradle-propnet.png --json
+}
+
 firmware() {
     rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
 }
@@ -121,14 +129,15 @@ mainjob() {
 }
 
 control() {
-    rec control-cradle "${LOAD[@]}" -- propnet control --task cradle --json
+    rec control-cradle "${LOAD[@]}" -- propnet control --task cradle --model PropNet=models/cradle-propnet.pnb \
+        --model IN=models/cradle-in.pnb --model authors=target/authors/cradle.pnb --json
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
     rec control-box "${LOAD[@]}" -- propnet control --task box --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
 }
 
 groups=("$@")
-[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy authors10 box sizes speed scenes firmware mainjob control)
+[ ${#groups[@]} -eq 0 ] && groups=(data parity accuracy curves authors10 box sizes speed scenes firmware mainjob control)
 for g in "${groups[@]}"; do
     echo "== $g"
     "$g"

@@ -477,6 +477,8 @@ pub fn cradle_sweep(
             js.insert(
                 l.clone(),
                 serde_json::json!({
+                    "nonpositive_slopes": c.iter().filter(|p| p.slope.is_nan() || p.slope <= 0.0).count(),
+                    "slope_abs_max_per_deg": c.iter().map(|p| p.slope.abs()).fold(0.0, f64::max),
                     "peak": c.iter().map(|p| p.peak).collect::<Vec<_>>(),
                     "argmax": c.iter().map(|p| p.argmax).collect::<Vec<_>>(),
                     "slope_per_deg": c.iter().map(|p| p.slope).collect::<Vec<_>>(),

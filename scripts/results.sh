@@ -121,6 +121,8 @@ curves() {
 
 firmware() {
     rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
+    rec firmware-cycles --note "Cortex-M4 TRM cycles per executed instruction (propnet-firmware-sim/src/cycles.rs: P = 2, SDIV 7, loads/stores pipelined), no flash wait states (ART hits, data in SRAM or the ART data cache), 168 MHz" -- \
+        cargo run --release -q -p propnet-tests --example firmware_cycles
 }
 
 mainjob() {

@@ -8,10 +8,12 @@
 //!   period, a defined outcome for every fault) for the rope, the cradle and box pushing.
 //! - [`qemu`]: the firmware in the loop: the rope controller inside the Cortex-M4F firmware
 //!   under QEMU, tick for tick against the host's copy.
+//! - [`cycles`]: estimated Cortex-M4 cycles of what QEMU executed.
 //! - [`panics`]: the panic-path check of that firmware's tick and model load, over its
 //!   disassembly.
 #![deny(missing_docs)]
 
+pub mod cycles;
 pub mod firmware;
 pub mod panics;
 pub mod qemu;

@@ -955,10 +955,11 @@ fn blob_bytes(root: &Path, file: &str) -> u64 {
 /// The README's models table, from the manifest and the files.
 pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
     let mut s = String::from(
-        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts | Cortex-M4F instructions per step (per MPC tick) |\n\
-         |---|---|---|---|---|---|---|\n",
+        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts | Cortex-M4F instructions per step (per MPC tick) | estimated cycles per step (per MPC tick) |\n\
+         |---|---|---|---|---|---|---|---|\n",
     );
     let fw = records.iter().find(|n| n.name == "firmware-counts");
+    let cy = records.iter().find(|n| n.name == "firmware-cycles");
     for m in &manifest.model {
         let bytes = blob_bytes(root, &m.file);
         let acc = m
@@ -978,9 +979,19 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
                     _ => "—".into(),
                 }
             });
+        let cycles = cy
+            .and_then(|n| n.record.output.get(&m.file))
+            .map_or("—".into(), |o| {
+                let f = |k: &str| o.get(k).and_then(Value::as_f64);
+                match (f("step_cycles"), f("mpc_tick_cycles")) {
+                    (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
+                    (Some(a), None) => num(a),
+                    _ => "—".into(),
+                }
+            });
         let _ = writeln!(
             s,
-            "| `models/{}` | {} | {} | {} | {} | {acc} | {m4} |",
+            "| `models/{}` | {} | {} | {} | {} | {acc} | {m4} | {cycles} |",
             m.file, m.scene, m.role, m.layout, bytes
         );
     }

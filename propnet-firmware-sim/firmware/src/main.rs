@@ -130,6 +130,19 @@ fn stack_high_water() -> u32 {
     cortex_m_stack::stack_size() - cortex_m_stack::stack_painted()
 }
 
+/// `STEPS` forward steps of `g`: its own symbol, so that the cycle estimate
+/// (`firmware_cycles`) can find the code of a step.
+#[inline(never)]
+fn steps<const N: usize, const R: usize, const F: usize>(
+    engine: &mut Engine<'_, '_, N, R, F>,
+    g: &mut Graph<N, R>,
+) -> Result<(), propnet_core::Error> {
+    for _ in 0..STEPS {
+        engine.step(g)?;
+    }
+    Ok(())
+}
+
 /// Steps `g` `STEPS` times; prints the final states and the SysTick count.
 fn rollout<const N: usize, const R: usize, const F: usize>(
     clock: &Clock,
@@ -137,10 +150,8 @@ fn rollout<const N: usize, const R: usize, const F: usize>(
     g: &mut Graph<N, R>,
 ) {
     let t0 = clock.now();
-    for _ in 0..STEPS {
-        if engine.step(g).is_err() {
-            fail("step");
-        }
+    if steps(engine, g).is_err() {
+        fail("step");
     }
     let t1 = clock.now();
     for i in 0..g.n_objects() {
@@ -164,6 +175,18 @@ fn rollout<const N: usize, const R: usize, const F: usize>(
     );
 }
 
+/// The cradle bench's MPC tick: the cost and its gradient through `MPC_H` steps. Its own
+/// symbol, for the cycle estimate.
+#[inline(never)]
+fn cradle_mpc_tick(
+    planner: &mut Planner<{ cradle::N }, { cradle::R }, MPC_H>,
+    engine: &mut Engine<'_, '_, { cradle::N }, { cradle::R }, CRADLE_F>,
+    g0: &Graph<{ cradle::N }, { cradle::R }>,
+    obj: &mut TargetHeight,
+) -> Result<f32, propnet_core::Error> {
+    planner.cost_and_grad(engine, &mut (), g0, obj)
+}
+
 /// The cradle bench: rollout, then the MPC tick (cost of the right ball's peak height over
 /// MPC_H predicted steps and its gradient with respect to the initial state, by
 /// back-propagation through time), if the gradient calls fit the workspace.
@@ -184,8 +207,7 @@ fn cradle_bench(clock: &Clock, model: Model<'static>) {
     let g0 = scenario::cradle().unwrap_or_else(|_| fail("graph"));
     let mut obj = TargetHeight::new(4, 1, -100.0);
     let m0 = clock.now();
-    let cost = planner
-        .cost_and_grad(&mut engine, &mut (), &g0, &mut obj)
+    let cost = cradle_mpc_tick(planner, &mut engine, &g0, &mut obj)
         .unwrap_or_else(|_| fail("mpc tick"));
     let m1 = clock.now();
     let d = planner.initial_state_grad()[0];
@@ -199,6 +221,20 @@ fn cradle_bench(clock: &Clock, model: Model<'static>) {
         d[3].to_bits()
     );
     hprintln!("mpc horizon {} systick {}", MPC_H, m1 - m0);
+}
+
+/// The rope bench's MPC tick: shift the plan, then the Adam iterations over the horizon. Its
+/// own symbol, for the cycle estimate.
+#[inline(never)]
+fn rope_mpc_tick(
+    planner: &mut Planner<{ rope::MCU_N }, { rope::MCU_R }, { rope::MCU_HORIZON }>,
+    engine: &mut Engine<'_, '_, { rope::MCU_N }, { rope::MCU_R }, { rope::MCU_F }>,
+    g0: &Graph<{ rope::MCU_N }, { rope::MCU_R }>,
+    goal: &mut propnet_core::control::GoalL2<{ rope::MCU_N }>,
+    cfg: &propnet_core::control::PlanConfig<{ rope::MCU_N }>,
+) -> Result<propnet_core::control::PlanReport, propnet_core::Error> {
+    planner.shift();
+    planner.optimize(engine, &mut (), g0, goal, cfg)
 }
 
 /// The rope bench (chain graph): rollout with zero impulses, then one tick of the rope MPC:
@@ -224,9 +260,7 @@ fn rope_bench(clock: &Clock, model: Model<'static>) {
     let mut goal = scenario::rope_goal();
     let cfg = scenario::rope_plan(ROPE_ITERS);
     let m0 = clock.now();
-    planner.shift();
-    let rep = planner
-        .optimize(&mut engine, &mut (), &g0, &mut goal, &cfg)
+    let rep = rope_mpc_tick(planner, &mut engine, &g0, &mut goal, &cfg)
         .unwrap_or_else(|_| fail("mpc tick"));
     let a = planner.first_action();
     let m1 = clock.now();

@@ -68,7 +68,7 @@ pub enum Size {
     /// A compact model for real time on a Cortex-M4F (encoders 32/48, effects 32).
     Compact,
     /// A microcontroller-sized model: one cradle step in about 31 k multiply-adds (one-layer
-    /// encoders of 16, effects 16), for real time at dt = 1 ms on a 168 MHz Cortex-M4F.
+    /// encoders of 16, effects 16), aimed at dt = 1 ms on a 168 MHz Cortex-M4F.
     Mcu,
     /// A tiny model for CI smoke runs.
     Tiny,

@@ -1,0 +1,132 @@
+//! Estimated Cortex-M4 cycles of the shipped microcontroller models: builds the bench
+//! firmware (`propnet-firmware-sim/firmware`, 3 forward steps then one MPC tick) with each
+//! blob embedded, runs it under QEMU with its execution log (`-d exec,nochain`), and weights
+//! what the firmware's `steps` and `*_mpc_tick` functions executed by the Cortex-M4 TRM's
+//! cycle counts ([`propnet_firmware_sim::cycles`] states the table and the assumptions).
+//! Ends with one JSON line (for `propnet record`): per model, instructions and estimated
+//! cycles per forward step and per MPC tick, cycles per instruction, and the cycles of each
+//! instruction class, against the real-time budgets at 168 MHz (a cradle step at dt = 1 ms:
+//! 168,000 cycles; a rope tick at 50 Hz: 3,360,000).
+//!
+//! `cargo run --release -p propnet-tests --example firmware_cycles` (needs `qemu-system-arm`,
+//! `arm-none-eabi-objdump`, `rustup target add thumbv7em-none-eabihf` and `cargo install
+//! flip-link`).
+
+use propnet_firmware_sim::cycles::{estimate, exec_pcs};
+use std::path::Path;
+use std::process::Command;
+
+/// (blob under models/, firmware task, its MPC tick's symbol, the real-time budget of a step
+/// and of a tick in cycles where there is one: the cradle steps at dt = 1 ms, the rope is
+/// controlled at 50 Hz).
+#[allow(clippy::type_complexity)]
+const CONFIGS: [(&str, &str, &str, (Option<u64>, Option<u64>)); 2] = [
+    (
+        "cradle-mcu.pnb",
+        "cradle",
+        "propnet_firmware::cradle_mpc_tick",
+        (Some(168_000), None),
+    ),
+    (
+        "rope-mcu.pnb",
+        "rope",
+        "propnet_firmware::rope_mpc_tick",
+        (None, Some(3_360_000)),
+    ),
+];
+
+/// `x` as a percentage of `budget`, if there is one.
+fn share(x: u64, budget: Option<u64>) -> String {
+    budget.map_or(String::new(), |b| {
+        format!("; {:.1} % of {b}", 100.0 * x as f64 / b as f64)
+    })
+}
+
+/// Forward steps of the bench.
+const STEPS: u64 = 3;
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let fw = root.join("propnet-firmware-sim/firmware");
+    let elf = fw.join("target/thumbv7em-none-eabihf/release/propnet-firmware");
+    let log = std::env::temp_dir().join(format!("propnet-cycles-{}.log", std::process::id()));
+    let mut json = serde_json::Map::new();
+    for (file, task, tick, (step_budget, tick_budget)) in CONFIGS {
+        let blob = root.join("models").join(file);
+        let built = Command::new("cargo")
+            .args(["build", "--release", "-q"])
+            .current_dir(&fw)
+            .env("PROPNET_FW_BLOB", &blob)
+            .env("PROPNET_FW_TASK", task)
+            .env("PROPNET_FW_STEPS", STEPS.to_string())
+            .env("PROPNET_FW_ITERS", "1")
+            .env_remove("RUSTFLAGS")
+            .env_remove("CARGO_TARGET_DIR")
+            .status()
+            .expect("cargo runs");
+        assert!(built.success(), "the bench firmware builds");
+        let ran = Command::new("qemu-system-arm")
+            .args([
+                "-cpu",
+                "cortex-m4",
+                "-machine",
+                "netduinoplus2",
+                "-nographic",
+            ])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .args(["-icount", "shift=0", "-d", "exec,nochain", "-D"])
+            .arg(&log)
+            .arg("-kernel")
+            .arg(&elf)
+            .output()
+            .expect("qemu-system-arm runs");
+        assert!(ran.status.success(), "the firmware ran");
+        let dis = Command::new("arm-none-eabi-objdump")
+            .args(["-d", "-C", "--no-show-raw-insn"])
+            .arg(&elf)
+            .output()
+            .expect("arm-none-eabi-objdump runs");
+        let dis = String::from_utf8_lossy(&dis.stdout);
+        let text = std::fs::read_to_string(&log).expect("the QEMU log");
+        let _ = std::fs::remove_file(&log);
+        let pcs = exec_pcs(&text);
+        let est = estimate(&dis, &pcs, &["propnet_firmware::steps", tick]);
+        let (step, mpc) = (&est[0].1, &est[1].1);
+        assert!(step.instructions > 0 && mpc.instructions > 0, "{est:?}");
+        let per_step = step.cycles / STEPS;
+        println!(
+            "{file}: step {} instructions, {} cycles (CPI {:.2}{}); MPC tick {} instructions, {} cycles (CPI {:.2}{})",
+            step.instructions / STEPS,
+            per_step,
+            step.cpi(),
+            share(per_step, step_budget),
+            mpc.instructions,
+            mpc.cycles,
+            mpc.cpi(),
+            share(mpc.cycles, tick_budget),
+        );
+        let mix = |e: &propnet_firmware_sim::cycles::Estimate| {
+            e.mix
+                .iter()
+                .map(|(c, (i, cy))| (format!("{c:?}"), serde_json::json!([i, cy])))
+                .collect::<serde_json::Map<_, _>>()
+        };
+        json.insert(
+            file.into(),
+            serde_json::json!({
+                "task": task,
+                "step_instructions": step.instructions / STEPS,
+                "step_cycles": per_step,
+                "step_cpi": step.cpi(),
+                "step_budget_cycles": step_budget,
+                "mpc_tick_instructions": mpc.instructions,
+                "mpc_tick_cycles": mpc.cycles,
+                "mpc_tick_cpi": mpc.cpi(),
+                "mpc_tick_budget_cycles": tick_budget,
+                "step_mix_instructions_cycles": mix(step),
+                "mpc_tick_mix_instructions_cycles": mix(mpc),
+            }),
+        );
+    }
+    println!("{}", serde_json::Value::Object(json));
+}

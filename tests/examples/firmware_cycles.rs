@@ -105,10 +105,14 @@ fn main() {
             mpc.cpi(),
             share(mpc.cycles, tick_budget),
         );
-        let mix = |e: &propnet_firmware_sim::cycles::Estimate| {
+        // Per call: the steps' mix is divided by their number.
+        let mix = |e: &propnet_firmware_sim::cycles::Estimate, calls: u64| {
             e.mix
                 .iter()
-                .map(|(c, (i, cy))| (format!("{c:?}"), serde_json::json!([i, cy])))
+                .map(|(c, (i, cy))| {
+                    let v = serde_json::json!({"instructions": i / calls, "cycles": cy / calls});
+                    (format!("{c:?}"), v)
+                })
                 .collect::<serde_json::Map<_, _>>()
         };
         json.insert(
@@ -123,8 +127,8 @@ fn main() {
                 "mpc_tick_cycles": mpc.cycles,
                 "mpc_tick_cpi": mpc.cpi(),
                 "mpc_tick_budget_cycles": tick_budget,
-                "step_mix_instructions_cycles": mix(step),
-                "mpc_tick_mix_instructions_cycles": mix(mpc),
+                "step_mix": mix(step, STEPS),
+                "mpc_tick_mix": mix(mpc, 1),
             }),
         );
     }

@@ -226,7 +226,7 @@ fn main() -> ExitCode {
             settings.iters,
             settings.lr,
             cli.budget_us,
-            boxes::BoxMpc::memory_bytes()
+            <boxes::BoxMpc>::memory_bytes()
         );
         let (f, b) = (faults.clone(), cli.budget_us);
         (

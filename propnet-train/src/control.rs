@@ -749,6 +749,8 @@ pub struct BoxTask {
     pub mpc: BoxSettings,
     /// Seed of the episodes.
     pub seed: u64,
+    /// How the episodes' goals are made (and their length).
+    pub protocol: boxes::Protocol,
 }
 
 impl Default for BoxTask {
@@ -757,6 +759,7 @@ impl Default for BoxTask {
             episodes: 10,
             mpc: BoxSettings::default(),
             seed: 2019,
+            protocol: boxes::Protocol::Ours,
         }
     }
 }
@@ -784,6 +787,25 @@ impl<C: boxes::BoxController> boxes::BoxController for Timed<C> {
     }
 }
 
+/// One episode of `T` steps under the latent MPC of `model`: the outcome, the planning time
+/// (s) and the ticks.
+fn mpc_episode<const T: usize>(
+    model: propnet_core::Model<'_>,
+    ep: &boxes::Episode,
+    settings: &BoxSettings,
+) -> Result<(boxes::Outcome, f64, usize)> {
+    let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
+    let mut planner = Box::new(LatentPlanner::<{ boxes::Z }, { boxes::H }, T>::new());
+    let mpc = BoxMpc::<T>::new(model, (&mut ws, &mut planner), &ep.goal_visible(), settings)?;
+    let mut timed = Timed {
+        inner: mpc,
+        seconds: 0.0,
+        ticks: 0,
+    };
+    let out = boxes::run_episode(ep, &mut timed)?;
+    Ok((out, timed.seconds, timed.ticks))
+}
+
 /// One controller's outcomes over the episodes, and its mean planning time per tick (s).
 fn box_runs(
     blob: Option<&crate::blobio::AlignedBlob>,
@@ -799,21 +821,16 @@ fn box_runs(
         let out = match blob {
             None => boxes::run_episode(ep, &mut Constant(velocity))?,
             Some(b) => {
-                let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
-                let mut planner = Box::new(LatentPlanner::new());
-                let mut timed = Timed {
-                    inner: BoxMpc::new(
-                        b.model()?,
-                        (&mut ws, &mut planner),
-                        &ep.goal_visible(),
-                        &task.mpc,
-                    )?,
-                    seconds: 0.0,
-                    ticks: 0,
+                let (out, seconds, n) = match task.protocol {
+                    boxes::Protocol::Ours => {
+                        mpc_episode::<{ boxes::EPISODE }>(b.model()?, ep, &task.mpc)?
+                    }
+                    boxes::Protocol::Authors => {
+                        mpc_episode::<{ boxes::AUTHORS_EPISODE }>(b.model()?, ep, &task.mpc)?
+                    }
                 };
-                let out = boxes::run_episode(ep, &mut timed)?;
-                time += timed.seconds;
-                ticks += timed.ticks;
+                time += seconds;
+                ticks += n;
                 out
             }
         };
@@ -833,8 +850,9 @@ pub fn box_report(
     gif: Option<&std::path::Path>,
 ) -> Result<String> {
     let eps: Vec<boxes::Episode> = (0..task.episodes as u64)
-        .map(|i| boxes::episode(task.seed, i))
+        .map(|i| boxes::episode_of(task.protocol, task.seed, i))
         .collect();
+    let steps = task.protocol.steps();
     let guess = task.mpc.guess;
     let mut items: Vec<(String, (Option<crate::blobio::AlignedBlob>, f32))> = vec![
         ("hold (no push)".into(), (None, 0.0)),
@@ -851,21 +869,30 @@ pub fn box_report(
     });
     let mut s = String::new();
     s.push_str(&format!(
-        "box pushing (partially observed): push the pile to a goal made by {} steps at an episode-specific constant speed U(-400, -100)\n\
-         {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {} Adam iterations per tick (lr {}), warm start, pusher velocity within [-600, 100], pusher x integrated\n\
-         MPC memory: {} bytes (Workspace<{}, {}, {}> + LatentPlanner<{}, {}, {}>)\n\n",
-        boxes::EPISODE,
+        "box pushing (partially observed): push the pile to a goal made by {} steps (the first still) {}\n\
+         {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {} Adam iterations per tick (lr {}), plan starting at {}, warm start, pusher velocity within [-600, 100], pusher x integrated\n\
+         MPC memory: {} bytes (Workspace<{}, {}, {}> + LatentPlanner<{}, {}, {steps}>)\n\n",
+        steps,
+        match task.protocol {
+            boxes::Protocol::Ours => "at an episode-specific constant speed U(-400, -100)",
+            boxes::Protocol::Authors => {
+                "at pusher velocities U(-600, 100) redrawn every step (the authors' protocol)"
+            }
+        },
         task.episodes,
         task.seed,
         task.mpc.iters,
         task.mpc.lr,
-        BoxMpc::memory_bytes(),
+        task.mpc.guess,
+        match task.protocol {
+            boxes::Protocol::Ours => BoxMpc::<{ boxes::EPISODE }>::memory_bytes(),
+            boxes::Protocol::Authors => BoxMpc::<{ boxes::AUTHORS_EPISODE }>::memory_bytes(),
+        },
         boxes::N,
         boxes::R,
         boxes::F,
         boxes::Z,
         boxes::H,
-        boxes::EPISODE,
     ));
     s.push_str("final Chamfer distance between the visible boxes and the goal's (scene units; mean, median over episodes)\n\n");
     s.push_str(
@@ -874,6 +901,7 @@ pub fn box_report(
     let mut js = serde_json::Map::new();
     js.insert("task".into(), "box".into());
     js.insert("episodes".into(), task.episodes.into());
+    js.insert("steps".into(), steps.into());
     let mut gif_run = None;
     for ((label, (blob, _)), r) in items.iter().zip(results) {
         let (runs, per_tick) = r?;

@@ -29,32 +29,30 @@ impl Default for MpcSettings {
     }
 }
 
-/// Memory of the latent MPC: the core's workspace and the planner.
-pub type MpcMemory<'w> = (
-    &'w mut Workspace<N, R, F>,
-    &'w mut LatentPlanner<Z, H, EPISODE>,
-);
+/// Memory of the latent MPC over episodes of `T` steps: the core's workspace and the planner.
+pub type MpcMemory<'w, const T: usize = EPISODE> =
+    (&'w mut Workspace<N, R, F>, &'w mut LatentPlanner<Z, H, T>);
 
-/// The latent MPC of one episode: each tick it encodes the visible boxes, slides the
-/// planner's window and plans the pusher's velocity to bring the latent at the episode's
+/// The latent MPC of one episode of `T` steps: each tick it encodes the visible boxes, slides
+/// the planner's window and plans the pusher's velocity to bring the latent at the episode's
 /// end to the goal's.
-pub struct BoxMpc<'b, 'w> {
+pub struct BoxMpc<'b, 'w, const T: usize = EPISODE> {
     engine: Engine<'b, 'w, N, R, F>,
-    planner: &'w mut LatentPlanner<Z, H, EPISODE>,
+    planner: &'w mut LatentPlanner<Z, H, T>,
     goal: [f32; Z],
     cfg: LatentPlanConfig,
     /// Report of the last tick's planning.
     pub last: Option<PlanReport>,
 }
 
-impl<'b, 'w> BoxMpc<'b, 'w> {
+impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
     /// An MPC with `model` in `mem` towards the pile whose visible boxes are `goal_visible`
     /// (the goal latent is their encoding); the plan starts at `settings.guess`. A model of
     /// another kind, latent width or history, or one whose encoder or roller gradient does
     /// not fit, is refused.
     pub fn new(
         model: Model<'b>,
-        mem: MpcMemory<'w>,
+        mem: MpcMemory<'w, T>,
         goal_visible: &[[f32; 6]],
         settings: &MpcSettings,
     ) -> Result<Self, Error> {
@@ -93,7 +91,7 @@ impl<'b, 'w> BoxMpc<'b, 'w> {
                 vel: 1,
                 dt: p.dt,
             }),
-            terminal: EPISODE,
+            terminal: T,
             running: 0.0,
         };
         Ok(Self {
@@ -107,7 +105,7 @@ impl<'b, 'w> BoxMpc<'b, 'w> {
 
     /// Memory the MPC owns: workspace and planner, in bytes.
     pub fn memory_bytes() -> usize {
-        Workspace::<N, R, F>::BYTES + LatentPlanner::<Z, H, EPISODE>::BYTES
+        Workspace::<N, R, F>::BYTES + LatentPlanner::<Z, H, T>::BYTES
     }
 
     /// Observes step `t`: the visible boxes' states and the action `[pusher x, xdot]` that
@@ -139,7 +137,7 @@ impl<'b, 'w> BoxMpc<'b, 'w> {
         if t > 0 {
             self.planner.shift();
         }
-        let remaining = EPISODE.saturating_sub(t + 1);
+        let remaining = T.saturating_sub(t + 1);
         if !self.planner.ready() || remaining == 0 {
             return Ok(self.planner.first_action()[1]);
         }
@@ -190,7 +188,7 @@ impl BoxController for Constant {
     }
 }
 
-impl BoxController for BoxMpc<'_, '_> {
+impl<const T: usize> BoxController for BoxMpc<'_, '_, T> {
     fn act(
         &mut self,
         t: usize,

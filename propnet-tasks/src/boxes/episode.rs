@@ -1,7 +1,7 @@
 //! Box-pushing episodes against the ground truth: the pile, the goal made by pushing the
 //! same pile at an episode-specific constant speed, and the closed loop.
 
-use super::{chamfer, BoxController, BoxParams, BoxScene, EPISODE};
+use super::{chamfer, BoxController, BoxParams, BoxScene, AUTHORS_EPISODE, EPISODE};
 use crate::rng::Rng;
 use propnet_core::Error;
 use std::vec::Vec;
@@ -17,8 +17,31 @@ pub struct Episode {
     pub goal_states: Vec<[f32; 6]>,
     /// Which boxes the camera sees in the goal.
     pub goal_vis: Vec<bool>,
-    /// The goal's pusher velocity.
+    /// The goal's pusher velocity (the constant one of [`Protocol::Ours`]; the mean of the
+    /// random ones of [`Protocol::Authors`]).
     pub goal_xdot: f32,
+    /// Steps of the episode (states, the first one still).
+    pub steps: usize,
+}
+
+/// How an episode's goal is made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Protocol {
+    /// [`EPISODE`] steps: the first still, then a constant pusher velocity from U(-400, -100).
+    Ours,
+    /// The authors' released MPC's: [`AUTHORS_EPISODE`] steps, the first still, then pusher
+    /// velocities from the scene's range U(-600, 100), redrawn every step.
+    Authors,
+}
+
+impl Protocol {
+    /// Steps of its episodes.
+    pub const fn steps(self) -> usize {
+        match self {
+            Protocol::Ours => EPISODE,
+            Protocol::Authors => AUTHORS_EPISODE,
+        }
+    }
 }
 
 impl Episode {
@@ -36,15 +59,35 @@ pub fn pile(seed: u64, index: u64) -> (BoxScene, Rng) {
     (s, rng)
 }
 
-/// Episode `index` of `seed`: the goal is the pile after [`EPISODE`] steps, the first still,
-/// then at a speed drawn from U(-400, -100).
+/// Episode `index` of `seed` of [`Protocol::Ours`]: the goal is the pile after [`EPISODE`]
+/// steps, the first still, then at a speed drawn from U(-400, -100).
 pub fn episode(seed: u64, index: u64) -> Episode {
+    episode_of(Protocol::Ours, seed, index)
+}
+
+/// Episode `index` of `seed` under `protocol`.
+pub fn episode_of(protocol: Protocol, seed: u64, index: u64) -> Episode {
     let (mut s, mut rng) = pile(seed, index);
-    let goal_xdot = rng.uniform_f32(-400.0, -100.0);
+    let steps = protocol.steps();
     let mut st = s.step(0.0);
-    for _ in 1..EPISODE {
-        st = s.step(goal_xdot);
-    }
+    let goal_xdot = match protocol {
+        Protocol::Ours => {
+            let v = rng.uniform_f32(-400.0, -100.0);
+            for _ in 1..steps {
+                st = s.step(v);
+            }
+            v
+        }
+        Protocol::Authors => {
+            let mut sum = 0.0;
+            for _ in 1..steps {
+                let v = s.random_xdot(&mut rng);
+                sum += v;
+                st = s.step(v);
+            }
+            sum / (steps - 1) as f32
+        }
+    };
     let vis = s.visible(&st);
     Episode {
         seed,
@@ -52,6 +95,7 @@ pub fn episode(seed: u64, index: u64) -> Episode {
         goal_states: st,
         goal_vis: vis,
         goal_xdot,
+        steps,
     }
 }
 
@@ -78,17 +122,17 @@ pub struct Outcome {
 }
 
 /// Runs episode `ep` with `ctl` against the simulated pile: the first step still, then
-/// [`EPISODE`] - 1 steps at the controller's velocities (kept within the scene's range).
+/// `ep.steps` - 1 steps at the controller's velocities (kept within the scene's range).
 pub fn run_episode(ep: &Episode, ctl: &mut dyn BoxController) -> Result<Outcome, Error> {
     let (mut s, _) = pile(ep.seed, ep.index);
     let p = BoxParams::default();
     let mut st = s.step(0.0);
     let mut action = [s.pusher_x, 0.0];
     let (mut frames, mut pusher) = (Vec::new(), Vec::new());
-    for t in 0..EPISODE {
+    for t in 0..ep.steps {
         frames.push(st.iter().map(|b| [b[0], b[1]]).collect());
         pusher.push(s.pusher_x);
-        if t + 1 == EPISODE {
+        if t + 1 == ep.steps {
             break;
         }
         let vis = s.visible(&st);

@@ -17,7 +17,9 @@ pub mod sim;
 
 pub use control::{BoxController, BoxMpc, BoxPolicy, Constant, MpcMemory, MpcSettings};
 #[cfg(feature = "std")]
-pub use episode::{episode, pile, run_episode, visible_states, Episode, Outcome};
+pub use episode::{
+    episode, episode_of, pile, run_episode, visible_states, Episode, Outcome, Protocol,
+};
 #[cfg(feature = "std")]
 pub use sim::BoxScene;
 
@@ -86,6 +88,9 @@ pub const Z: usize = 100;
 pub const H: usize = 5;
 /// Steps of an episode; the goal is the pile after as many steps.
 pub const EPISODE: usize = 40;
+/// Steps of an episode of the authors' protocol ([`Protocol::Authors`]): 100 pushes after the
+/// still first step.
+pub const AUTHORS_EPISODE: usize = 101;
 /// Time step (s).
 pub const DT: f32 = 0.02;
 /// Graph dimensions of a box graph: state `[x, y, angle, vx, vy, w]`, relation attribute 0.

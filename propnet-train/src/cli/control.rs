@@ -36,6 +36,10 @@ pub struct Args {
     /// second moment and stall the later steps.
     #[arg(long, default_value_t = 1.0)]
     pub slope_bound: f32,
+    /// Box: the episodes' protocol (`authors`: 100 pushes, goals from pusher velocities
+    /// U(-600, 100) redrawn every step, the plan starting at -600).
+    #[arg(long, value_enum, default_value_t = ProtocolArg::Ours)]
+    pub protocol: ProtocolArg,
     /// Episodes per condition (rope; default 5), or episodes (box; default 10).
     #[arg(long)]
     pub episodes: Option<usize>,
@@ -67,6 +71,16 @@ pub struct Args {
     pub json: bool,
 }
 
+/// How box episodes are made.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum ProtocolArg {
+    /// 40 steps, goals from a constant push U(-400, -100), the plan starting at -250.
+    Ours,
+    /// The authors' released MPC: 100 pushes, goals from velocities U(-600, 100) redrawn
+    /// every step, the plan starting at -600.
+    Authors,
+}
+
 /// How the cradle's cost reads the right ball's highest height.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum ReadingArg {
@@ -85,6 +99,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         targets,
         scan,
         sweep,
+        protocol,
         reading,
         until,
         slope_bound,
@@ -166,9 +181,16 @@ pub fn run(args: Args) -> Result<(), HostError> {
                 mpc: propnet_tasks::boxes::MpcSettings {
                     iters: iters.unwrap_or(d.mpc.iters),
                     lr: lr_box,
-                    ..d.mpc
+                    guess: match protocol {
+                        ProtocolArg::Ours => d.mpc.guess,
+                        ProtocolArg::Authors => -600.0,
+                    },
                 },
                 seed,
+                protocol: match protocol {
+                    ProtocolArg::Ours => propnet_tasks::boxes::Protocol::Ours,
+                    ProtocolArg::Authors => propnet_tasks::boxes::Protocol::Authors,
+                },
             };
             out!(
                 "{}",

@@ -908,7 +908,7 @@ pub fn headline(records: &[Named]) -> String {
     }
     // Control: (row, record, field, the paper's figure); the columns are the record's
     // controllers labelled PropNet, IN and authors.
-    let control: [(&str, &str, &str, &str); 3] = [
+    let control: [(&str, &str, &str, &str); 4] = [
         (
             "cradle control: angle MSE (deg²), 20 targets",
             "control-cradle",
@@ -922,7 +922,13 @@ pub fn headline(records: &[Named]) -> String {
             "PropNet best",
         ),
         (
-            "box control: final Chamfer distance, 10 episodes",
+            "box control, the authors' protocol: final Chamfer distance, 10 episodes",
+            "control-box-authors",
+            "chamfer_mean",
+            "PropNet best",
+        ),
+        (
+            "box control, our protocol: final Chamfer distance, 10 episodes",
             "control-box",
             "chamfer_mean",
             "PropNet best",

@@ -186,10 +186,10 @@ const LANES: usize = 8;
 ///
 /// Each `dx[r][k]` adds the dot product of `dy[r]` and `w[k]`, computed as 8 partial
 /// sums over `j = l, l + LANES, ...` (in order), reduced pairwise, then the tail `j` in order.
-pub fn matmul_t_acc<'a>(
+pub fn matmul_t_acc(
     dx: &mut [f32],
     dxs: usize,
-    dy: &'a [f32],
+    dy: &[f32],
     w: &[f32],
     n: usize,
     ni: usize,
@@ -207,11 +207,10 @@ pub fn matmul_t_acc<'a>(
         let [d0, d1, d2, d3] = dyr;
         // Chunk c of the 4 rows: one zipped iterator, so the loop has no bounds check.
         let chunks = || {
-            let c = |d: &'a [f32]| d.chunks_exact(LANES);
-            c(d0)
-                .zip(c(d1))
-                .zip(c(d2))
-                .zip(c(d3))
+            lanes(d0)
+                .zip(lanes(d1))
+                .zip(lanes(d2))
+                .zip(lanes(d3))
                 .map(|(((a, b), c), d)| [a, b, c, d])
         };
         t_rows(dx, dxs, dyr, chunks, w, r, (ni, no));
@@ -219,17 +218,15 @@ pub fn matmul_t_acc<'a>(
     }
     while r < n {
         let d = rows(r);
-        t_rows(
-            dx,
-            dxs,
-            [d],
-            || d.chunks_exact(LANES).map(|a| [a]),
-            w,
-            r,
-            (ni, no),
-        );
+        t_rows(dx, dxs, [d], || lanes(d).map(|a| [a]), w, r, (ni, no));
         r += 1;
     }
+}
+
+/// The chunks of [`LANES`] of a row.
+#[inline(always)]
+fn lanes(d: &[f32]) -> core::slice::ChunksExact<'_, f32> {
+    d.chunks_exact(LANES)
 }
 
 /// Rows `r0..r0 + RR` of [`matmul_t_acc`] (`dyr`, and `chunks()` yielding their chunks of

@@ -134,7 +134,10 @@ control() {
     rec control-cradle "${LOAD[@]}" -- propnet control --task cradle --model PropNet=models/cradle-propnet.pnb \
         --model IN=models/cradle-in.pnb --model authors=target/authors/cradle.pnb --json
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
-    rec control-box "${LOAD[@]}" -- propnet control --task box --model PropNet=models/box-propnet.pnb \
+    rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 20 --model PropNet=models/box-propnet.pnb \
+        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
+    rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \
+        propnet control --task box --protocol authors --episodes 10 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
 }
 

@@ -44,6 +44,79 @@ pub struct Series<'a> {
     pub color: RGBColor,
 }
 
+/// Writes a bar chart to `path` (PNG): one bar per `(label, mean, spread)`, with a whisker of
+/// ± spread.
+pub fn bar_plot(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    bars: &[(String, f64, f64)],
+) -> Result<()> {
+    let err = |e: String| HostError::Input(format!("plot {}: {e}", path.display()));
+    let text = font();
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let top = bars
+        .iter()
+        .map(|b| b.1 + b.2)
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max)
+        .max(1e-9)
+        * 1.1;
+    let n = bars.len();
+    let mut builder = ChartBuilder::on(&root);
+    builder
+        .margin(15)
+        .x_label_area_size(if text { 45 } else { 10 })
+        .y_label_area_size(if text { 70 } else { 10 });
+    if text {
+        builder.caption(title, ("sans-serif", 24));
+    }
+    let mut chart = builder
+        .build_cartesian_2d((0..n).into_segmented(), 0f64..top)
+        .map_err(|e| err(e.to_string()))?;
+    if text {
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n)
+            .x_label_formatter(&|x: &SegmentValue<usize>| match x {
+                SegmentValue::CenterOf(k) => bars.get(*k).map_or(String::new(), |b| b.0.clone()),
+                _ => String::new(),
+            })
+            .y_desc(y_label)
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+    }
+    let color = RGBColor(30, 90, 200);
+    chart
+        .draw_series(bars.iter().enumerate().map(|(k, b)| {
+            let mut r = Rectangle::new(
+                [
+                    (SegmentValue::Exact(k), 0.0),
+                    (SegmentValue::Exact(k + 1), b.1),
+                ],
+                color.mix(0.7).filled(),
+            );
+            r.set_margin(0, 0, 20, 20);
+            r
+        }))
+        .map_err(|e| err(e.to_string()))?;
+    // Whiskers: a vertical line over ± spread.
+    for (k, b) in bars.iter().enumerate() {
+        let (lo, hi) = ((b.1 - b.2).max(0.0), b.1 + b.2);
+        let x = SegmentValue::CenterOf(k);
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x.clone(), lo), (x, hi)],
+                BLACK.stroke_width(3),
+            )))
+            .map_err(|e| err(e.to_string()))?;
+    }
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
 /// Writes an x-y plot to `path` (PNG), with optional log-scale y.
 pub fn xy_plot(
     path: &Path,

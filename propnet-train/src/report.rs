@@ -395,6 +395,20 @@ pub struct Rendered {
     pub docs: Vec<(PathBuf, String)>,
     /// Figures.
     pub figures: Vec<Figure>,
+    /// Bar charts.
+    pub bars: Vec<BarFigure>,
+}
+
+/// A bar chart to draw: its path, title, y label and `(label, mean, spread)` per bar.
+pub struct BarFigure {
+    /// PNG path.
+    pub path: PathBuf,
+    /// Title.
+    pub title: String,
+    /// Y axis label.
+    pub y_label: String,
+    /// Bars.
+    pub bars: Vec<(String, f64, f64)>,
 }
 
 /// A figure to plot: its path (relative to the repository), title and labelled series.
@@ -618,6 +632,59 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
         }
     }
 
+    // Box control under both protocols: the paper's bar chart.
+    let mut bars = Vec::new();
+    let boxes: Vec<(usize, &Named)> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| n.name == "control-box-authors" || n.name == "control-box")
+        .collect();
+    if !boxes.is_empty() {
+        s.push_str(
+            "## Box control\n\n\
+             `propnet control --task box`: the final Chamfer distance between the visible boxes \
+             and the goal's, per controller: mean ± standard deviation over the episodes \
+             (the whiskers), and the median.\n\n",
+        );
+        for &(i, n) in &boxes {
+            used[i] = true;
+            let o = &n.record.output;
+            let png = format!("figures/{}.png", n.name);
+            let _ = writeln!(
+                s,
+                "### `{}`\n\n![final Chamfer distance]({png})\n\n| controller | episodes | mean | std | median |\n|---|---|---|---|---|",
+                n.name
+            );
+            let mut chart = Vec::new();
+            for (label, v) in o.as_object().into_iter().flatten() {
+                let xs = numbers(&v["chamfer"]);
+                if xs.is_empty() {
+                    continue;
+                }
+                let k = xs.len() as f64;
+                let mean = xs.iter().sum::<f64>() / k;
+                let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k).sqrt();
+                let _ = writeln!(
+                    s,
+                    "| {label} | {} | {} | {} | {} |",
+                    xs.len(),
+                    num(mean),
+                    num(std),
+                    num(median(&xs))
+                );
+                chart.push((label.clone(), mean, std));
+            }
+            s.push('\n');
+            provenance(&mut s, &[n]);
+            bars.push(BarFigure {
+                path: PathBuf::from(format!("docs/{png}")),
+                title: format!("{}: final Chamfer distance", n.name),
+                y_label: "final Chamfer distance (mean ± std over episodes)".into(),
+                bars: chart,
+            });
+        }
+    }
+
     // Memory and work per model (`propnet info`).
     let infos: Vec<(usize, &Named)> = records
         .iter()
@@ -675,6 +742,7 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             (PathBuf::from("models/README.md"), models),
         ],
         figures,
+        bars,
     }
 }
 
@@ -928,7 +996,7 @@ pub fn headline(records: &[Named]) -> String {
             "PropNet best",
         ),
         (
-            "box control, our protocol: final Chamfer distance, 10 episodes",
+            "box control, our protocol: final Chamfer distance, 20 episodes",
             "control-box",
             "chamfer_mean",
             "PropNet best",
@@ -1157,6 +1225,11 @@ pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
                 &plotted,
                 true,
             )?;
+            written.push(path);
+        }
+        for b in &out.bars {
+            let path = root.join(&b.path);
+            crate::plot::bar_plot(&path, &b.title, &b.y_label, &b.bars)?;
             written.push(path);
         }
     }

@@ -73,7 +73,7 @@ pub fn bar_plot(
         builder.caption(title, ("sans-serif", 24));
     }
     let mut chart = builder
-        .build_cartesian_2d((0..n).into_segmented(), 0f64..top)
+        .build_cartesian_2d((0..n.max(1) - 1).into_segmented(), 0f64..top)
         .map_err(|e| err(e.to_string()))?;
     if text {
         chart

@@ -50,6 +50,8 @@ accuracy() {
         propnet eval --model models/cradle-propnet.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-cradle-authors-extra500 --note "original simulator; the test split of the cradle runs" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
+    rec accuracy-rope-authors-valid600 --note "original simulator; the rope-long run's validation split (rope_train 600-699)" -- \
+        propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 600 --limit 100 --json
     rec accuracy-cradle-authors-valid100 --note "original simulator; the cradle-long run's validation split (cradle_train 100-199)" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train.safetensors" --from 100 --limit 100 --json
     for m in propnet in mcu; do
@@ -117,6 +119,12 @@ curves() {
     rec curve-cradle-long --note "the run that made models/cradle-propnet.pnb; validation = cradle_train 100-199, held out from training; the authors at the 440 M samples of their schedule" -- propnet curve --run runs/history/cradle-long \
         --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 10 \
         --png docs/figures/curve-cradle-propnet.png --speed-png docs/figures/speed-cradle-propnet.png --json
+    # The rope run in progress, while its checkpoint is in runs/.
+    if [ -d runs/rope-long/rope-propnet.pnb.ckpt ]; then
+        rec curve-rope-long --note "the rope run in progress (runs/rope-long); validation = rope_train 600-699, held out from training; the authors at the 150 M samples of their schedule" -- \
+            propnet curve --run runs/rope-long/rope-propnet.pnb.ckpt --reference "authors=150e6=results/accuracy-rope-authors-valid600.json" \
+            --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
+    fi
 }
 
 firmware() {

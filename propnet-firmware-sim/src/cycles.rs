@@ -108,16 +108,9 @@ fn classify(mnemonic: &str, operands: &str) -> (Class, u64, bool) {
     (Class::Alu, base, to_pc)
 }
 
-/// `b`, `bl`, `bx`, `blx`, `cbz`, `cbnz` and the conditional `b<cc>`.
+/// A branch: `b`, `bl`, `b<cc>` ([`crate::panics`]' reading), or `bx`, `blx`, `cbz`, `cbnz`.
 fn is_branch(m: &str) -> bool {
-    const CONDS: [&str; 16] = [
-        "eq", "ne", "cs", "hs", "cc", "lo", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt",
-        "le",
-    ];
-    match m {
-        "b" | "bl" | "bx" | "blx" | "cbz" | "cbnz" => true,
-        _ => m.strip_prefix('b').is_some_and(|c| CONDS.contains(&c)),
-    }
+    crate::panics::is_branch(m) || matches!(m, "bx" | "blx" | "cbz" | "cbnz")
 }
 
 /// The disassembly as instructions in address order, and each function's start.
@@ -132,26 +125,16 @@ impl Program {
         let mut insns = Vec::new();
         let mut functions = BTreeMap::new();
         for line in disassembly.lines() {
-            if let Some((addr, rest)) = line.split_once(' ') {
-                if let (Ok(a), Some(name)) = (
-                    u64::from_str_radix(addr, 16),
-                    rest.strip_prefix('<').and_then(|r| r.strip_suffix(">:")),
-                ) {
-                    functions.insert(a, name.to_string());
-                    continue;
-                }
+            if let Some((a, name)) = crate::panics::header(line) {
+                functions.insert(a, name);
+                continue;
             }
-            let Some((addr, rest)) = line.trim_start().split_once(':') else {
+            let Some((addr, mnemonic, operands)) = crate::panics::instruction(line) else {
                 continue;
             };
-            let Ok(addr) = u64::from_str_radix(addr, 16) else {
+            if mnemonic.is_empty() || mnemonic.starts_with('.') {
                 continue;
-            };
-            let mut f = rest.trim_start().splitn(2, char::is_whitespace);
-            let Some(mnemonic) = f.next().filter(|m| !m.is_empty() && !m.starts_with('.')) else {
-                continue;
-            };
-            let operands = f.next().unwrap_or("").trim();
+            }
             let (class, base, ends_block) = classify(mnemonic, operands);
             insns.push(Insn {
                 addr,

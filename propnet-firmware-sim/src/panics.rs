@@ -59,7 +59,7 @@ impl CallGraph {
         let mut g = CallGraph::default();
         let mut current: Option<String> = None;
         for line in disassembly.lines() {
-            if let Some(name) = header(line) {
+            if let Some((_, name)) = header(line) {
                 g.branches.entry(name.clone()).or_default();
                 current = Some(name);
                 continue;
@@ -135,18 +135,16 @@ impl CallGraph {
     }
 }
 
-/// `<hex> <name>:` → name.
-fn header(line: &str) -> Option<String> {
+/// `<hex> <name>:` → (address, name).
+pub(crate) fn header(line: &str) -> Option<(u64, String)> {
     let (addr, rest) = line.split_once(' ')?;
-    if addr.is_empty() || !addr.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return None;
-    }
+    let addr = u64::from_str_radix(addr, 16).ok()?;
     let name = rest.strip_prefix('<')?.strip_suffix(">:")?;
-    Some(name.to_string())
+    Some((addr, name.to_string()))
 }
 
 /// ` <hex>:\t<mnemonic>\t<operands>` → (address, mnemonic, operands).
-fn instruction(line: &str) -> Option<(u64, &str, &str)> {
+pub(crate) fn instruction(line: &str) -> Option<(u64, &str, &str)> {
     let (addr, rest) = line.trim_start().split_once(':')?;
     let addr = u64::from_str_radix(addr, 16).ok()?;
     let mut fields = rest.trim_start().splitn(2, char::is_whitespace);
@@ -155,7 +153,7 @@ fn instruction(line: &str) -> Option<(u64, &str, &str)> {
 }
 
 /// `b`, `bl` and the conditional forms (`beq`, `bcs` ...); not `bic`, `bfi`, `bkpt` ...
-fn is_branch(m: &str) -> bool {
+pub(crate) fn is_branch(m: &str) -> bool {
     const CONDS: [&str; 16] = [
         "eq", "ne", "cs", "hs", "cc", "lo", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt",
         "le",

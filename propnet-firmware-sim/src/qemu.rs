@@ -38,6 +38,23 @@ pub fn firmware_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("firmware")
 }
 
+/// `qemu-system-arm` as the firmware runs under it: the STM32F405 board (`netduinoplus2`,
+/// Cortex-M4), semihosting, and one instruction per virtual clock tick (`-icount shift=0`);
+/// the caller adds `-kernel ELF` (and any logging).
+pub fn qemu_system() -> Command {
+    let mut c = Command::new("qemu-system-arm");
+    c.args([
+        "-cpu",
+        "cortex-m4",
+        "-machine",
+        "netduinoplus2",
+        "-nographic",
+    ])
+    .args(["-semihosting-config", "enable=on,target=native"])
+    .args(["-icount", "shift=0"]);
+    c
+}
+
 /// Builds the closed-loop rope firmware embedding `blob` (a file); returns the ELF's path.
 /// Its own target directory, so that the bench build's is left as it is.
 pub fn build(blob: &Path) -> Result<PathBuf, SimError> {
@@ -103,16 +120,8 @@ impl Qemu {
                 )));
             }
         }
-        let mut child = Command::new("qemu-system-arm")
-            .args([
-                "-cpu",
-                "cortex-m4",
-                "-machine",
-                "netduinoplus2",
-                "-nographic",
-            ])
-            .args(["-semihosting-config", "enable=on,target=native"])
-            .args(["-icount", "shift=0", "-kernel"])
+        let mut child = qemu_system()
+            .arg("-kernel")
             .arg(elf)
             .current_dir(dir.path())
             .stdin(Stdio::null())

@@ -167,6 +167,16 @@ pub fn angle_mse(out: &[CradleOutcome]) -> f64 {
         / out.len().max(1) as f64
 }
 
+/// Reads each `(label, blob path)`.
+fn read_blobs(
+    models: &[(String, std::path::PathBuf)],
+) -> Result<Vec<(String, crate::blobio::AlignedBlob)>> {
+    models
+        .iter()
+        .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
+        .collect()
+}
+
 /// Runs `work` on every `(label, _)` item, one thread each (64 MiB stacks: planners are
 /// large), with a progress bar of `units` per item on stderr (drawn when stderr is a
 /// terminal, so also under `--json`, whose line goes to stdout); results in item order.
@@ -213,10 +223,7 @@ pub fn cradle_report(
     gif: Option<&std::path::Path>,
 ) -> Result<String> {
     let targets = cradle_targets(task);
-    let blobs = models
-        .iter()
-        .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
-        .collect::<Result<Vec<_>>>()?;
+    let blobs = read_blobs(models)?;
     let results = on_threads(&blobs, targets.len() as u64, |(_, blob), bar| {
         let model = blob.model()?;
         run_cradle(&model, task, &targets, bar)
@@ -407,10 +414,7 @@ pub fn cradle_sweep(
         .iter()
         .map(|a| true_sweep_point(*a, CRADLE_HORIZON))
         .collect();
-    let blobs = models
-        .iter()
-        .map(|(l, p)| Ok((l.clone(), crate::blobio::AlignedBlob::read(p)?)))
-        .collect::<Result<Vec<_>>>()?;
+    let blobs = read_blobs(models)?;
     let results = on_threads(&blobs, angles.len() as u64, |(_, blob), bar| {
         let model = blob.model()?;
         let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>();

@@ -44,6 +44,24 @@ pub struct Series<'a> {
     pub color: RGBColor,
 }
 
+/// The chart frame every plot uses: margins, label areas (when text can be drawn) and the
+/// title.
+fn frame<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    title: &str,
+    text: bool,
+) -> ChartBuilder<'a, 'b, BitMapBackend<'b>> {
+    let mut builder = ChartBuilder::on(root);
+    builder
+        .margin(15)
+        .x_label_area_size(if text { 45 } else { 10 })
+        .y_label_area_size(if text { 70 } else { 10 });
+    if text {
+        builder.caption(title, ("sans-serif", 24));
+    }
+    builder
+}
+
 /// Writes a bar chart to `path` (PNG): one bar per `(label, mean, spread)`, with a whisker of
 /// ± spread.
 pub fn bar_plot(
@@ -64,14 +82,7 @@ pub fn bar_plot(
         .max(1e-9)
         * 1.1;
     let n = bars.len();
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(15)
-        .x_label_area_size(if text { 45 } else { 10 })
-        .y_label_area_size(if text { 70 } else { 10 });
-    if text {
-        builder.caption(title, ("sans-serif", 24));
-    }
+    let mut builder = frame(&root, title, text);
     let mut chart = builder
         .build_cartesian_2d((0..n.max(1) - 1).into_segmented(), 0f64..top)
         .map_err(|e| err(e.to_string()))?;
@@ -150,14 +161,7 @@ pub fn xy_plot(
         y1 = y0 + 1.0;
     }
     let pad = (y1 - y0) * 0.05;
-    let mut builder = ChartBuilder::on(&root);
-    builder
-        .margin(15)
-        .x_label_area_size(if text { 45 } else { 10 })
-        .y_label_area_size(if text { 70 } else { 10 });
-    if text {
-        builder.caption(title, ("sans-serif", 24));
-    }
+    let mut builder = frame(&root, title, text);
     macro_rules! draw {
         ($chart:expr) => {{
             let mut chart = $chart;

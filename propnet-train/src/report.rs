@@ -1026,6 +1026,19 @@ fn blob_bytes(root: &Path, file: &str) -> u64 {
     std::fs::metadata(root.join("models").join(file)).map_or(0, |x| x.len())
 }
 
+/// `step (tick)` from the entry `file` of a firmware record's output, by their keys.
+fn step_and_tick(rec: Option<&Named>, file: &str, step: &str, tick: &str) -> String {
+    rec.and_then(|n| n.record.output.get(file))
+        .map_or("—".into(), |o| {
+            let f = |k: &str| o.get(k).and_then(Value::as_f64);
+            match (f(step), f(tick)) {
+                (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
+                (Some(a), None) => num(a),
+                _ => "—".into(),
+            }
+        })
+}
+
 /// The README's models table, from the manifest and the files.
 pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
     let mut s = String::from(
@@ -1043,26 +1056,13 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
             .map_or("—".into(), |n| {
                 format!("{} on {}", accuracy(records, n), measured_on(n))
             });
-        let m4 = fw
-            .and_then(|n| n.record.output.get(&m.file))
-            .map_or("—".into(), |o| {
-                let f = |k: &str| o.get(k).and_then(Value::as_f64);
-                match (f("instructions_per_step"), f("mpc_tick_instructions")) {
-                    (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
-                    (Some(a), None) => num(a),
-                    _ => "—".into(),
-                }
-            });
-        let cycles = cy
-            .and_then(|n| n.record.output.get(&m.file))
-            .map_or("—".into(), |o| {
-                let f = |k: &str| o.get(k).and_then(Value::as_f64);
-                match (f("step_cycles"), f("mpc_tick_cycles")) {
-                    (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
-                    (Some(a), None) => num(a),
-                    _ => "—".into(),
-                }
-            });
+        let m4 = step_and_tick(
+            fw,
+            &m.file,
+            "instructions_per_step",
+            "mpc_tick_instructions",
+        );
+        let cycles = step_and_tick(cy, &m.file, "step_cycles", "mpc_tick_cycles");
         let _ = writeln!(
             s,
             "| `models/{}` | {} | {} | {} | {} | {acc} | {m4} | {cycles} |",

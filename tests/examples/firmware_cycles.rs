@@ -65,16 +65,8 @@ fn main() {
             .status()
             .expect("cargo runs");
         assert!(built.success(), "the bench firmware builds");
-        let ran = Command::new("qemu-system-arm")
-            .args([
-                "-cpu",
-                "cortex-m4",
-                "-machine",
-                "netduinoplus2",
-                "-nographic",
-            ])
-            .args(["-semihosting-config", "enable=on,target=native"])
-            .args(["-icount", "shift=0", "-d", "exec,nochain", "-D"])
+        let ran = propnet_firmware_sim::qemu::qemu_system()
+            .args(["-d", "exec,nochain", "-D"])
             .arg(&log)
             .arg("-kernel")
             .arg(&elf)

@@ -177,6 +177,47 @@ fn read_blobs(
         .collect()
 }
 
+/// A controller of the rope and box comparisons besides the baselines: a model's MPC (a
+/// blob) or a model-free policy (`propnet ppo`'s `.json`).
+enum Learned {
+    /// The MPC with this model.
+    Mpc(crate::blobio::AlignedBlob),
+    /// The policy's mean action.
+    Drl(crate::ppo::Policy),
+}
+
+/// Reads each `(label, path)`: a `.json` file as a policy (which must be of one of
+/// `tasks`), anything else as a blob.
+fn read_learned(
+    models: &[(String, std::path::PathBuf)],
+    tasks: &[crate::ppo::Task],
+) -> Result<Vec<(String, Learned)>> {
+    models
+        .iter()
+        .map(|(l, p)| {
+            if p.extension().is_some_and(|e| e == "json") {
+                let policy: crate::ppo::Policy = crate::train::read_json(p)?;
+                policy
+                    .check()
+                    .map_err(|e| HostError::Input(format!("{}: {e}", p.display())))?;
+                if !tasks.contains(&policy.task) {
+                    return Err(HostError::Input(format!(
+                        "{}: a policy for the {}, not for this task",
+                        p.display(),
+                        policy.task
+                    )));
+                }
+                Ok((l.clone(), Learned::Drl(policy)))
+            } else {
+                Ok((
+                    l.clone(),
+                    Learned::Mpc(crate::blobio::AlignedBlob::read(p)?),
+                ))
+            }
+        })
+        .collect()
+}
+
 /// Runs `work` on every `(label, _)` item, one thread each (64 MiB stacks: planners are
 /// large), with a progress bar of `units` per item on stderr (drawn when stderr is a
 /// terminal, so also under `--json`, whose line goes to stdout); results in item order.
@@ -569,7 +610,7 @@ pub fn tune_pd(seed: u64, episodes: usize) -> Result<(f32, f32)> {
 /// Mean final goal MSE of one controller kind over a condition's episodes, and the mean
 /// controller time per tick (seconds).
 fn rope_condition(
-    blob: Option<&crate::blobio::AlignedBlob>,
+    ctl: Option<&Learned>,
     pd: (f32, f32),
     task: &RopeTask,
     cond: &(&'static str, f32, usize, Vec<usize>),
@@ -583,7 +624,7 @@ fn rope_condition(
     for (e, &m) in cond.3.iter().enumerate() {
         let ep = episode(m, task.seed, e as u64);
         let t0 = Instant::now();
-        let mse = match blob {
+        let mse = match ctl {
             None => {
                 let goal = [m - 2, m - 1].map(|k| [ep.goal[k][0] as f32, ep.goal[k][1] as f32]);
                 let mut c = Pd {
@@ -593,7 +634,15 @@ fn rope_condition(
                 };
                 run_episode(&ep, &mut c, frames.take())?
             }
-            Some(blob) => {
+            Some(Learned::Drl(policy)) => {
+                let mut c = crate::ppo::DrlRope {
+                    policy,
+                    goal: ep.goal.iter().map(|g| [g[0] as f32, g[1] as f32]).collect(),
+                    cyl_radius: ep.init.cyl_radius.map(|r| r as f32 * cond.1),
+                };
+                run_episode(&ep, &mut c, frames.take())?
+            }
+            Some(Learned::Mpc(blob)) => {
                 let settings = MpcSettings {
                     radius_scale: cond.1,
                     adapt_steps: cond.2,
@@ -652,20 +701,17 @@ pub fn rope_report(
     gif: Option<&std::path::Path>,
 ) -> Result<String> {
     let pd = tune_pd(task.seed + 1, task.episodes)?;
-    let blobs = models
-        .iter()
-        .map(|(l, p)| Ok((l.clone(), Some(crate::blobio::AlignedBlob::read(p)?))))
-        .collect::<Result<Vec<_>>>()?;
-    let mut ctls: Vec<(String, Option<crate::blobio::AlignedBlob>)> = vec![("PD".into(), None)];
-    ctls.extend(blobs);
+    let learned = read_learned(models, &[crate::ppo::Task::Rope])?;
+    let mut ctls: Vec<(String, Option<Learned>)> = vec![("PD".into(), None)];
+    ctls.extend(learned.into_iter().map(|(l, c)| (l, Some(c))));
     let conds = rope_conditions(task);
     let per_ctl: u64 = conds.iter().map(|c| c.3.len() as u64).sum();
-    let results = on_threads(&ctls, per_ctl, |(_, blob), bar| {
+    let results = on_threads(&ctls, per_ctl, |(_, ctl), bar| {
         let mut frames = Vec::new();
         let mut rows = Vec::new();
         for (ci, c) in conds.iter().enumerate() {
             let f = (ci == 0).then_some(&mut frames);
-            rows.push(rope_condition(blob.as_ref(), pd, task, c, f, bar)?);
+            rows.push(rope_condition(ctl.as_ref(), pd, task, c, f, bar)?);
         }
         Ok((rows, frames))
     });
@@ -675,6 +721,7 @@ pub fn rope_report(
          episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?}\n\
          MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
          Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
+         DRL (a .json policy of `propnet ppo`): its mean action; under Bias it is told the cylinder radii x1.15, and it has no model to adapt (Adapt = Bias)\n\
          MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
         propnet_tasks::rope::GOAL_STEPS,
         propnet_tasks::rope::EPISODE,
@@ -812,7 +859,7 @@ fn mpc_episode<const T: usize>(
 
 /// One controller's outcomes over the episodes, and its mean planning time per tick (s).
 fn box_runs(
-    blob: Option<&crate::blobio::AlignedBlob>,
+    ctl: Option<&Learned>,
     velocity: f32,
     task: &BoxTask,
     eps: &[boxes::Episode],
@@ -822,9 +869,24 @@ fn box_runs(
     let mut time = 0.0;
     let mut ticks = 0usize;
     for ep in eps {
-        let out = match blob {
+        let out = match ctl {
             None => boxes::run_episode(ep, &mut Constant(velocity))?,
-            Some(b) => {
+            Some(Learned::Drl(policy)) => {
+                let mut timed = Timed {
+                    inner: crate::ppo::DrlBox {
+                        policy,
+                        goal: ep.goal_visible(),
+                        steps: ep.steps,
+                    },
+                    seconds: 0.0,
+                    ticks: 0,
+                };
+                let out = boxes::run_episode(ep, &mut timed)?;
+                time += timed.seconds;
+                ticks += timed.ticks;
+                out
+            }
+            Some(Learned::Mpc(b)) => {
                 let (out, seconds, n) = match task.protocol {
                     boxes::Protocol::Ours => {
                         mpc_episode::<{ boxes::EPISODE }>(b.model()?, ep, &task.mpc)?
@@ -858,18 +920,19 @@ pub fn box_report(
         .collect();
     let steps = task.protocol.steps();
     let guess = task.mpc.guess;
-    let mut items: Vec<(String, (Option<crate::blobio::AlignedBlob>, f32))> = vec![
+    let policy_task = match task.protocol {
+        boxes::Protocol::Ours => crate::ppo::Task::BoxOurs,
+        boxes::Protocol::Authors => crate::ppo::Task::BoxAuthors,
+    };
+    let mut items: Vec<(String, (Option<Learned>, f32))> = vec![
         ("hold (no push)".into(), (None, 0.0)),
         (format!("constant push ({guess})"), (None, guess)),
     ];
-    for (l, p) in models {
-        items.push((
-            l.clone(),
-            (Some(crate::blobio::AlignedBlob::read(p)?), guess),
-        ));
+    for (l, c) in read_learned(models, &[policy_task])? {
+        items.push((l, (Some(c), guess)));
     }
-    let results = on_threads(&items, eps.len() as u64, |(_, (blob, v)), bar| {
-        box_runs(blob.as_ref(), *v, task, &eps, bar)
+    let results = on_threads(&items, eps.len() as u64, |(_, (ctl, v)), bar| {
+        box_runs(ctl.as_ref(), *v, task, &eps, bar)
     });
     let mut s = String::new();
     s.push_str(&format!(
@@ -907,7 +970,7 @@ pub fn box_report(
     js.insert("episodes".into(), task.episodes.into());
     js.insert("steps".into(), steps.into());
     let mut gif_run = None;
-    for ((label, (blob, _)), r) in items.iter().zip(results) {
+    for ((label, (ctl, _)), r) in items.iter().zip(results) {
         let (runs, per_tick) = r?;
         let mut cds: Vec<f64> = runs.iter().map(|r| r.chamfer).collect();
         let mean = cds.iter().sum::<f64>() / cds.len().max(1) as f64;
@@ -924,7 +987,7 @@ pub fn box_report(
                 "chamfer": runs.iter().map(|r| r.chamfer).collect::<Vec<_>>(),
             }),
         );
-        if blob.is_some() && gif_run.is_none() {
+        if matches!(ctl, Some(Learned::Mpc(_))) && gif_run.is_none() {
             gif_run = runs.into_iter().next();
         }
     }

@@ -15,6 +15,7 @@ pub mod eval;
 pub mod import;
 pub mod latent;
 pub mod plot;
+pub mod ppo;
 pub mod progress;
 pub mod reference;
 pub mod report;

@@ -37,6 +37,7 @@ enum Cmd {
     Control(cli::control::Args),
     BoxLatent(cli::box_latent::Args),
     Curve(cli::curve::Args),
+    Ppo(cli::ppo::Args),
 }
 
 fn run(cli: Cli) -> Result<(), HostError> {
@@ -58,6 +59,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
         Cmd::Control(a) => cli::control::run(a),
         Cmd::BoxLatent(a) => cli::box_latent::run(a),
         Cmd::Curve(a) => cli::curve::run(a),
+        Cmd::Ppo(a) => cli::ppo::run(a),
     }
 }
 

@@ -10,6 +10,7 @@ pub mod eval;
 pub mod generate;
 pub mod import_authors;
 pub mod info;
+pub mod ppo;
 pub mod record;
 pub mod report;
 pub mod select;

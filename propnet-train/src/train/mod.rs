@@ -793,7 +793,7 @@ fn checkpoint_files(st: &TrainState) -> Result<(&str, &str)> {
 }
 
 /// `f`, a file name `state.json` gives, if it names a file of the checkpoint's directory.
-fn checked_name(f: &str) -> Result<&str> {
+pub(crate) fn checked_name(f: &str) -> Result<&str> {
     if f.is_empty() || f.contains(['/', '\\']) || f.starts_with('.') {
         return Err(HostError::Input(format!(
             "state.json names the checkpoint file `{f}`, not a file of its directory"
@@ -828,10 +828,6 @@ pub(crate) fn save_checkpoint(
     state: &TrainState,
     labels: &CurveLabels,
 ) -> Result<()> {
-    let io = |source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    };
     let wfile = format!("last-e{}.pnb", state.epoch);
     let ofile = format!("optim-e{}.bpk", state.epoch);
     let afile = average.map(|_| format!("avg-e{}.pnb", state.epoch));
@@ -841,22 +837,7 @@ pub(crate) fn save_checkpoint(
         write_atomic(&dir.join(f), a.bytes())?;
     }
     fault(1);
-    // Adam's state: burnpack written to a uniquely named temporary path, synced, renamed.
-    let tmp = tempfile::Builder::new()
-        .prefix(".optim-")
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(io)?
-        .into_temp_path();
-    optim
-        .save(&tmp)
-        .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
-    fault(2);
-    std::fs::File::open(&tmp)
-        .and_then(|f| f.sync_all())
-        .map_err(io)?;
-    tmp.persist(dir.join(&ofile)).map_err(|e| io(e.error))?;
-    crate::blobio::sync_dir(dir)?;
+    save_optim(dir, optim, &ofile, || fault(2))?;
     fault(3);
     let committed = TrainState {
         weights_file: Some(wfile.clone()),
@@ -885,6 +866,36 @@ pub(crate) fn save_checkpoint(
     write_atomic(&dir.join("last.pnb"), blob.bytes())?;
     let _ = curve(&dir.join("curve.png"), state, labels);
     Ok(())
+}
+
+/// Saves Adam's state as `dir/name` so that a kill leaves either no file or a complete one:
+/// burnpack written to a uniquely named temporary file, synced, renamed, the directory
+/// synced. `written` runs between the write and the sync (the kill tests' fault point).
+pub(crate) fn save_optim(
+    dir: &Path,
+    optim: &burn::optim::ModuleOptimizer,
+    name: &str,
+    written: impl FnOnce(),
+) -> Result<()> {
+    let io = |source| HostError::Io {
+        path: dir.display().to_string(),
+        source,
+    };
+    let tmp = tempfile::Builder::new()
+        .prefix(".optim-")
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(io)?
+        .into_temp_path();
+    optim
+        .save(&tmp)
+        .map_err(|e| HostError::Input(format!("optimizer state: {e:?}")))?;
+    written();
+    std::fs::File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(io)?;
+    tmp.persist(dir.join(name)).map_err(|e| io(e.error))?;
+    crate::blobio::sync_dir(dir)
 }
 
 /// What the three curves of [`TrainState::history`] are (columns 1, 2 and 5).

@@ -11,7 +11,7 @@ use burn::tensor::{activation::relu, Device, IndexingUpdateOp, Int, Tensor, Tens
 use propnet_core::{ModelKind, ModelSpec};
 
 /// A trainable parameter with a fixed id.
-fn param<const D: usize>(id: u64, value: Tensor<D>) -> Param<Tensor<D>> {
+pub(crate) fn param<const D: usize>(id: u64, value: Tensor<D>) -> Param<Tensor<D>> {
     let mut p = Param::from_tensor(value);
     p.id = ParamId::from(id);
     p

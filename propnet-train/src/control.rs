@@ -569,14 +569,17 @@ impl Default for RopeTask {
     }
 }
 
-/// The four conditions: (name, radius scale, adaptation steps, lengths).
+/// The four conditions: (name, radius scale, adaptation steps, the rope length of each
+/// episode). Generalise cycles through `task.lengths`, with at least one episode per length.
 fn rope_conditions(task: &RopeTask) -> Vec<(&'static str, f32, usize, Vec<usize>)> {
     let fifteen = vec![15; task.episodes];
+    let n = task.episodes.max(task.lengths.len());
+    let lengths = task.lengths.iter().copied().cycle().take(n).collect();
     vec![
         ("Normal", 1.0, 0, fifteen.clone()),
         ("Bias", 1.15, 0, fifteen.clone()),
         ("Adapt", 1.15, 20, fifteen),
-        ("Generalise", 1.0, 0, task.lengths.clone()),
+        ("Generalise", 1.0, 0, lengths),
     ]
 }
 
@@ -607,7 +610,7 @@ pub fn tune_pd(seed: u64, episodes: usize) -> Result<(f32, f32)> {
     Ok((best.1, best.2))
 }
 
-/// Mean final goal MSE of one controller kind over a condition's episodes, and the mean
+/// The final goal MSE of each of a condition's episodes under one controller, and the mean
 /// controller time per tick (seconds).
 fn rope_condition(
     ctl: Option<&Learned>,
@@ -616,9 +619,9 @@ fn rope_condition(
     cond: &(&'static str, f32, usize, Vec<usize>),
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
     bar: &indicatif::ProgressBar,
-) -> Result<(f64, f64)> {
+) -> Result<(Vec<f64>, f64)> {
     use propnet_tasks::rope::{episode, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
-    let mut total = 0.0;
+    let mut mses = Vec::new();
     let mut time = 0.0;
     let mut frames = frames;
     for (e, &m) in cond.3.iter().enumerate() {
@@ -668,11 +671,11 @@ fn rope_condition(
             }
         };
         time += t0.elapsed().as_secs_f64() / propnet_tasks::rope::EPISODE as f64;
-        total += mse;
+        mses.push(mse);
         bar.inc(1);
     }
     let k = cond.3.len().max(1) as f64;
-    Ok((total / k, time / k))
+    Ok((mses, time / k))
 }
 
 /// One rope episode under the MPC over `H` steps with `model`; the final goal MSE.
@@ -718,7 +721,7 @@ pub fn rope_report(
     let mut s = String::new();
     s.push_str(&format!(
         "rope: impulses on the two free-end masses to reach a goal made by {} steps of random forces\n\
-         episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?}\n\
+         episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?} in turn, at least one episode each\n\
          MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
          Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
          DRL (a .json policy of `propnet ppo`): its mean action; under Bias it is told the cylinder radii x1.15, and it has no model to adapt (Adapt = Bias)\n\
@@ -749,14 +752,19 @@ pub fn rope_report(
     for ((label, _), r) in ctls.iter().zip(results) {
         let (rows, frames) = r?;
         let ms = rows.iter().map(|r| r.1).sum::<f64>() / rows.len().max(1) as f64 * 1e3;
-        s.push_str(&format!(
-            "| {label} | {:.2} | {:.2} | {:.2} | {:.2} | {ms:.1} |\n",
-            rows[0].0, rows[1].0, rows[2].0, rows[3].0
-        ));
-        let mut o = serde_json::Map::new();
-        for (c, r) in conds.iter().zip(&rows) {
-            o.insert(c.0.to_lowercase(), r.0.into());
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        s.push_str(&format!("| {label} |"));
+        for r in &rows {
+            s.push_str(&format!(" {:.2} |", mean(&r.0)));
         }
+        s.push_str(&format!(" {ms:.1} |\n"));
+        let mut o = serde_json::Map::new();
+        let mut per_episode = serde_json::Map::new();
+        for (c, r) in conds.iter().zip(&rows) {
+            o.insert(c.0.to_lowercase(), mean(&r.0).into());
+            per_episode.insert(c.0.to_lowercase(), r.0.clone().into());
+        }
+        o.insert("episodes".into(), per_episode.into());
         o.insert("ms_per_tick".into(), ms.into());
         js.insert(label.clone(), serde_json::Value::Object(o));
         if label == "PropNet" || (gif_frames.is_none() && label != "PD") {

@@ -62,66 +62,89 @@ fn frame<'a, 'b>(
     builder
 }
 
-/// Writes a bar chart to `path` (PNG): one bar per `(label, mean, spread)`, with a whisker of
-/// ± spread.
-pub fn bar_plot(
+/// Colours of a figure's series, in order.
+pub const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(255, 127, 14),
+    RGBColor(23, 190, 207),
+];
+
+/// Writes a grouped bar chart to `path` (PNG): per group (a condition), one bar per series
+/// (a controller) of `(mean, spread)`, whiskers of ± spread, the series in a legend.
+pub fn grouped_bar_plot(
     path: &Path,
     title: &str,
     y_label: &str,
-    bars: &[(String, f64, f64)],
+    groups: &[String],
+    series: &[(String, Vec<(f64, f64)>)],
 ) -> Result<()> {
     let err = |e: String| HostError::Input(format!("plot {}: {e}", path.display()));
     let text = font();
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let top = bars
+    let top = series
         .iter()
-        .map(|b| b.1 + b.2)
+        .flat_map(|s| s.1.iter().map(|b| b.0 + b.1))
         .filter(|v| v.is_finite())
         .fold(0.0, f64::max)
         .max(1e-9)
-        * 1.1;
-    let n = bars.len();
+        * 1.15;
+    let g = groups.len().max(1);
     let mut builder = frame(&root, title, text);
     let mut chart = builder
-        .build_cartesian_2d((0..n.max(1) - 1).into_segmented(), 0f64..top)
+        .build_cartesian_2d(0f64..g as f64, 0f64..top)
         .map_err(|e| err(e.to_string()))?;
     if text {
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_labels(n)
-            .x_label_formatter(&|x: &SegmentValue<usize>| match x {
-                SegmentValue::CenterOf(k) => bars.get(*k).map_or(String::new(), |b| b.0.clone()),
-                _ => String::new(),
+            .x_labels(2 * g + 1)
+            .x_label_formatter(&|x: &f64| {
+                let k = x.floor() as usize;
+                if (x - k as f64 - 0.5).abs() < 1e-6 {
+                    groups.get(k).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
             })
             .y_desc(y_label)
             .draw()
             .map_err(|e| err(e.to_string()))?;
     }
-    let color = RGBColor(30, 90, 200);
-    chart
-        .draw_series(bars.iter().enumerate().map(|(k, b)| {
-            let mut r = Rectangle::new(
-                [
-                    (SegmentValue::Exact(k), 0.0),
-                    (SegmentValue::Exact(k + 1), b.1),
-                ],
-                color.mix(0.7).filled(),
-            );
-            r.set_margin(0, 0, 20, 20);
-            r
-        }))
-        .map_err(|e| err(e.to_string()))?;
-    // Whiskers: a vertical line over ± spread.
-    for (k, b) in bars.iter().enumerate() {
-        let (lo, hi) = ((b.1 - b.2).max(0.0), b.1 + b.2);
-        let x = SegmentValue::CenterOf(k);
+    let w = 0.8 / series.len().max(1) as f64;
+    for (k, (label, bars)) in series.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        let x0 = |gi: usize| gi as f64 + 0.1 + k as f64 * w;
         chart
-            .draw_series(std::iter::once(PathElement::new(
-                vec![(x.clone(), lo), (x, hi)],
-                BLACK.stroke_width(3),
-            )))
+            .draw_series(bars.iter().enumerate().map(|(gi, b)| {
+                Rectangle::new(
+                    [(x0(gi) + 0.1 * w, 0.0), (x0(gi) + 0.9 * w, b.0)],
+                    color.mix(0.8).filled(),
+                )
+            }))
+            .map_err(|e| err(e.to_string()))?
+            .label(label.as_str())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], color.filled()));
+        chart
+            .draw_series(bars.iter().enumerate().map(|(gi, b)| {
+                let x = x0(gi) + 0.5 * w;
+                PathElement::new(
+                    vec![(x, (b.0 - b.1).max(0.0)), (x, b.0 + b.1)],
+                    BLACK.stroke_width(2),
+                )
+            }))
+            .map_err(|e| err(e.to_string()))?;
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
             .map_err(|e| err(e.to_string()))?;
     }
     root.present().map_err(|e| err(e.to_string()))?;

@@ -10,9 +10,8 @@
 //!   what the records give.
 
 use crate::error::{HostError, Result};
-use crate::plot::{xy_plot, Series};
+use crate::plot::{xy_plot, Series, PALETTE};
 use crate::run::median;
-use plotters::style::RGBColor;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -399,7 +398,8 @@ pub struct Rendered {
     pub bars: Vec<BarFigure>,
 }
 
-/// A bar chart to draw: its path, title, y label and `(label, mean, spread)` per bar.
+/// A grouped bar chart to draw: its path, title, y label, the groups (conditions) and per
+/// series (controller) its `(mean, spread)` in each group.
 pub struct BarFigure {
     /// PNG path.
     pub path: PathBuf,
@@ -407,8 +407,10 @@ pub struct BarFigure {
     pub title: String,
     /// Y axis label.
     pub y_label: String,
-    /// Bars.
-    pub bars: Vec<(String, f64, f64)>,
+    /// Group labels.
+    pub groups: Vec<String>,
+    /// `(label, (mean, spread) per group)` per series.
+    pub series: Vec<(String, Vec<(f64, f64)>)>,
 }
 
 /// A figure to plot: its path (relative to the repository), title and labelled series.
@@ -672,7 +674,7 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
                     num(std),
                     num(median(&xs))
                 );
-                chart.push((label.clone(), mean, std));
+                chart.push((label.clone(), vec![(mean, std)]));
             }
             s.push('\n');
             provenance(&mut s, &[n]);
@@ -680,9 +682,86 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
                 path: PathBuf::from(format!("docs/{png}")),
                 title: format!("{}: final Chamfer distance", n.name),
                 y_label: "final Chamfer distance (mean ± std over episodes)".into(),
-                bars: chart,
+                groups: vec![format!("{} episodes", o["episodes"].as_u64().unwrap_or(0))],
+                series: chart,
             });
         }
+    }
+
+    // Rope control with per-episode results: per condition, the paper's bar chart.
+    let ropes: Vec<(usize, &Named)> = records
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| {
+            kind(&n.record) == "control"
+                && n.record.output["task"] == "rope"
+                && n.record
+                    .output
+                    .as_object()
+                    .is_some_and(|o| o.values().any(|v| v.get("episodes").is_some()))
+        })
+        .collect();
+    if !ropes.is_empty() {
+        s.push_str(
+            "## Rope control
+
+             `propnet control --task rope`: the final goal MSE per controller and condition:              mean ± standard deviation over the episodes (the whiskers).
+
+",
+        );
+    }
+    const CONDITIONS: [&str; 4] = ["normal", "bias", "adapt", "generalise"];
+    for &(i, n) in &ropes {
+        used[i] = true;
+        let png = format!("figures/{}.png", n.name);
+        let _ = writeln!(
+            s,
+            "### `{}`
+
+![final goal MSE]({png})
+
+| controller | episodes | Normal | Bias | Adapt | Generalise |\n|---|---|---|---|---|---|",
+            n.name
+        );
+        let mut series = Vec::new();
+        for (label, v) in n.record.output.as_object().into_iter().flatten() {
+            let Some(eps) = v.get("episodes") else {
+                continue;
+            };
+            let stats: Vec<(f64, f64, usize)> = CONDITIONS
+                .iter()
+                .map(|c| {
+                    let xs = numbers(&eps[c]);
+                    let k = xs.len().max(1) as f64;
+                    let mean = xs.iter().sum::<f64>() / k;
+                    let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k).sqrt();
+                    (mean, std, xs.len())
+                })
+                .collect();
+            let counts: Vec<String> = stats.iter().map(|x| x.2.to_string()).collect();
+            let cells: Vec<String> = stats
+                .iter()
+                .map(|x| format!("{} ± {}", num(x.0), num(x.1)))
+                .collect();
+            let _ = writeln!(
+                s,
+                "| {label} | {} | {} |",
+                counts.join(" / "),
+                cells.join(" | ")
+            );
+            series.push((label.clone(), stats.iter().map(|x| (x.0, x.1)).collect()));
+        }
+        s.push('\n');
+        provenance(&mut s, &[n]);
+        bars.push(BarFigure {
+            path: PathBuf::from(format!("docs/{png}")),
+            title: format!("{}: final goal MSE", n.name),
+            y_label: "final goal MSE (mean ± std over episodes)".into(),
+            groups: ["Normal", "Bias", "Adapt", "Generalise"]
+                .map(String::from)
+                .to_vec(),
+            series,
+        });
     }
 
     // Memory and work per model (`propnet info`).
@@ -1229,21 +1308,12 @@ pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
         }
         for b in &out.bars {
             let path = root.join(&b.path);
-            crate::plot::bar_plot(&path, &b.title, &b.y_label, &b.bars)?;
+            crate::plot::grouped_bar_plot(&path, &b.title, &b.y_label, &b.groups, &b.series)?;
             written.push(path);
         }
     }
     Ok(written)
 }
-
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(255, 127, 14),
-    RGBColor(23, 190, 207),
-];
 
 #[cfg(test)]
 mod tests {

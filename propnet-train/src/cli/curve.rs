@@ -5,10 +5,11 @@ use propnet_train::train::progress::{self, Reference};
 
 /// A training run's validation rollout MSE and speed against the samples it has seen, from
 /// its checkpoint, beside reference models at the samples their training saw: a table and
-/// two PNGs.
+/// two PNGs. For a `propnet ppo` run: its episodes' metric against environment steps, a
+/// table and one PNG.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The run's checkpoint directory (`OUT.pnb.ckpt`).
+    /// The run's checkpoint directory (`OUT.pnb.ckpt`; a PPO run: its `--out`).
     #[arg(long)]
     pub run: PathBuf,
     /// A reference as LABEL=SAMPLES=RECORD: its training samples (graphs) and a recorded
@@ -21,9 +22,9 @@ pub struct Args {
     /// The MSE figure.
     #[arg(long)]
     pub png: PathBuf,
-    /// The speed figure.
+    /// The speed figure (dynamics runs).
     #[arg(long)]
-    pub speed_png: PathBuf,
+    pub speed_png: Option<PathBuf>,
     /// End with one JSON line.
     #[arg(long)]
     pub json: bool,
@@ -67,7 +68,18 @@ pub fn run(args: Args) -> Result<(), HostError> {
         .iter()
         .map(|r| reference(r))
         .collect::<Result<Vec<_>, _>>()?;
-    let (text, js) = progress::report(&args.run, &refs, args.every, &args.png, &args.speed_png)?;
+    let ppo_config = args.run.join("config.json");
+    if let Ok(cfg) = propnet_train::train::read_json::<propnet_train::ppo::PpoConfig>(&ppo_config) {
+        let (text, js) = propnet_train::ppo::report(&args.run, &cfg, args.every, &args.png)?;
+        print_then_json(&text, args.json, || js);
+        return Ok(());
+    }
+    let Some(speed_png) = &args.speed_png else {
+        return Err(HostError::Input(
+            "--speed-png: a dynamics run draws its speed figure too".into(),
+        ));
+    };
+    let (text, js) = progress::report(&args.run, &refs, args.every, &args.png, speed_png)?;
     print_then_json(&text, args.json, || js);
     Ok(())
 }

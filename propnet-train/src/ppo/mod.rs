@@ -460,6 +460,69 @@ pub fn curve(path: &Path, history: &[PpoPoint], task: Task) -> Result<()> {
     )
 }
 
+/// A run's learning curve from its `state.json`: a table (every `every`-th iteration, the
+/// validated ones among them, and the last), the PNG at `png`, and the JSON of the budget
+/// and the final figures.
+pub fn report(
+    dir: &Path,
+    cfg: &PpoConfig,
+    every: usize,
+    png: &Path,
+) -> Result<(String, serde_json::Value)> {
+    let st: PpoState = read_json(&dir.join("state.json"))?;
+    curve(png, &st.history, cfg.task)?;
+    let mut s = format!(
+        "PPO on the {}: {} iterations of {} environment steps ({} in all, {:.0} s on one core),          {} epochs of minibatches of {}, lr {}, γ {}, λ {}, clip {}, value {} entropy {};          validation: the mean action on {} episodes of seed {} every {} iterations\n\n",
+        cfg.task,
+        st.iteration,
+        cfg.steps,
+        st.env_steps,
+        st.seconds,
+        cfg.epochs,
+        cfg.minibatch,
+        cfg.lr,
+        cfg.gamma,
+        cfg.lambda,
+        cfg.clip,
+        cfg.value_coef,
+        cfg.entropy_coef,
+        cfg.valid_episodes,
+        cfg.seed + 1,
+        cfg.valid_every,
+    );
+    s.push_str("| iteration | environment steps | seconds | training episodes mean | median | validation mean |\n|---|---|---|---|---|---|\n");
+    let n = st.history.len();
+    for (k, p) in st.history.iter().enumerate() {
+        if k == 0 || k + 1 == n || (p.iteration % every.max(1) == 0 && p.valid.is_some()) {
+            s.push_str(&format!(
+                "| {} | {} | {:.0} | {:.2} | {:.2} | {} |\n",
+                p.iteration,
+                p.env_steps,
+                p.seconds,
+                p.train_mean,
+                p.train_median,
+                p.valid.map_or("".into(), |v| format!("{v:.2}"))
+            ));
+        }
+    }
+    s.push_str(&format!(
+        "\nbest validation {:.2}; {}: the learning curve\n",
+        st.best_valid.unwrap_or(f64::NAN),
+        png.display()
+    ));
+    let last = st.history.last().cloned().unwrap_or_default();
+    let js = serde_json::json!({
+        "task": cfg.task,
+        "iterations": st.iteration,
+        "env_steps": st.env_steps,
+        "seconds": st.seconds,
+        "best_valid": st.best_valid,
+        "last_train_mean": last.train_mean,
+        "last_train_median": last.train_median,
+    });
+    Ok((s, js))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

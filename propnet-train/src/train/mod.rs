@@ -399,7 +399,8 @@ pub fn rollout_mse(
         .collect())
 }
 
-pub(crate) fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Result<T> {
+/// Reads a JSON file as `T`.
+pub fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Result<T> {
     let s = std::fs::read_to_string(p).map_err(|source| HostError::Io {
         path: p.display().to_string(),
         source,

@@ -125,6 +125,10 @@ curves() {
             propnet curve --run runs/rope-long/rope-propnet.pnb.ckpt --reference "authors=150e6=results/accuracy-rope-authors-valid600.json" \
             --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
     fi
+    # The model-free baseline's runs (propnet ppo; docs/CONTROL.md).
+    for r in rope box box-authors; do
+        rec ppo-curve-$r -- propnet curve --run runs/history/$r-ppo --every 50 --png docs/figures/ppo-curve-$r.png --json
+    done
 }
 
 firmware() {
@@ -142,11 +146,13 @@ control() {
     rec control-cradle "${LOAD[@]}" -- propnet control --task cradle --model PropNet=models/cradle-propnet.pnb \
         --model IN=models/cradle-in.pnb --model authors=target/authors/cradle.pnb --json
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
+    rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
+        propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
     rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 20 --model PropNet=models/box-propnet.pnb \
-        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
+        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-ppo/best.json --json
     rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \
         propnet control --task box --protocol authors --episodes 10 --model PropNet=models/box-propnet.pnb \
-        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
+        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json --json
 }
 
 groups=("$@")

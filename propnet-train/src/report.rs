@@ -1042,19 +1042,19 @@ pub fn headline(records: &[Named]) -> String {
         ),
     ];
     let mut s = String::from(
-        "| | our PropNet | our IN | the authors' checkpoint | the paper: PropNet / IN |\n\
-         |---|---|---|---|---|\n",
+        "| | our PropNet | our IN | the authors' checkpoint | model-free (PPO) | the paper: PropNet / IN |\n\
+         |---|---|---|---|---|---|\n",
     );
     for (label, names, paper) in rows {
         let cells: Vec<String> = names.iter().map(|n| mean_median(records, n)).collect();
         let _ = writeln!(
             s,
-            "| {label}, mean (median) | {} | {paper} |",
+            "| {label}, mean (median) | {} | — | {paper} |",
             cells.join(" | ")
         );
     }
     // Control: (row, record, field, the paper's figure); the columns are the record's
-    // controllers labelled PropNet, IN and authors.
+    // controllers labelled PropNet, IN, authors and DRL.
     let control: [(&str, &str, &str, &str); 4] = [
         (
             "cradle control: angle MSE (deg²), 20 targets",
@@ -1085,7 +1085,7 @@ pub fn headline(records: &[Named]) -> String {
         let Some(n) = records.iter().find(|n| n.name == name) else {
             continue;
         };
-        let cells: Vec<String> = ["PropNet", "IN", "authors"]
+        let cells: Vec<String> = ["PropNet", "IN", "authors", "DRL"]
             .iter()
             .map(|c| {
                 n.record.output[c]

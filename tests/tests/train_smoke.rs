@@ -61,6 +61,7 @@ fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
         unroll: 2,
         init: None,
         forward_weight: 1.0,
+        metric_weight: 0.0,
         rope_graph: RopeGraph::Full,
         average: 0.0,
     }

@@ -70,6 +70,10 @@ pub struct Args {
     /// Box: weight λ of the roller's loss in L_encode + λ L_forward / spread.
     #[arg(long, default_value_t = 1.0)]
     pub forward_weight: f32,
+    /// Box: weight μ of the metric loss tying the latent distance of two frames to the
+    /// Chamfer distance of their visible boxes (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    pub metric_weight: f32,
     #[command(flatten)]
     pub graph: GraphArg,
     /// Held-out fraction when there is no --valid.
@@ -114,6 +118,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         unroll,
         init,
         forward_weight,
+        metric_weight,
         graph: GraphArg { rope_graph },
         valid_frac,
         valid_rollouts,
@@ -154,6 +159,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         unroll,
         init,
         forward_weight,
+        metric_weight,
         rope_graph: rope_graph.unwrap_or_default(),
         average,
     };

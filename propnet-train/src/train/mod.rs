@@ -195,6 +195,11 @@ pub struct TrainConfig {
     /// Box only: the weight λ of the roller's loss in `L_encode + λ L_forward / spread`.
     #[serde(default = "one_f32")]
     pub forward_weight: f32,
+    /// Box only: the weight μ of the metric loss `L_metric`, which ties the latent distance
+    /// between two frames of a batch to the Chamfer distance of their visible boxes (each
+    /// over its batch mean), so that planning on the latent distance plans on the piles.
+    #[serde(default)]
+    pub metric_weight: f32,
     /// Rope only: which relations the graph holds (configs written before this field: the
     /// authors' full graph).
     #[serde(default)]
@@ -985,6 +990,7 @@ mod tests {
             unroll: 2,
             init: None,
             forward_weight: 1.0,
+            metric_weight: 0.0,
             rope_graph: RopeGraph::Full,
             average: 0.0,
         }

@@ -6,7 +6,9 @@
 //! `L_forward` the roller's error on a latent from the `H` frames before it (encoded from the
 //! true states), as in the paper; dividing by the target latents' spread (mean |z - mean z|)
 //! makes the roller's term blind to the latents' scale, so the encoder cannot lower it by
-//! shrinking them. Checkpoints, resume, the curve and the config as for the dynamics models.
+//! shrinking them. With `metric_weight` μ > 0 the loss adds `μ L_metric` ([`metric_loss`]):
+//! the latent distance of two frames tied to the Chamfer distance of their visible boxes.
+//! Checkpoints, resume, the curve and the config as for the dynamics models.
 
 use super::model::{mlp_forward, propnet_module, Batch, Net};
 use super::{ckpt_dir, Arch, Loss, Size, TrainConfig, TrainState};
@@ -228,6 +230,40 @@ struct Frames {
     actions: Tensor<2>,
     /// Samples.
     samples: usize,
+    /// The metric loss's frame pairs `(a, b)` (frame index `sample * WINDOW + f`) and the
+    /// Chamfer distance of their visible boxes, when it is on.
+    pairs: Option<(Tensor<1, Int>, Tensor<1, Int>, Tensor<1>)>,
+}
+
+/// Every pair of frames of `samples` whose views are both non-empty, and the Chamfer
+/// distance between their visible boxes (scene units).
+fn frame_pairs(data: &BoxRollouts, samples: &[(usize, usize)]) -> (Vec<i64>, Vec<i64>, Vec<f32>) {
+    let views: Vec<Vec<[f32; 6]>> = samples
+        .iter()
+        .flat_map(|&(r, t)| (0..WINDOW).map(move |f| (r, t + 1 - WINDOW + f)))
+        .map(|(r, step)| {
+            data.visible_at(r, step)
+                .iter()
+                .map(|&i| {
+                    let mut b = [0f32; 6];
+                    b.copy_from_slice(data.state(r, step, i));
+                    b
+                })
+                .collect()
+        })
+        .collect();
+    let (mut ia, mut ib, mut c) = (Vec::new(), Vec::new(), Vec::new());
+    for a in 0..views.len() {
+        for b in a + 1..views.len() {
+            let d = propnet_tasks::boxes::chamfer(&views[a], &views[b]);
+            if d.is_finite() {
+                ia.push(a as i64);
+                ib.push(b as i64);
+                c.push(d as f32);
+            }
+        }
+    }
+    (ia, ib, c)
 }
 
 /// The first step a sample window can end at.
@@ -237,6 +273,7 @@ fn make_frames(
     data: &BoxRollouts,
     norm: &Norm,
     samples: &[(usize, usize)],
+    metric: bool,
     device: &Device,
 ) -> Frames {
     let (mut x, mut gid, mut recv, mut send) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -300,6 +337,15 @@ fn make_frames(
         n: n_dec,
     };
     let actions = Tensor::from_data(TensorData::new(acts, [samples.len(), WINDOW * 2]), device);
+    let pairs = metric.then(|| {
+        let (ia, ib, c) = frame_pairs(data, samples);
+        let nc = c.len();
+        (
+            ints(ia),
+            ints(ib),
+            Tensor::<1>::from_data(TensorData::new(c, [nc]), device),
+        )
+    });
     Frames {
         batch,
         graph_of: ints(gid),
@@ -307,26 +353,56 @@ fn make_frames(
         dec_batch,
         actions,
         samples: samples.len(),
+        pairs,
     }
 }
 
-/// The losses of a batch: `(L_encode, L_forward, latent spread)`. `L_forward` is the
-/// roller's mean error on the target latents; the spread is their mean |z - mean z|
+/// The metric loss of a batch: over its frame pairs, the mean of
+/// `(d_z / mean d_z - C / mean C)²`, `d_z` the L2 distance of the two latents and `C` the
+/// Chamfer distance of their visible boxes: relative latent distances made those of the
+/// piles, whatever the latents' scale. Zero without pairs.
+fn metric_loss(latents: Tensor<2>, fr: &Frames) -> Tensor<1> {
+    let device = latents.device();
+    match &fr.pairs {
+        Some((ia, ib, c)) if c.dims()[0] > 0 => {
+            let za = latents.clone().select(0, ia.clone());
+            let zb = latents.select(0, ib.clone());
+            let d = (za - zb)
+                .powi_scalar(2)
+                .sum_dim(1)
+                .add_scalar(1e-12)
+                .sqrt()
+                .flatten::<1>(0, 1);
+            let dn = d.clone() / d.mean().add_scalar(1e-12);
+            let cn = c.clone() / c.clone().mean().add_scalar(1e-12);
+            (dn - cn).powi_scalar(2).mean()
+        }
+        _ => Tensor::zeros([1], &device),
+    }
+}
+
+/// The losses of a batch: `(L_encode, L_forward, latent spread, L_metric)`. `L_forward` is
+/// the roller's mean error on the target latents; the spread is their mean |z - mean z|
 /// (the training objective uses `L_forward / spread`, which shrinking the latents cannot
-/// lower).
+/// lower); `L_metric` is [`metric_loss`] (zero when the frames hold no pairs).
 fn losses(
     net: &Net,
     spec: &ModelSpec,
     fr: &Frames,
     loss: Loss,
-) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+) -> (Tensor<1>, Tensor<1>, Tensor<1>, Tensor<1>) {
     let b = &fr.batch;
     let enc = propnet_module(net, spec, ENCODER, spec.steps as usize, b.x.clone(), b);
     let z = enc.dims()[1];
     let ns = fr.samples;
-    let lat = Tensor::<2>::zeros([ns * WINDOW, z], &enc.device())
-        .select_assign(0, fr.graph_of.clone(), enc.clone(), IndexingUpdateOp::Add)
-        .reshape([ns, WINDOW * z]);
+    let frames = Tensor::<2>::zeros([ns * WINDOW, z], &enc.device()).select_assign(
+        0,
+        fr.graph_of.clone(),
+        enc.clone(),
+        IndexingUpdateOp::Add,
+    );
+    let metric = metric_loss(frames.clone(), fr);
+    let lat = frames.reshape([ns, WINDOW * z]);
     // Every target frame j of every window: [z_{j-H}..z_{j-1}, a_{j-H}..a_{j-1}] -> z_j.
     let mut inputs = Vec::new();
     let mut targets = Vec::new();
@@ -356,7 +432,7 @@ fn losses(
         let m = target.clone().mean_dim(0);
         (target.clone() - m).abs().mean()
     };
-    (reduce(dec - dec_x), reduce(pred - target), spread)
+    (reduce(dec - dec_x), reduce(pred - target), spread, metric)
 }
 
 /// Trains the latent model per `cfg` (scene `box`), writing the best blob (by the validation
@@ -390,23 +466,35 @@ pub fn train_partial(
     }
     let norm = data.norm(&train_idx)?;
     let spec = partial_spec(&cfg, norm)?;
+    // Fine-tuning keeps the initial blob's normalisation (its weights were trained for it).
+    let init = match &cfg.init {
+        None => None,
+        Some(p) => {
+            let blob = AlignedBlob::read(p)?;
+            let s = blob.model()?.spec().clone();
+            if s.kind != spec.kind || s.layers != spec.layers || s.dims != spec.dims {
+                return Err(HostError::Input(format!(
+                    "--init {}: its model is not the config's",
+                    p.display()
+                )));
+            }
+            let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
+            Some((s, w))
+        }
+    };
+    let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let device = Device::flex().autodiff();
-    let fresh = || crate::synth::random_weights(&spec, cfg.seed);
+    let fresh = || match init {
+        Some((_, w)) => w,
+        None => crate::synth::random_weights(&spec, cfg.seed),
+    };
     let (net, state, optim) = super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
     let lambda = cfg.forward_weight;
     // Fixed validation samples (the selection criterion's).
     let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
+    let metric = cfg.metric_weight > 0.0;
     let valid_batches: Vec<Vec<(usize, usize)>> = (0..16)
-        .map(|_| {
-            (0..cfg.batch.max(8))
-                .map(|_| {
-                    (
-                        valid_idx[vrng.next_u64() as usize % valid_idx.len()],
-                        FIRST_END + vrng.next_u64() as usize % (valid_data.t - FIRST_END),
-                    )
-                })
-                .collect()
-        })
+        .map(|_| draw_samples(&valid_data, &valid_idx, cfg.batch.max(8), metric, &mut vrng))
         .collect();
     let plain = Device::flex();
     let mut trainee = Latent {
@@ -439,6 +527,30 @@ pub fn train_partial(
     super::epochs::run_epochs(run, net, state, optim, average, &mut trainee)
 }
 
+/// `n` sample windows `(rollout, last step)` from `rollouts`; with `paired`, every second
+/// window is from the rollout of the one before it (so the metric loss sees frames of one
+/// pile at distant steps, as the planner compares them), otherwise each from any rollout.
+fn draw_samples(
+    data: &BoxRollouts,
+    rollouts: &[usize],
+    n: usize,
+    paired: bool,
+    rng: &mut Rng,
+) -> Vec<(usize, usize)> {
+    let mut out: Vec<(usize, usize)> = Vec::with_capacity(n);
+    for k in 0..n {
+        let r = match out.last() {
+            Some(&(r, _)) if paired && k % 2 == 1 => r,
+            _ => rollouts[rng.next_u64() as usize % rollouts.len()],
+        };
+        out.push((
+            r,
+            FIRST_END + rng.next_u64() as usize % (data.t - FIRST_END),
+        ));
+    }
+    out
+}
+
 /// The latent model's part in the epoch loop: `L_encode + λ L_forward / spread` on sampled
 /// windows, validated on fixed validation windows (criterion and plateau alike).
 struct Latent<'a> {
@@ -458,18 +570,16 @@ impl super::epochs::Trainee for Latent<'_> {
     const CRITERION: &'static str = "validation";
 
     fn batch_loss(&mut self, net: &Net, rng: &mut Rng) -> Result<Tensor<1>> {
-        let data = self.data;
-        let samples: Vec<(usize, usize)> = (0..self.cfg.batch)
-            .map(|_| {
-                (
-                    self.train_idx[rng.next_u64() as usize % self.train_idx.len()],
-                    FIRST_END + rng.next_u64() as usize % (data.t - FIRST_END),
-                )
-            })
-            .collect();
-        let fr = make_frames(data, &self.spec.norm, &samples, self.device);
-        let (le, lf, spread) = losses(net, self.spec, &fr, self.cfg.loss);
-        Ok(le + (lf / spread.add_scalar(1e-12)).mul_scalar(self.lambda))
+        let metric = self.cfg.metric_weight > 0.0;
+        let samples = draw_samples(self.data, self.train_idx, self.cfg.batch, metric, rng);
+        let fr = make_frames(self.data, &self.spec.norm, &samples, metric, self.device);
+        let (le, lf, spread, lm) = losses(net, self.spec, &fr, self.cfg.loss);
+        let loss = le + (lf / spread.add_scalar(1e-12)).mul_scalar(self.lambda);
+        Ok(if metric {
+            loss + lm.mul_scalar(self.cfg.metric_weight)
+        } else {
+            loss
+        })
     }
 
     fn validate(
@@ -480,16 +590,18 @@ impl super::epochs::Trainee for Latent<'_> {
     ) -> Result<super::epochs::Validation> {
         let w = propnet_core::blob::parse(selected.bytes())?.weights;
         let eval_net = Net::from_weights(self.spec, w, self.plain);
-        let (mut ve, mut vf, mut vs) = (0.0, 0.0, 0.0);
+        let (mut ve, mut vf, mut vs, mut vm) = (0.0, 0.0, 0.0, 0.0);
         let k = self.valid_batches.len() as f64;
+        let metric = self.cfg.metric_weight > 0.0;
         for vb in self.valid_batches {
-            let fr = make_frames(self.valid_data, &self.spec.norm, vb, self.plain);
-            let (le, lf, sp) = losses(&eval_net, self.spec, &fr, self.cfg.loss);
+            let fr = make_frames(self.valid_data, &self.spec.norm, vb, metric, self.plain);
+            let (le, lf, sp, lm) = losses(&eval_net, self.spec, &fr, self.cfg.loss);
             ve += le.into_scalar::<f32>() as f64 / k;
             vf += lf.into_scalar::<f32>() as f64 / k;
             vs += sp.into_scalar::<f32>() as f64 / k;
+            vm += lm.into_scalar::<f32>() as f64 / k;
         }
-        let val = ve + self.lambda as f64 * vf / vs.max(1e-12);
+        let val = ve + self.lambda as f64 * vf / vs.max(1e-12) + self.cfg.metric_weight as f64 * vm;
         let val = if val.is_finite() { val } else { 1e30 };
         let rel = vf / vs.max(1e-12);
         // The validation loss is both the selection criterion and the plateau signal.
@@ -499,7 +611,7 @@ impl super::epochs::Trainee for Latent<'_> {
             column: rel,
             describe: Box::new(move |best| {
                 format!(
-                    "valid L_encode {ve:.5}  L_forward {vf:.5} ({rel:.3} of the latents' spread {vs:.5})  best {best:.5}"
+                    "valid L_encode {ve:.5}  L_forward {vf:.5} ({rel:.3} of the latents' spread {vs:.5})  L_metric {vm:.5}  best {best:.5}"
                 )
             }),
         })

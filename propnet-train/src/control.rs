@@ -555,6 +555,10 @@ pub struct RopeTask {
     pub seed: u64,
     /// Rope lengths of the Generalise condition.
     pub lengths: Vec<usize>,
+    /// How the episodes are made (and their length).
+    pub protocol: propnet_tasks::rope::Protocol,
+    /// The conditions to run, by lower-case name (empty: all four).
+    pub conditions: Vec<String>,
 }
 
 impl Default for RopeTask {
@@ -565,6 +569,8 @@ impl Default for RopeTask {
             graph: None,
             seed: 2019,
             lengths: vec![10, 12, 14, 16, 18, 20],
+            protocol: Default::default(),
+            conditions: Vec::new(),
         }
     }
 }
@@ -575,24 +581,34 @@ fn rope_conditions(task: &RopeTask) -> Vec<(&'static str, f32, usize, Vec<usize>
     let fifteen = vec![15; task.episodes];
     let n = task.episodes.max(task.lengths.len());
     let lengths = task.lengths.iter().copied().cycle().take(n).collect();
-    vec![
+    let all = vec![
         ("Normal", 1.0, 0, fifteen.clone()),
         ("Bias", 1.15, 0, fifteen.clone()),
         ("Adapt", 1.15, 20, fifteen),
         ("Generalise", 1.0, 0, lengths),
-    ]
+    ];
+    all.into_iter()
+        .filter(|c| {
+            task.conditions.is_empty()
+                || task.conditions.iter().any(|n| n.eq_ignore_ascii_case(c.0))
+        })
+        .collect()
 }
 
 /// PD gains tuned on episodes of `seed` (grid search on the controlled masses' final
 /// distance to their goals).
-pub fn tune_pd(seed: u64, episodes: usize) -> Result<(f32, f32)> {
-    use propnet_tasks::rope::{episode, run_episode, Pd};
+pub fn tune_pd(
+    protocol: propnet_tasks::rope::Protocol,
+    seed: u64,
+    episodes: usize,
+) -> Result<(f32, f32)> {
+    use propnet_tasks::rope::{episode_of, run_episode, Pd};
     let mut best = (f64::INFINITY, 0.0, 0.0);
     for kp in [1.0f32, 2.0, 4.0, 8.0, 16.0] {
         for kd in [0.0f32, 0.05, 0.1, 0.2, 0.4] {
             let mut err = 0.0;
             for e in 0..episodes {
-                let ep = episode(15, seed, e as u64);
+                let ep = episode_of(protocol, 15, seed, e as u64);
                 let m = ep.goal.len();
                 let goal = [m - 2, m - 1].map(|k| [ep.goal[k][0] as f32, ep.goal[k][1] as f32]);
                 let mut frames = Vec::new();
@@ -620,12 +636,13 @@ fn rope_condition(
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
     bar: &indicatif::ProgressBar,
 ) -> Result<(Vec<f64>, f64)> {
-    use propnet_tasks::rope::{episode, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
+    use propnet_tasks::rope::AUTHORS_EPISODE;
+    use propnet_tasks::rope::{episode_of, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
     let mut mses = Vec::new();
     let mut time = 0.0;
     let mut frames = frames;
     for (e, &m) in cond.3.iter().enumerate() {
-        let ep = episode(m, task.seed, e as u64);
+        let ep = episode_of(task.protocol, m, task.seed, e as u64);
         let t0 = Instant::now();
         let mse = match ctl {
             None => {
@@ -642,6 +659,7 @@ fn rope_condition(
                     policy,
                     goal: ep.goal.iter().map(|g| [g[0] as f32, g[1] as f32]).collect(),
                     cyl_radius: ep.init.cyl_radius.map(|r| r as f32 * cond.1),
+                    steps: ep.steps,
                 };
                 run_episode(&ep, &mut c, frames.take())?
             }
@@ -662,15 +680,21 @@ fn rope_condition(
                         settings,
                         frames.take(),
                     )?,
+                    AUTHORS_EPISODE => rope_mpc_episode::<AUTHORS_EPISODE>(
+                        blob.model()?,
+                        &ep,
+                        settings,
+                        frames.take(),
+                    )?,
                     h => {
                         return Err(crate::HostError::Input(format!(
-                            "rope MPC horizon {h}: must be {HORIZON} or {MCU_HORIZON}"
+                            "rope MPC horizon {h}: must be {HORIZON}, {MCU_HORIZON} or {AUTHORS_EPISODE}"
                         )))
                     }
                 }
             }
         };
-        time += t0.elapsed().as_secs_f64() / propnet_tasks::rope::EPISODE as f64;
+        time += t0.elapsed().as_secs_f64() / ep.steps.max(1) as f64;
         mses.push(mse);
         bar.inc(1);
     }
@@ -703,11 +727,21 @@ pub fn rope_report(
     json: bool,
     gif: Option<&std::path::Path>,
 ) -> Result<String> {
-    let pd = tune_pd(task.seed + 1, task.episodes)?;
-    let learned = read_learned(models, &[crate::ppo::Task::Rope])?;
+    let pd = tune_pd(task.protocol, task.seed + 1, task.episodes)?;
+    let policy_task = match task.protocol {
+        propnet_tasks::rope::Protocol::Ours => crate::ppo::Task::Rope,
+        propnet_tasks::rope::Protocol::Authors => crate::ppo::Task::RopeAuthors,
+    };
+    let learned = read_learned(models, &[policy_task])?;
     let mut ctls: Vec<(String, Option<Learned>)> = vec![("PD".into(), None)];
     ctls.extend(learned.into_iter().map(|(l, c)| (l, Some(c))));
     let conds = rope_conditions(task);
+    if conds.is_empty() {
+        return Err(HostError::Input(format!(
+            "--conditions {:?}: none of normal, bias, adapt, generalise",
+            task.conditions
+        )));
+    }
     let per_ctl: u64 = conds.iter().map(|c| c.3.len() as u64).sum();
     let results = on_threads(&ctls, per_ctl, |(_, ctl), bar| {
         let mut frames = Vec::new();
@@ -720,19 +754,36 @@ pub fn rope_report(
     });
     let mut s = String::new();
     s.push_str(&format!(
-        "rope: impulses on the two free-end masses to reach a goal made by {} steps of random forces\n\
+        "rope: impulses on the two free-end masses to reach a goal made by {}\n\
          episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?} in turn, at least one episode each\n\
-         MPC: horizon {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
+         MPC: {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
          Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
          DRL (a .json policy of `propnet ppo`): its mean action; under Bias it is told the cylinder radii x1.15, and it has no model to adapt (Adapt = Bias)\n\
          MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
-        propnet_tasks::rope::GOAL_STEPS,
-        propnet_tasks::rope::EPISODE,
+        match task.protocol {
+            propnet_tasks::rope::Protocol::Ours => format!(
+                "{} steps of the datasets' random impulses",
+                propnet_tasks::rope::GOAL_STEPS
+            ),
+            propnet_tasks::rope::Protocol::Authors => format!(
+                "{} steps of the authors' random forces (running sums along the rope of U(-12, 12) per coordinate, redrawn every step)",
+                propnet_tasks::rope::AUTHORS_EPISODE
+            ),
+        },
+        task.protocol.steps(),
         task.episodes,
         task.seed,
         task.lengths,
-        task.mpc.horizon,
-        task.mpc.iters,
+        match task.mpc.to_end {
+            Some(e) => format!(
+                "the plan covers the steps left to the end of the {e}-step episode, the goal costed at its last step"
+            ),
+            None => format!("horizon {}", task.mpc.horizon),
+        },
+        match task.mpc.first_iters {
+            Some(f) => format!("{f} at the first tick, then {}", task.mpc.iters),
+            None => task.mpc.iters.to_string(),
+        },
         task.mpc.lr,
         propnet_tasks::rope::IMPULSE_MAX,
         task.graph
@@ -745,7 +796,13 @@ pub fn rope_report(
         ),
     ));
     s.push_str("final goal MSE (mean over masses and coordinates of the squared distance)\n\n");
-    s.push_str("| controller | Normal | Bias | Adapt | Generalise | ms / tick |\n|---|---|---|---|---|---|\n");
+    s.push_str("| controller |");
+    for c in &conds {
+        s.push_str(&format!(" {} |", c.0));
+    }
+    s.push_str(" ms / tick |\n|---|");
+    s.push_str(&"---|".repeat(conds.len() + 1));
+    s.push('\n');
     let mut js = serde_json::Map::new();
     js.insert("task".into(), "rope".into());
     let mut gif_frames = None;

@@ -155,6 +155,54 @@ fn shooting_lowers_the_cost_within_bounds_and_mpc_replans() {
     }
 }
 
+/// A planner of capacity `T` shortened to `h` steps plans bit for bit as a planner of
+/// capacity `h`, and leaves the plan's later steps as they were.
+#[test]
+fn a_shortened_horizon_plans_as_a_planner_of_that_length() {
+    const H: usize = 5;
+    let (blob, g) = rope_like(ModelKind::PropNet, 4);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let cfg = PlanConfig::<N> {
+        iters: 12,
+        lr: 0.2,
+        controlled: core::array::from_fn(|i| i == 4 || i == 5),
+        lo: [-1.0; MAX_ACTION],
+        hi: [1.0; MAX_ACTION],
+    };
+    let mut goal = GoalL2::<N> {
+        goal: core::array::from_fn(|i| [i as f32 * 0.5 + 0.3, 0.4]),
+        mask: core::array::from_fn(|i| i == 4 || i == 5),
+        horizon: H,
+        running: 0.1,
+    };
+    let mut long = Box::new(Planner::<N, R, T>::new(g.dims()));
+    let mut short = Box::new(Planner::<N, R, H>::new(g.dims()));
+    assert_eq!(long.set_horizon(H), H);
+    assert_eq!(long.set_horizon(0), 1, "at least one step");
+    assert_eq!(long.set_horizon(T + 3), T, "at most the capacity");
+    long.set_horizon(H);
+    let tail = [0.25, -0.5, 0.0, 0.0];
+    for t in H..T {
+        long.plan_mut()[t][4] = tail;
+    }
+    let a = long.optimize(&mut e, &mut (), &g, &mut goal, &cfg).unwrap();
+    let b = short
+        .optimize(&mut e, &mut (), &g, &mut goal, &cfg)
+        .unwrap();
+    assert_eq!(a.best_cost.to_bits(), b.best_cost.to_bits());
+    assert_eq!(a.initial_cost.to_bits(), b.initial_cost.to_bits());
+    for t in 0..H {
+        assert_eq!(long.plan()[t], short.plan()[t], "step {t}");
+        assert_eq!(long.trajectory()[t], short.trajectory()[t], "step {t}");
+    }
+    for t in H..T {
+        assert_eq!(long.plan()[t][4], tail, "step {t} beyond the horizon moved");
+        assert_eq!(long.plan_grad()[t], [[0.0; MAX_ACTION]; N]);
+    }
+}
+
 #[test]
 fn adaptation_recovers_perturbed_attributes() {
     let (blob, truth) = rope_like(ModelKind::PropNet, 5);

@@ -51,6 +51,9 @@ pub struct Planner<const N: usize, const R: usize, const T: usize> {
     grad: GraphGrad<N, R>,
     dinit: [[f32; MAX_STATE]; N],
     dattr: [[f32; MAX_ATTR]; N],
+    /// Steps planned (`1..=T`): the rollouts, costs and gradients cover the first
+    /// `horizon` steps of the plan.
+    horizon: usize,
 }
 
 impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
@@ -70,12 +73,22 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
             grad: GraphGrad::new(),
             dinit: [[0.0; MAX_STATE]; N],
             dattr: [[0.0; MAX_ATTR]; N],
+            horizon: T,
         }
     }
 
-    /// The horizon.
+    /// The steps planned: `T` unless [`Planner::set_horizon`] shortened it.
     pub const fn horizon(&self) -> usize {
-        T
+        self.horizon
+    }
+
+    /// Plans over the first `steps` steps of the plan (clamped to `1..=T`; a plan to an
+    /// episode's end shortens it as the end nears): rollouts, costs and gradients stop
+    /// there, the plan's later steps get a zero gradient and keep their values, and
+    /// [`Planner::trajectory`] holds `steps` predicted states. Returns the horizon set.
+    pub fn set_horizon(&mut self, steps: usize) -> usize {
+        self.horizon = steps.clamp(1, T.max(1));
+        self.horizon
     }
 
     /// The plan: `plan[t][i]` is object `i`'s action at step `t`.
@@ -149,11 +162,13 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         g0: &Graph<N, R>,
     ) -> Result<()> {
         let n = g0.n_objects();
-        for t in 0..T {
+        for t in 0..self.horizon.min(T) {
             self.load_step(g0, t, rel)?;
             let mut next = [[0f32; MAX_STATE]; N];
             engine.predict_next(&self.graph, next.part_mut(..n))?;
-            self.traj[t] = next;
+            if let Some(s) = self.traj.get_mut(t) {
+                *s = next;
+            }
         }
         Ok(())
     }
@@ -167,11 +182,12 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         obj: &mut impl Objective<N>,
     ) -> Result<f32> {
         self.rollout(engine, rel, g0)?;
-        obj.prepare(&self.traj);
+        let h = self.horizon.min(T);
+        obj.prepare(self.traj.part(..h));
         let mut scratch = [[0f32; MAX_STATE]; N];
         let mut c = 0.0;
-        for t in (0..T).rev() {
-            c += obj.stage(t + 1, &self.traj[t], &mut scratch);
+        for (t, state) in self.traj.part(..h).iter().enumerate().rev() {
+            c += obj.stage(t + 1, state, &mut scratch);
         }
         if !c.is_finite() {
             return Err(Error::OutputNotFinite { index: 0 });
@@ -190,17 +206,25 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         obj: &mut impl Objective<N>,
     ) -> Result<f32> {
         self.rollout(engine, rel, g0)?;
-        obj.prepare(&self.traj);
+        let h = self.horizon.min(T);
+        obj.prepare(self.traj.part(..h));
         let n = g0.n_objects();
         let mut dstate = [[0f32; MAX_STATE]; N];
         self.dattr = [[0.0; MAX_ATTR]; N];
+        for d in self.dplan.part_mut(h..) {
+            *d = [[0.0; MAX_ACTION]; N];
+        }
         let mut c = 0.0;
-        for t in (0..T).rev() {
-            c += obj.stage(t + 1, &self.traj[t], &mut dstate);
+        for t in (0..h).rev() {
+            if let Some(state) = self.traj.get(t) {
+                c += obj.stage(t + 1, state, &mut dstate);
+            }
             self.load_step(g0, t, rel)?;
             self.grad.clear();
             engine.step_vjp(&self.graph, dstate.part(..n), &mut self.grad)?;
-            self.dplan[t] = self.grad.action;
+            if let Some(d) = self.dplan.part_mut(t..t + 1).first_mut() {
+                *d = self.grad.action;
+            }
             dstate = self.grad.state;
             for (a, g) in self.dattr.iter_mut().zip(&self.grad.attr) {
                 for (x, y) in a.iter_mut().zip(g) {

@@ -85,8 +85,16 @@ pub struct MpcSettings {
     /// the blob's).
     pub graph: RopeGraph,
     /// Planning horizon: [`HORIZON`] or [`MCU_HORIZON`] (the planner's memory is sized
-    /// by it at compile time).
+    /// by it at compile time), or [`AUTHORS_EPISODE`](super::AUTHORS_EPISODE) with
+    /// `to_end`.
     pub horizon: usize,
+    /// Adam iterations at the first tick (`None`: `iters`).
+    pub first_iters: Option<usize>,
+    /// Plan to the end of an episode of this many steps: at tick `t` the horizon is the
+    /// `steps - t` steps left (at most `horizon`), and the goal is costed at its last one.
+    pub to_end: Option<usize>,
+    /// Weight of the goal cost at the steps before the horizon's last (1: every step alike).
+    pub running: f32,
 }
 
 impl Default for MpcSettings {
@@ -99,6 +107,9 @@ impl Default for MpcSettings {
             adapt_lr: 0.5,
             graph: RopeGraph::Full,
             horizon: HORIZON,
+            first_iters: None,
+            to_end: None,
+            running: 1.0,
         }
     }
 }
@@ -116,6 +127,22 @@ impl MpcSettings {
             ..Self::default()
         }
     }
+
+    /// The authors' released MPC ([`Protocol::Authors`](super::Protocol::Authors)): the
+    /// plan covers every step left to the episode's end and the goal is costed at the last
+    /// (our choice where their protocol is silent: the metric is the final state), Adam with
+    /// lr 3, 100 iterations at the first tick and 10 at each later one.
+    pub fn authors() -> Self {
+        Self {
+            iters: 10,
+            first_iters: Some(100),
+            lr: 3.0,
+            horizon: super::AUTHORS_EPISODE,
+            to_end: Some(super::AUTHORS_EPISODE),
+            running: 0.0,
+            ..Self::default()
+        }
+    }
 }
 
 /// Bytes of a rope MPC's memory at `horizon` ([`RopeMpc::memory_bytes`]); `None` for a
@@ -124,6 +151,7 @@ pub fn mpc_memory_bytes(horizon: usize) -> Option<usize> {
     match horizon {
         HORIZON => Some(RopeMpc::<HORIZON>::memory_bytes()),
         MCU_HORIZON => Some(McuRopeMpc::memory_bytes()),
+        super::AUTHORS_EPISODE => Some(RopeMpc::<{ super::AUTHORS_EPISODE }>::memory_bytes()),
         _ => None,
     }
 }
@@ -146,7 +174,8 @@ pub type MpcMemory<
 pub type McuRopeMpc<'b, 'w> = RopeMpc<'b, 'w, MCU_HORIZON, MCU_N, MCU_R, MCU_F>;
 
 /// MPC with a learned model: at every tick, shooting over `H` steps towards the goal
-/// (every step of the horizon weighted equally), warm-started from the previous plan.
+/// (by default every step of the horizon weighted equally; with `to_end`, over the steps
+/// left to the episode's end), warm-started from the previous plan.
 pub struct RopeMpc<
     'b,
     'w,
@@ -207,7 +236,7 @@ impl<'b, 'w, const H: usize, const NN: usize, const RR: usize, const F: usize>
             goal: [[0.0; 2]; NN],
             mask: [false; NN],
             horizon: H,
-            running: 1.0,
+            running: settings.running,
         };
         for ((g, on), t) in goal
             .goal
@@ -275,6 +304,13 @@ impl<const H: usize, const NN: usize, const RR: usize, const F: usize> RopeContr
         if t > 0 {
             self.planner.shift();
         }
+        if let Some(steps) = self.settings.to_end {
+            self.goal.horizon = self.planner.set_horizon(steps.saturating_sub(t));
+        }
+        self.cfg.iters = match (t, self.settings.first_iters) {
+            (0, Some(first)) => first,
+            _ => self.settings.iters,
+        };
         let rep = self.planner.optimize(
             &mut self.engine,
             &mut (),

@@ -1,7 +1,7 @@
 //! Rope episodes against the ground truth: the initial rope, the goal made by random
 //! forces, what the controller senses, and the closed loop.
 
-use super::{goal_mse, state_row, Rope, RopeController, RopeGoal, RopeParams, EPISODE};
+use super::{goal_mse, state_row, Protocol, Rope, RopeController, RopeGoal, RopeParams};
 use super::{GOAL_STEPS, IMPULSE_MAX, N, WARMUP};
 use crate::rng::Rng;
 use propnet_core::graph::MAX_STATE;
@@ -34,6 +34,8 @@ pub struct Episode {
     pub init_vel: Vec<[f64; 2]>,
     /// Goal position of every mass.
     pub goal: Vec<[f64; 2]>,
+    /// Steps of the episode.
+    pub steps: usize,
 }
 
 impl Episode {
@@ -51,8 +53,16 @@ impl Episode {
     }
 }
 
-/// Episode `index` of `seed` for a rope of `masses` masses.
+/// Episode `index` of `seed` for a rope of `masses` masses, of [`Protocol::Ours`].
 pub fn episode(masses: usize, seed: u64, index: u64) -> Episode {
+    episode_of(Protocol::Ours, masses, seed, index)
+}
+
+/// Episode `index` of `seed` for a rope of `masses` masses under `protocol`: the same
+/// initial rope for both protocols; the goal after [`GOAL_STEPS`] of the datasets' impulses
+/// ([`Protocol::Ours`]) or after [`AUTHORS_EPISODE`](super::AUTHORS_EPISODE) steps of the
+/// authors' ([`Protocol::Authors`]).
+pub fn episode_of(protocol: Protocol, masses: usize, seed: u64, index: u64) -> Episode {
     let params = RopeParams {
         masses,
         ..RopeParams::default()
@@ -62,14 +72,25 @@ pub fn episode(masses: usize, seed: u64, index: u64) -> Episode {
     let a = rope.random_impulses(&mut rng);
     let init_vel = rope.step(&a);
     let init = rope.clone();
-    for _ in 0..GOAL_STEPS {
-        let a = rope.random_impulses(&mut rng);
-        rope.step(&a);
+    match protocol {
+        Protocol::Ours => {
+            for _ in 0..GOAL_STEPS {
+                let a = rope.random_impulses(&mut rng);
+                rope.step(&a);
+            }
+        }
+        Protocol::Authors => {
+            for _ in 0..protocol.steps() {
+                let a = rope.authors_impulses(&mut rng);
+                rope.step(&a);
+            }
+        }
     }
     Episode {
         init,
         init_vel,
         goal: rope.pos.clone(),
+        steps: protocol.steps(),
     }
 }
 
@@ -83,7 +104,7 @@ pub fn run_episode(
     let mut rope = ep.init.clone();
     let mut vel = ep.init_vel.clone();
     let m = rope.pos.len();
-    for t in 0..EPISODE {
+    for t in 0..ep.steps {
         let before = sense(&rope, &vel);
         let a = ctl.act(t, &before)?;
         let mut imp = vec![[0.0f64; 2]; m];

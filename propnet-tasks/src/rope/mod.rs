@@ -22,7 +22,7 @@ pub use control::{
     mpc_memory_bytes, McuRopeMpc, MpcMemory, MpcSettings, Pd, RopeController, RopeGoal, RopeMpc,
 };
 #[cfg(feature = "std")]
-pub use episode::{episode, run_episode, sense, Episode};
+pub use episode::{episode, episode_of, run_episode, sense, Episode};
 #[cfg(feature = "std")]
 pub use sim::Rope;
 
@@ -55,6 +55,34 @@ pub const DT: f64 = 0.02;
 pub const EPISODE: usize = 40;
 /// Steps of random forces that make the goal.
 pub const GOAL_STEPS: usize = 40;
+/// Steps of an episode of the authors' protocol ([`Protocol::Authors`]); its goal is made by
+/// as many steps of their random forces.
+pub const AUTHORS_EPISODE: usize = 100;
+/// Bound of the authors' per-mass force increments, U(-12, 12) per coordinate.
+pub const AUTHORS_FORCE: f64 = 12.0;
+
+/// How a rope episode is made.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Protocol {
+    /// [`EPISODE`] steps; the goal after [`GOAL_STEPS`] steps of the datasets' random
+    /// impulses (running sums along the rope of normal increments).
+    #[default]
+    Ours,
+    /// The authors' released MPC's: [`AUTHORS_EPISODE`] steps; the goal after as many steps
+    /// of impulses whose value on mass k is the running sum along the rope of U(-12, 12) per
+    /// coordinate, redrawn every step.
+    Authors,
+}
+
+impl Protocol {
+    /// Steps of its episodes.
+    pub const fn steps(self) -> usize {
+        match self {
+            Protocol::Ours => EPISODE,
+            Protocol::Authors => AUTHORS_EPISODE,
+        }
+    }
+}
 /// Warm-up steps of the random initial rope, as in the datasets.
 pub const WARMUP: usize = 5;
 /// Largest impulse component on a controlled mass (actuator saturation).

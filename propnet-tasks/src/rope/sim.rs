@@ -250,6 +250,20 @@ impl Rope {
             .collect()
     }
 
+    /// The authors' protocol's impulses: on mass k the running sum along the rope of
+    /// U(-[`AUTHORS_FORCE`](super::AUTHORS_FORCE), ..) per coordinate.
+    pub fn authors_impulses(&self, rng: &mut Rng) -> Vec<[f64; 2]> {
+        let f = super::AUTHORS_FORCE;
+        let mut acc = [0.0; 2];
+        (0..self.params.masses)
+            .map(|_| {
+                acc[0] += rng.uniform(-f, f);
+                acc[1] += rng.uniform(-f, f);
+                acc
+            })
+            .collect()
+    }
+
     /// A random scene: mass 0 at U(275, 325)^2, the rope laid out from it in a random
     /// direction turning by U(-bend, bend) at every mass, cylinders at U(150, 450)^2 with radii U(30, 60) not touching the rope, then
     /// `warmup` steps of random impulses.

@@ -36,19 +36,26 @@ pub struct Args {
     /// second moment and stall the later steps.
     #[arg(long, default_value_t = 1.0)]
     pub slope_bound: f32,
-    /// Box: the episodes' protocol (`authors`: 100 pushes, goals from pusher velocities
-    /// U(-600, 100) redrawn every step, the plan starting at -600).
+    /// The episodes' protocol. `authors`, box: 100 pushes, goals from pusher velocities
+    /// U(-600, 100) redrawn every step, the plan starting at -600; rope: 100 steps, goals
+    /// from 100 steps of the authors' random forces, the plan covering the steps left, Adam
+    /// lr 3 with 100 iterations at the first tick and 10 later.
     #[arg(long, value_enum, default_value_t = ProtocolArg::Ours)]
     pub protocol: ProtocolArg,
     /// Episodes per condition (rope; default 5), or episodes (box; default 10).
     #[arg(long)]
     pub episodes: Option<usize>,
-    /// Adam learning rate of the rope MPC (impulse units).
-    #[arg(long, default_value_t = 5.0)]
-    pub lr_rope: f32,
+    /// Rope: the conditions to run (comma-separated, of normal, bias, adapt, generalise;
+    /// default all).
+    #[arg(long, value_delimiter = ',')]
+    pub conditions: Vec<String>,
+    /// Adam learning rate of the rope MPC (impulse units; default 5, the authors' protocol 3).
+    #[arg(long)]
+    pub lr_rope: Option<f32>,
     #[command(flatten)]
     pub graph: GraphArg,
-    /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
+    /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration); the authors'
+    /// protocol plans to the episode's end.
     #[arg(long, default_value_t = propnet_tasks::rope::HORIZON)]
     pub horizon: usize,
     /// Adam learning rate of the box latent MPC (pusher velocity units).
@@ -74,7 +81,8 @@ pub struct Args {
 /// How box episodes are made.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum ProtocolArg {
-    /// 40 steps, goals from a constant push U(-400, -100), the plan starting at -250.
+    /// Box: 40 steps, goals from a constant push U(-400, -100), the plan starting at -250;
+    /// rope: 40 steps, goals from 40 steps of the datasets' random impulses.
     Ours,
     /// The authors' released MPC: 100 pushes, goals from velocities U(-600, 100) redrawn
     /// every step, the plan starting at -600.
@@ -104,6 +112,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         until,
         slope_bound,
         episodes,
+        conditions,
         lr_rope,
         graph: GraphArg { rope_graph },
         horizon,
@@ -157,16 +166,28 @@ pub fn run(args: Args) -> Result<(), HostError> {
             );
         }
         TaskArg::Rope => {
+            use propnet_tasks::rope::{MpcSettings, Protocol};
+            let (protocol, base) = match protocol {
+                ProtocolArg::Ours => (
+                    Protocol::Ours,
+                    MpcSettings {
+                        horizon,
+                        ..Default::default()
+                    },
+                ),
+                ProtocolArg::Authors => (Protocol::Authors, MpcSettings::authors()),
+            };
             let t = propnet_train::control::RopeTask {
                 episodes: episodes.unwrap_or(5),
                 seed,
-                mpc: propnet_tasks::rope::MpcSettings {
-                    iters: iters.unwrap_or(10),
-                    lr: lr_rope,
-                    horizon,
-                    ..Default::default()
+                mpc: MpcSettings {
+                    iters: iters.unwrap_or(base.iters),
+                    lr: lr_rope.unwrap_or(base.lr),
+                    ..base
                 },
                 graph: rope_graph,
+                protocol,
+                conditions,
                 ..Default::default()
             };
             out!(

@@ -13,7 +13,7 @@ pub struct Args {
     /// Task: `rope` or `box`.
     #[arg(long, value_enum)]
     pub task: TaskArg,
-    /// Box: the episodes' protocol.
+    /// The episodes' protocol.
     #[arg(long, value_enum, default_value_t = ProtocolArg::Ours)]
     pub protocol: ProtocolArg,
     /// The run's directory.
@@ -48,7 +48,8 @@ pub struct Args {
 /// Runs `propnet ppo`.
 pub fn run(args: Args) -> Result<(), HostError> {
     let task = match (args.task, args.protocol) {
-        (TaskArg::Rope, _) => Task::Rope,
+        (TaskArg::Rope, ProtocolArg::Ours) => Task::Rope,
+        (TaskArg::Rope, ProtocolArg::Authors) => Task::RopeAuthors,
         (TaskArg::Box, ProtocolArg::Ours) => Task::BoxOurs,
         (TaskArg::Box, ProtocolArg::Authors) => Task::BoxAuthors,
         (TaskArg::Cradle, _) => {

@@ -17,6 +17,8 @@ use serde::{Deserialize, Serialize};
 pub enum Task {
     /// The rope at 15 masses, our episodes ([`rope::EPISODE`] steps).
     Rope,
+    /// The rope at 15 masses, the authors' episodes ([`rope::AUTHORS_EPISODE`] steps).
+    RopeAuthors,
     /// Box pushing, our episodes ([`Protocol::Ours`]).
     BoxOurs,
     /// Box pushing, the authors' episodes ([`Protocol::Authors`]).
@@ -27,6 +29,7 @@ impl core::fmt::Display for Task {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(match self {
             Task::Rope => "rope",
+            Task::RopeAuthors => "rope (the authors' protocol)",
             Task::BoxOurs => "box (our protocol)",
             Task::BoxAuthors => "box (the authors' protocol)",
         })
@@ -51,7 +54,7 @@ impl Task {
     pub const fn obs_dim(self) -> usize {
         match self {
             // Masses from the free end, the two cylinders `[x, y, radius]`, the time.
-            Task::Rope => MAX_MASSES * ROPE_SLOT + 6 + 1,
+            Task::Rope | Task::RopeAuthors => MAX_MASSES * ROPE_SLOT + 6 + 1,
             // Visible boxes and goal boxes by x, then the pusher's x and velocity, the time.
             Task::BoxOurs | Task::BoxAuthors => boxes::N * (BOX_SLOT + GOAL_SLOT) + 3,
         }
@@ -60,7 +63,7 @@ impl Task {
     /// Action length: the two free-end impulses, or the pusher's velocity.
     pub const fn act_dim(self) -> usize {
         match self {
-            Task::Rope => 4,
+            Task::Rope | Task::RopeAuthors => 4,
             Task::BoxOurs | Task::BoxAuthors => 1,
         }
     }
@@ -68,7 +71,7 @@ impl Task {
     /// The box protocol of a box task.
     pub fn protocol(self) -> Option<Protocol> {
         match self {
-            Task::Rope => None,
+            Task::Rope | Task::RopeAuthors => None,
             Task::BoxOurs => Some(Protocol::Ours),
             Task::BoxAuthors => Some(Protocol::Authors),
         }
@@ -76,18 +79,20 @@ impl Task {
 
     /// A fresh environment of this task.
     pub fn env(self) -> Box<dyn Env> {
-        match self.protocol() {
-            None => Box::new(RopeEnv::default()),
-            Some(p) => Box::new(BoxEnv::new(p)),
+        match (self, self.protocol()) {
+            (Task::RopeAuthors, _) => Box::new(RopeEnv::new(rope::Protocol::Authors)),
+            (_, None) => Box::new(RopeEnv::new(rope::Protocol::Ours)),
+            (_, Some(p)) => Box::new(BoxEnv::new(p)),
         }
     }
 }
 
 /// The rope observation of sensed rows `states` (masses, then the two cylinders) at step
-/// `t`, for goal positions `goal` and cylinder radii `cyl_radius` (as the controller is
-/// told them: the Bias condition scales them).
+/// `t` of an episode of `steps`, for goal positions `goal` and cylinder radii `cyl_radius`
+/// (as the controller is told them: the Bias condition scales them).
 pub fn rope_obs(
     t: usize,
+    steps: usize,
     states: &[[f32; MAX_STATE]],
     goal: &[[f32; 2]],
     cyl_radius: [f32; 2],
@@ -105,7 +110,7 @@ pub fn rope_obs(
         let s = states.get(m + c).copied().unwrap_or([0.0; MAX_STATE]);
         tail[3 * c..3 * c + 3].copy_from_slice(&[s[0], s[1], r]);
     }
-    tail[6] = t as f32 / rope::EPISODE as f32;
+    tail[6] = t as f32 / steps.max(1) as f32;
     o
 }
 
@@ -165,8 +170,8 @@ pub trait Env {
 }
 
 /// The rope at 15 masses against the ground truth, as `rope::run_episode` runs it.
-#[derive(Default)]
 pub struct RopeEnv {
+    protocol: rope::Protocol,
     rope: Option<(Rope, Vec<[f64; 2]>)>,
     goal: Vec<[f64; 2]>,
     goal32: Vec<[f32; 2]>,
@@ -176,9 +181,23 @@ pub struct RopeEnv {
 }
 
 impl RopeEnv {
+    /// An environment of `protocol`'s episodes.
+    pub fn new(protocol: rope::Protocol) -> Self {
+        Self {
+            protocol,
+            rope: None,
+            goal: Vec::new(),
+            goal32: Vec::new(),
+            cyl_radius: [0.0; 2],
+            t: 0,
+            mse: f64::INFINITY,
+        }
+    }
+
     fn obs(&self) -> Vec<f32> {
+        let steps = self.protocol.steps();
         match &self.rope {
-            Some((r, v)) => rope_obs(self.t, &sense(r, v), &self.goal32, self.cyl_radius),
+            Some((r, v)) => rope_obs(self.t, steps, &sense(r, v), &self.goal32, self.cyl_radius),
             None => vec![0.0; Task::Rope.obs_dim()],
         }
     }
@@ -186,7 +205,7 @@ impl RopeEnv {
 
 impl Env for RopeEnv {
     fn reset(&mut self, seed: u64, index: u64) -> Vec<f32> {
-        let ep = rope::episode(15, seed, index);
+        let ep = rope::episode_of(self.protocol, 15, seed, index);
         self.goal32 = ep.goal.iter().map(|g| [g[0] as f32, g[1] as f32]).collect();
         self.cyl_radius = ep.init.cyl_radius.map(|r| r as f32);
         self.mse = goal_mse(&ep.init.pos, &ep.goal);
@@ -210,7 +229,7 @@ impl Env for RopeEnv {
         let r = ((self.mse - mse) / ROPE_REWARD_SCALE) as f32;
         self.mse = mse;
         self.t += 1;
-        (self.obs(), r, self.t >= rope::EPISODE)
+        (self.obs(), r, self.t >= self.protocol.steps())
     }
 
     fn metric(&self) -> f64 {
@@ -306,6 +325,8 @@ pub struct DrlRope<'a> {
     pub goal: Vec<[f32; 2]>,
     /// Cylinder radii as the controller is told them.
     pub cyl_radius: [f32; 2],
+    /// Steps of the episode.
+    pub steps: usize,
 }
 
 impl RopeController for DrlRope<'_> {
@@ -316,7 +337,7 @@ impl RopeController for DrlRope<'_> {
                 count: states.len(),
             });
         }
-        let o = rope_obs(t, states, &self.goal, self.cyl_radius);
+        let o = rope_obs(t, self.steps, states, &self.goal, self.cyl_radius);
         Ok(rope_action(&self.policy.mean_value(&o).0))
     }
 }
@@ -353,7 +374,7 @@ mod tests {
     /// evaluated episode.
     #[test]
     fn an_environment_runs_the_evaluated_episode() {
-        for task in [Task::Rope, Task::BoxOurs] {
+        for task in [Task::Rope, Task::RopeAuthors, Task::BoxOurs] {
             let mut p = Policy::new(task, 2);
             p.actor = super::super::policy::Mlp::init(
                 &p.actor.sizes,
@@ -373,12 +394,17 @@ mod tests {
                 }
             }
             let want = match task {
-                Task::Rope => {
-                    let ep = rope::episode(15, 77, 1);
+                Task::Rope | Task::RopeAuthors => {
+                    let protocol = match task {
+                        Task::Rope => rope::Protocol::Ours,
+                        _ => rope::Protocol::Authors,
+                    };
+                    let ep = rope::episode_of(protocol, 15, 77, 1);
                     let mut c = DrlRope {
                         policy: &p,
                         goal: ep.goal.iter().map(|g| [g[0] as f32, g[1] as f32]).collect(),
                         cyl_radius: ep.init.cyl_radius.map(|r| r as f32),
+                        steps: ep.steps,
                     };
                     rope::run_episode(&ep, &mut c, None).unwrap()
                 }
@@ -395,7 +421,7 @@ mod tests {
             assert_eq!(env.metric(), want, "{task}");
             // The rewards telescope to the metric's fall.
             let scale = match task {
-                Task::Rope => ROPE_REWARD_SCALE,
+                Task::Rope | Task::RopeAuthors => ROPE_REWARD_SCALE,
                 _ => BOX_REWARD_SCALE,
             };
             assert!(
@@ -413,7 +439,7 @@ mod tests {
             let ep = rope::episode(m, 3, 0);
             let rows = sense(&ep.init, &ep.init_vel);
             let goal: Vec<[f32; 2]> = ep.goal.iter().map(|g| [g[0] as f32, g[1] as f32]).collect();
-            let o = rope_obs(0, &rows, &goal, [40.0, 50.0]);
+            let o = rope_obs(0, ep.steps, &rows, &goal, [40.0, 50.0]);
             assert_eq!(o.len(), Task::Rope.obs_dim());
             // The free end comes first.
             assert_eq!(o[0], rows[m - 1][0]);

@@ -428,7 +428,7 @@ pub fn curve(path: &Path, history: &[PpoPoint], task: Task) -> Result<()> {
     let median = pts(&|p| Some(p.train_median));
     let valid = pts(&|p| p.valid);
     let metric = match task {
-        Task::Rope => "final goal MSE",
+        Task::Rope | Task::RopeAuthors => "final goal MSE",
         Task::BoxOurs | Task::BoxAuthors => "final Chamfer distance",
     };
     xy_plot(

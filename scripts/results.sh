@@ -126,7 +126,7 @@ curves() {
             --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
     fi
     # The model-free baseline's runs (propnet ppo; docs/CONTROL.md).
-    for r in rope box box-authors; do
+    for r in rope rope-authors box box-authors; do
         rec ppo-curve-$r -- propnet curve --run runs/history/$r-ppo --every 50 --png docs/figures/ppo-curve-$r.png --json
     done
 }

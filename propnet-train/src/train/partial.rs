@@ -6,7 +6,7 @@
 //! `L_forward` the roller's error on a latent from the `H` frames before it (encoded from the
 //! true states), as in the paper; dividing by the target latents' spread (mean |z - mean z|)
 //! makes the roller's term blind to the latents' scale, so the encoder cannot lower it by
-//! shrinking them. With `metric_weight` μ > 0 the loss adds `μ L_metric` ([`metric_loss`]):
+//! shrinking them. With `metric_weight` μ > 0 the loss adds `μ L_metric` (`metric_loss`):
 //! the latent distance of two frames tied to the Chamfer distance of their visible boxes.
 //! Checkpoints, resume, the curve and the config as for the dynamics models.
 

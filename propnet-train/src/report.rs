@@ -582,7 +582,8 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             "## Training against samples seen\n\n\
              `propnet curve`: a run's validation rollout MSE (the selection criterion, on \
              rollouts held out from training) and its speed per epoch, from its checkpoint's \
-             history, with reference models at the samples their own training saw.\n\n",
+             history, with reference models at the samples their own training saw; for a \
+             `propnet ppo` run, its learning curve.\n\n",
         );
         for &(i, n) in &curves {
             used[i] = true;
@@ -593,6 +594,27 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
                     let rel = png.strip_prefix("docs/").unwrap_or(png);
                     let _ = writeln!(s, "![{flag}]({rel})\n");
                 }
+            }
+            // A `propnet ppo` run: its budget and its episodes' metric.
+            if o.get("env_steps").is_some() {
+                let f = |k: &str| o[k].as_f64().map_or("—".into(), num);
+                let _ = writeln!(
+                    s,
+                    "PPO on the {}: the training episodes' final metric (sampled actions) and the \
+                     validation episodes' (the mean action) against environment steps.\n\n\
+                     | iterations | environment steps | seconds | best validation | last iteration's training episodes, mean (median) |\n\
+                     |---|---|---|---|---|\n\
+                     | {} | {} | {} | {} | {} ({}) |\n",
+                    o["task"].as_str().unwrap_or("?"),
+                    f("iterations"),
+                    f("env_steps"),
+                    f("seconds"),
+                    f("best_valid"),
+                    f("last_train_mean"),
+                    f("last_train_median"),
+                );
+                provenance(&mut s, &[n]);
+                continue;
             }
             let per = o["samples_per_epoch"].as_f64().unwrap_or(0.0);
             let epochs: Vec<f64> = numbers(&o["epoch"]);
@@ -703,34 +725,48 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
         .collect();
     if !ropes.is_empty() {
         s.push_str(
-            "## Rope control
-
-             `propnet control --task rope`: the final goal MSE per controller and condition:              mean ± standard deviation over the episodes (the whiskers).
-
-",
+            "## Rope control\n\n\
+             `propnet control --task rope`: the final goal MSE per controller and condition: \
+             mean ± standard deviation over the episodes (the whiskers).\n\n",
         );
     }
-    const CONDITIONS: [&str; 4] = ["normal", "bias", "adapt", "generalise"];
+    const CONDITIONS: [(&str, &str); 4] = [
+        ("normal", "Normal"),
+        ("bias", "Bias"),
+        ("adapt", "Adapt"),
+        ("generalise", "Generalise"),
+    ];
     for &(i, n) in &ropes {
         used[i] = true;
         let png = format!("figures/{}.png", n.name);
+        let ctls: Vec<(&String, &Value)> = n
+            .record
+            .output
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter_map(|(l, v)| v.get("episodes").map(|e| (l, e)))
+            .collect();
+        // The conditions the record ran.
+        let conds: Vec<(&str, &str)> = CONDITIONS
+            .into_iter()
+            .filter(|(c, _)| ctls.iter().any(|(_, e)| e.get(*c).is_some()))
+            .collect();
         let _ = writeln!(
             s,
-            "### `{}`
-
-![final goal MSE]({png})
-
-| controller | episodes | Normal | Bias | Adapt | Generalise |\n|---|---|---|---|---|---|",
-            n.name
+            "### `{}`\n\n![final goal MSE]({png})\n\n| controller | episodes |{}\n|---|---|{}",
+            n.name,
+            conds
+                .iter()
+                .map(|c| format!(" {} |", c.1))
+                .collect::<String>(),
+            "---|".repeat(conds.len())
         );
         let mut series = Vec::new();
-        for (label, v) in n.record.output.as_object().into_iter().flatten() {
-            let Some(eps) = v.get("episodes") else {
-                continue;
-            };
-            let stats: Vec<(f64, f64, usize)> = CONDITIONS
+        for (label, eps) in ctls {
+            let stats: Vec<(f64, f64, usize)> = conds
                 .iter()
-                .map(|c| {
+                .map(|(c, _)| {
                     let xs = numbers(&eps[c]);
                     let k = xs.len().max(1) as f64;
                     let mean = xs.iter().sum::<f64>() / k;
@@ -757,9 +793,7 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             path: PathBuf::from(format!("docs/{png}")),
             title: format!("{}: final goal MSE", n.name),
             y_label: "final goal MSE (mean ± std over episodes)".into(),
-            groups: ["Normal", "Bias", "Adapt", "Generalise"]
-                .map(String::from)
-                .to_vec(),
+            groups: conds.iter().map(|c| c.1.to_string()).collect(),
             series,
         });
     }

@@ -512,7 +512,7 @@ pub fn report(
     ));
     let last = st.history.last().cloned().unwrap_or_default();
     let js = serde_json::json!({
-        "task": cfg.task,
+        "task": cfg.task.to_string(),
         "iterations": st.iteration,
         "env_steps": st.env_steps,
         "seconds": st.seconds,

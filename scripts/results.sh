@@ -148,6 +148,10 @@ control() {
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
+    rec control-rope-authors-normal --note "the authors' released MPC's rope protocol (100-step episodes, goals from 100 steps of their random forces, the plan to the episode's end, Adam lr 3, 100 iterations at the first tick and 10 later), the Normal condition only, 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
+        propnet control --task rope --protocol authors --conditions normal --episodes 2 --model PropNet=models/rope-propnet.pnb \
+        --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json \
+        --gif target/control-rope-authors.gif --json
     rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 20 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-ppo/best.json --json
     rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \

@@ -223,7 +223,7 @@ fn values(t: Tensor<1>) -> Vec<f32> {
     t.into_data().iter::<f32>().collect()
 }
 
-/// The files of a run in `dir`: the config, the progress, the checkpoint, `best.json`.
+/// An I/O error in the run directory `dir`, as a [`HostError::Io`].
 fn io_err(dir: &Path) -> impl Fn(std::io::Error) -> HostError + '_ {
     move |source| HostError::Io {
         path: dir.display().to_string(),

@@ -1076,7 +1076,7 @@ pub fn headline(records: &[Named]) -> String {
         ),
     ];
     let mut s = String::from(
-        "| | our PropNet | our IN | the authors' checkpoint | model-free (PPO) | the paper: PropNet / IN |\n\
+        "| | our PropNet | our IN | the authors' checkpoint | PPO | the paper: PropNet / IN |\n\
          |---|---|---|---|---|---|\n",
     );
     for (label, names, paper) in rows {
@@ -1089,7 +1089,7 @@ pub fn headline(records: &[Named]) -> String {
     }
     // Control: (row, record, field, the paper's figure); the columns are the record's
     // controllers labelled PropNet, IN, authors and DRL.
-    let control: [(&str, &str, &str, &str); 4] = [
+    let control: [(&str, &str, &str, &str); 5] = [
         (
             "cradle control: angle MSE (deg²), 20 targets",
             "control-cradle",
@@ -1097,19 +1097,25 @@ pub fn headline(records: &[Named]) -> String {
             "3.08 / 296.66",
         ),
         (
-            "rope control: final goal MSE, Normal, 5 episodes",
+            "rope control (authors' protocol): goal MSE, Normal, 2 episodes",
+            "control-rope-authors-normal",
+            "normal",
+            "PropNet best",
+        ),
+        (
+            "rope control (our protocol): goal MSE, Normal, 5 episodes",
             "control-rope",
             "normal",
             "PropNet best",
         ),
         (
-            "box control, the authors' protocol: final Chamfer distance, 10 episodes",
+            "box control (authors' protocol): Chamfer distance, 10 episodes",
             "control-box-authors",
             "chamfer_mean",
             "PropNet best",
         ),
         (
-            "box control, our protocol: final Chamfer distance, 20 episodes",
+            "box control (our protocol): Chamfer distance, 20 episodes",
             "control-box",
             "chamfer_mean",
             "PropNet best",

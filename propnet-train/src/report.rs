@@ -336,6 +336,14 @@ fn kind(r: &Record) -> &str {
     }
 }
 
+/// Mean and (population) standard deviation of `xs`; zeros for none.
+fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let k = xs.len().max(1) as f64;
+    let mean = xs.iter().sum::<f64>() / k;
+    let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k).sqrt();
+    (mean, std)
+}
+
 /// Numbers of a JSON array.
 fn numbers(v: &Value) -> Vec<f64> {
     v.as_array()
@@ -685,9 +693,7 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
                 if xs.is_empty() {
                     continue;
                 }
-                let k = xs.len() as f64;
-                let mean = xs.iter().sum::<f64>() / k;
-                let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k).sqrt();
+                let (mean, std) = mean_std(&xs);
                 let _ = writeln!(
                     s,
                     "| {label} | {} | {} | {} | {} |",
@@ -768,9 +774,7 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
                 .iter()
                 .map(|(c, _)| {
                     let xs = numbers(&eps[c]);
-                    let k = xs.len().max(1) as f64;
-                    let mean = xs.iter().sum::<f64>() / k;
-                    let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / k).sqrt();
+                    let (mean, std) = mean_std(&xs);
                     (mean, std, xs.len())
                 })
                 .collect();

@@ -93,18 +93,25 @@ pub fn matmul_acc(
     let Some(w) = w.get(..ni * no) else {
         return;
     };
+    let row = |r: usize| x.part(r * xs..r * xs + ni);
     let mut r = 0;
+    // 4-row tiles; on Arm (32 FPU registers, a 6 x 4 tile spills) a 2-row tile before the
+    // single rows.
     while r + TR <= n {
-        let x4: [&[f32]; TR] = core::array::from_fn(|rr| x.part((r + rr) * xs..(r + rr) * xs + ni));
-        // Column k of the 4 rows: one zipped iterator, so the loop has no bounds check.
-        let [x0, x1, x2, x3] = x4;
+        let [x0, x1, x2, x3]: [&[f32]; TR] = core::array::from_fn(|rr| row(r + rr));
         let cols = x0.iter().zip(x1).zip(x2).zip(x3);
         let cols = cols.map(|(((a, b), c), d)| [*a, *b, *c, *d]);
         tile_rows(out.part_mut(r * no..(r + TR) * no), cols, w, ni, no);
         r += TR;
     }
+    #[cfg(target_arch = "arm")]
+    while r + 2 <= n {
+        let cols = row(r).iter().zip(row(r + 1)).map(|(a, b)| [*a, *b]);
+        tile_rows(out.part_mut(r * no..(r + 2) * no), cols, w, ni, no);
+        r += 2;
+    }
     while r < n {
-        let cols = x.part(r * xs..r * xs + ni).iter().map(|a| [*a]);
+        let cols = row(r).iter().map(|a| [*a]);
         tile_rows(out.part_mut(r * no..(r + 1) * no), cols, w, ni, no);
         r += 1;
     }
@@ -147,12 +154,13 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
     c: usize,
     no: usize,
 ) {
-    if c + CC > no {
+    if c + CC > no || out.len() != RR * no {
         return;
     }
+    // Every row holds `no >= c + CC` floats, so each row's chunk exists: checked once, above.
     let mut acc = [[0f32; CC]; RR];
-    for (rr, a) in acc.iter_mut().enumerate() {
-        if let Some(o) = out.get(rr * no + c..).and_then(|o| o.first_chunk::<CC>()) {
+    for (a, row) in acc.iter_mut().zip(out.chunks_exact(no)) {
+        if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {
             *a = *o;
         }
     }
@@ -167,11 +175,8 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
             }
         }
     }
-    for (rr, a) in acc.iter().enumerate() {
-        if let Some(o) = out
-            .get_mut(rr * no + c..)
-            .and_then(|o| o.first_chunk_mut::<CC>())
-        {
+    for (a, row) in acc.iter().zip(out.chunks_exact_mut(no)) {
+        if let Some(o) = row.get_mut(c..).and_then(|o| o.first_chunk_mut::<CC>()) {
             *o = *a;
         }
     }
@@ -202,6 +207,9 @@ pub fn matmul_t_acc(
     }
     let rows = |r: usize| dy.part(r * no..(r + 1) * no);
     let mut r = 0;
+    // x86: 4 rows share each weight row's loads (4 x 8 accumulators in 8 AVX or 16 SSE
+    // registers); Arm: 2 rows (16 of the 32 FPU registers; 4 rows would spill).
+    #[cfg(not(target_arch = "arm"))]
     while r + TR <= n {
         let dyr: [&[f32]; TR] = core::array::from_fn(|rr| rows(r + rr));
         let [d0, d1, d2, d3] = dyr;
@@ -215,6 +223,14 @@ pub fn matmul_t_acc(
         };
         t_rows(dx, dxs, dyr, chunks, w, r, (ni, no));
         r += TR;
+    }
+    #[cfg(target_arch = "arm")]
+    while r + 2 <= n {
+        let dyr = [rows(r), rows(r + 1)];
+        let [d0, d1] = dyr;
+        let chunks = || lanes(d0).zip(lanes(d1)).map(|(a, b)| [a, b]);
+        t_rows(dx, dxs, dyr, chunks, w, r, (ni, no));
+        r += 2;
     }
     while r < n {
         let d = rows(r);
@@ -585,6 +601,9 @@ mod tests {
             (1, 9, 2),
             (6, 5, 33),
             (3, 1, 1),
+            (2, 4, 8),
+            (7, 6, 12),
+            (10, 4, 16),
         ] {
             let mut x = [0f32; 64];
             let mut w = [0f32; 512];
@@ -613,6 +632,51 @@ mod tests {
                     want[i].to_bits(),
                     "shape {n}x{ni}x{no} at {i}"
                 );
+            }
+        }
+    }
+
+    /// The transposed product in its defined order: 8 partial sums per dot product over
+    /// `j = l, l + 8, ...`, reduced in the fixed tree, then the tail in order.
+    fn naive_t(dy: &[f32], w: &[f32], n: usize, ni: usize, no: usize) -> [f32; 256] {
+        let mut dx = [0f32; 256];
+        let full = no - no % LANES;
+        for r in 0..n {
+            for k in 0..ni {
+                let mut a = [0f32; LANES];
+                for j in 0..full {
+                    a[j % LANES] += dy[r * no + j] * w[k * no + j];
+                }
+                let mut s = ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
+                for j in full..no {
+                    s += dy[r * no + j] * w[k * no + j];
+                }
+                dx[r * ni + k] = s;
+            }
+        }
+        dx
+    }
+
+    #[test]
+    fn tiled_transposed_matmul_is_bitwise_its_defined_order() {
+        // Every row count up to 9 (4-, 2- and 1-row tiles and their tails), lane tails.
+        for n in 1..=9usize {
+            for &(ni, no) in &[(7usize, 19usize), (3, 16), (5, 8), (2, 3)] {
+                let mut dy = [0f32; 256];
+                let mut w = [0f32; 256];
+                let mut s = 777u32 + n as u32;
+                let mut rnd = || {
+                    s = s.wrapping_mul(1_103_515_245).wrapping_add(12345);
+                    (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+                };
+                dy.iter_mut().for_each(|v| *v = rnd());
+                w.iter_mut().for_each(|v| *v = rnd());
+                let mut dx = [0f32; 256];
+                matmul_t_acc(&mut dx, ni, &dy, &w, n, ni, no);
+                let want = naive_t(&dy, &w, n, ni, no);
+                for i in 0..n * ni {
+                    assert_eq!(dx[i].to_bits(), want[i].to_bits(), "{n}x{ni}x{no} at {i}");
+                }
             }
         }
     }

@@ -152,6 +152,9 @@ control() {
         propnet control --task rope --protocol authors --conditions normal --episodes 2 --model PropNet=models/rope-propnet.pnb \
         --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json \
         --gif target/control-rope-authors.gif --json
+    rec control-rope-authors-bias --note "the authors' rope protocol, the Bias condition only (every cylinder radius the model is given 15 % too large), 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
+        propnet control --task rope --protocol authors --conditions bias --episodes 2 --model PropNet=models/rope-propnet.pnb \
+        --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json --json
     rec control-rope-authors-baselines --note "the authors' rope protocol, PD and the model-free policy only, 10 episodes per condition (the MPC rows: control-rope-authors-normal)" -- \
         propnet control --task rope --protocol authors --episodes 10 --model DRL=runs/history/rope-authors-ppo/best.json \
         --gif target/control-rope-authors-baselines.gif --json

@@ -207,7 +207,7 @@ pub fn matmul_t_acc(
     }
     let rows = |r: usize| dy.part(r * no..(r + 1) * no);
     let mut r = 0;
-    // x86: 4 rows share each weight row's loads (4 x 8 accumulators in 8 AVX or 16 SSE
+    // x86: 4 rows share each weight row's loads (4 x 8 accumulators: 4 AVX or 8 SSE
     // registers); Arm: 2 rows (16 of the 32 FPU registers; 4 rows would spill).
     #[cfg(not(target_arch = "arm"))]
     while r + TR <= n {

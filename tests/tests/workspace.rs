@@ -72,3 +72,68 @@ fn published_models_fit_their_workspaces() {
     );
     println!("too small: {err}");
 }
+
+/// Every run checkpoint in `runs/` (committed so that another machine can resume it) names
+/// files that are there and load: a commit that drops an epoch's files while keeping the
+/// `state.json` that names them fails here.
+#[test]
+fn committed_run_checkpoints_can_be_resumed() {
+    let runs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../runs");
+    let Ok(entries) = std::fs::read_dir(&runs) else {
+        return;
+    };
+    let mut checked = 0;
+    for run in entries.flatten() {
+        let Ok(files) = std::fs::read_dir(run.path()) else {
+            continue;
+        };
+        for ckpt in files.flatten() {
+            let dir = ckpt.path();
+            if dir.extension().is_some_and(|e| e == "ckpt") && dir.join("state.json").is_file() {
+                let st = propnet_train::train::check_checkpoint(&dir)
+                    .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+                println!("{}: epoch {}", dir.display(), st.epoch);
+                checked += 1;
+            }
+        }
+    }
+    println!("{checked} run checkpoints checked");
+}
+
+/// The check above refuses a checkpoint whose `state.json` names files that are gone, and
+/// accepts it once they are there.
+#[test]
+fn a_checkpoint_missing_its_files_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let st = propnet_train::train::TrainState {
+        epoch: 3,
+        weights_file: Some("last-e3.pnb".into()),
+        optim_file: Some("optim-e3.bpk".into()),
+        ..Default::default()
+    };
+    std::fs::write(
+        dir.path().join("state.json"),
+        serde_json::to_string(&st).unwrap(),
+    )
+    .unwrap();
+    let err = propnet_train::train::check_checkpoint(dir.path()).unwrap_err();
+    assert!(err.to_string().contains("last-e3.pnb"), "{err}");
+    let spec = propnet_train::synth::published_spec(
+        propnet_core::ModelKind::PropNet,
+        Scene::Cradle,
+        1,
+        propnet_train::synth::unit_norm(core_dims(Scene::Cradle)),
+    )
+    .unwrap();
+    let blob = encode(&spec, &random_weights(&spec, 1)).unwrap();
+    std::fs::write(dir.path().join("last-e3.pnb"), blob.bytes()).unwrap();
+    let err = propnet_train::train::check_checkpoint(dir.path()).unwrap_err();
+    assert!(err.to_string().contains("optim-e3.bpk"), "{err}");
+    std::fs::write(dir.path().join("optim-e3.bpk"), b"adam").unwrap();
+    assert_eq!(
+        propnet_train::train::check_checkpoint(dir.path())
+            .unwrap()
+            .epoch,
+        3
+    );
+}

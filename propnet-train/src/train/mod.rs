@@ -798,6 +798,31 @@ fn checkpoint_files(st: &TrainState) -> Result<(&str, &str)> {
     Ok((checked_name(w)?, checked_name(o)?))
 }
 
+/// Checks that the checkpoint in `dir` (a run's `<out>.ckpt/`) can be resumed: `state.json`
+/// reads, every file it names is there, and the weights (and the average, if any) load as
+/// blobs. Returns the progress it records.
+pub fn check_checkpoint(dir: &Path) -> Result<TrainState> {
+    let st: TrainState = read_json(&dir.join("state.json"))?;
+    let (wfile, ofile) = checkpoint_files(&st)?;
+    let average = st.average_file.as_deref().map(checked_name).transpose()?;
+    let missing = |f: &str| {
+        HostError::Input(format!(
+            "{}: state.json (epoch {}) names `{f}`, which is not there",
+            dir.display(),
+            st.epoch
+        ))
+    };
+    for f in [Some(wfile), Some(ofile), average].into_iter().flatten() {
+        if !dir.join(f).is_file() {
+            return Err(missing(f));
+        }
+    }
+    for f in [Some(wfile), average].into_iter().flatten() {
+        AlignedBlob::read(&dir.join(f))?.model()?;
+    }
+    Ok(st)
+}
+
 /// `f`, a file name `state.json` gives, if it names a file of the checkpoint's directory.
 pub(crate) fn checked_name(f: &str) -> Result<&str> {
     if f.is_empty() || f.contains(['/', '\\']) || f.starts_with('.') {

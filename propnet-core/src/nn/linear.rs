@@ -523,15 +523,20 @@ pub fn mlp_backward(
 mod tests {
     use super::*;
 
+    /// Values in [-0.5, 0.5) from a linear congruential sequence started at `seed`.
+    fn uniform(seed: u32) -> impl FnMut() -> f32 {
+        let mut s = seed;
+        move || {
+            s = s.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        }
+    }
+
     /// `linear_backward` against central finite differences of `sum(c * linear(x))`.
     #[test]
     fn linear_backward_matches_finite_differences() {
         let (n, ni, no) = (3usize, 5usize, 7usize);
-        let mut s = 99u32;
-        let mut rnd = || {
-            s = s.wrapping_mul(1_103_515_245).wrapping_add(12345);
-            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-        };
+        let mut rnd = uniform(99);
         let mut w = [0f32; 35];
         let mut b = [0f32; 7];
         let mut x = [0f32; 15];
@@ -608,11 +613,7 @@ mod tests {
             let mut x = [0f32; 64];
             let mut w = [0f32; 512];
             let mut b = [0f32; 64];
-            let mut s = 12345u32;
-            let mut rnd = || {
-                s = s.wrapping_mul(1_103_515_245).wrapping_add(12345);
-                (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-            };
+            let mut rnd = uniform(12345);
             x.iter_mut().for_each(|v| *v = rnd());
             w.iter_mut().for_each(|v| *v = rnd());
             b.iter_mut().for_each(|v| *v = rnd());
@@ -664,11 +665,7 @@ mod tests {
             for &(ni, no) in &[(7usize, 19usize), (3, 16), (5, 8), (2, 3)] {
                 let mut dy = [0f32; 256];
                 let mut w = [0f32; 256];
-                let mut s = 777u32 + n as u32;
-                let mut rnd = || {
-                    s = s.wrapping_mul(1_103_515_245).wrapping_add(12345);
-                    (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
-                };
+                let mut rnd = uniform(777 + n as u32);
                 dy.iter_mut().for_each(|v| *v = rnd());
                 w.iter_mut().for_each(|v| *v = rnd());
                 let mut dx = [0f32; 256];

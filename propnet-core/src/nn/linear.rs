@@ -154,10 +154,11 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
     c: usize,
     no: usize,
 ) {
-    if c + CC > no || out.len() != RR * no {
+    if c + CC > no {
         return;
     }
-    // Every row holds `no >= c + CC` floats, so each row's chunk exists: checked once, above.
+    // `out` is `RR` rows of `no >= c + CC` floats (`tile_rows` checked its length), so each
+    // row's chunk exists.
     let mut acc = [[0f32; CC]; RR];
     for (a, row) in acc.iter_mut().zip(out.chunks_exact(no)) {
         if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {

@@ -23,9 +23,7 @@ fn main() {
     }
     let mode = env::var("PROPNET_FW_MODE").unwrap_or_else(|_| "bench".into());
     match mode.as_str() {
-        "bench" => {}
-        "loop" if task == "rope" => {}
-        "loop" => panic!("PROPNET_FW_MODE=loop: the closed loop runs the rope task only"),
+        "bench" | "loop" => {}
         _ => panic!("PROPNET_FW_MODE={mode:?}: must be bench or loop"),
     }
     for v in ["PROPNET_FW_STEPS", "PROPNET_FW_ITERS"] {

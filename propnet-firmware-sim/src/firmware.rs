@@ -4,7 +4,8 @@
 //! configured ([`Faults`]).
 //!
 //! Each controller's memory is `static` (rope: [`WORKSPACE`], [`PLANNER`], [`GRAD`]; cradle:
-//! [`CRADLE_WORKSPACE`], [`CRADLE_PLANNER`]; box: [`BOX_WORKSPACE`], [`BOX_PLANNER`]):
+//! [`CRADLE_WORKSPACE`], [`CRADLE_ROLLOUT`], or [`MCU_CRADLE_WORKSPACE`],
+//! [`MCU_CRADLE_ROLLOUT`]; box: [`BOX_WORKSPACE`], [`BOX_PLANNER`]):
 //! nothing is allocated at boot or per tick. The simulators ([`run`] for the rope,
 //! [`run_cradle`], [`run_box`]) inject noise and quantisation, one tick of latency, dropped,
 //! stale and NaN/Inf readings, saturation, ticks that overrun their budget, a corrupted blob.
@@ -18,13 +19,13 @@
 //! The box controller keeps one window entry per tick: a tick without a usable reading holds
 //! the last latent with the action applied.
 
-use crate::qemu::{self, Reply};
+use crate::qemu::{self, Reply, Wire};
 use crate::SimError;
-use propnet_core::control::{LatentPlanner, Planner};
+use propnet_core::control::{CheckpointedRollout, LatentPlanner, Planner};
 use propnet_core::graph::MAX_STATE;
 use propnet_core::{Error, GraphGrad, Workspace};
 use propnet_tasks::boxes::{self, BoxMpc, BoxPolicy};
-use propnet_tasks::cradle::{self, AnglePlanner, CradlePolicy};
+use propnet_tasks::cradle::{self, AnglePlanner, CradleCommand, CradlePolicy, McuAnglePlanner};
 use propnet_tasks::rope::{self, Episode, McuRopeMpc, MpcSettings, RopeMpc, DIMS, HORIZON};
 use propnet_tasks::rope::{MCU_F, MCU_HORIZON, MCU_N, MCU_R, MPC_F, N, R};
 use propnet_tasks::tick::ROWS;
@@ -47,9 +48,22 @@ pub static GRAD: Mutex<GraphGrad<N, R>> = Mutex::new(GraphGrad::new());
 /// The core's workspace of the cradle controller (static, zeroed).
 pub static CRADLE_WORKSPACE: Mutex<Workspace<{ cradle::N }, { cradle::R }, { cradle::F }>> =
     Mutex::new(Workspace::new());
-/// The cradle controller's planner: the predicted states of its 1000-step horizon (static).
-pub static CRADLE_PLANNER: Mutex<Planner<{ cradle::N }, { cradle::R }, { cradle::HORIZON }>> =
-    Mutex::new(Planner::new(cradle::DIMS));
+/// The cradle controller's rollout: every predicted state of its 1000-step horizon (static).
+pub static CRADLE_ROLLOUT: Mutex<
+    CheckpointedRollout<{ cradle::N }, { cradle::R }, { cradle::HORIZON }, 1>,
+> = Mutex::new(CheckpointedRollout::new(cradle::DIMS));
+/// The cradle controller's workspace in the microcontroller configuration.
+pub static MCU_CRADLE_WORKSPACE: Mutex<Workspace<{ cradle::N }, { cradle::R }, { cradle::MCU_F }>> =
+    Mutex::new(Workspace::new());
+/// The cradle controller's rollout in the microcontroller configuration: checkpoints.
+pub static MCU_CRADLE_ROLLOUT: Mutex<
+    CheckpointedRollout<
+        { cradle::N },
+        { cradle::R },
+        { cradle::MCU_CHECKPOINTS },
+        { cradle::MCU_SEGMENT },
+    >,
+> = Mutex::new(CheckpointedRollout::new(cradle::DIMS));
 /// The core's workspace of the box controller (static, zeroed).
 pub static BOX_WORKSPACE: Mutex<Workspace<{ boxes::N }, { boxes::R }, { boxes::F }>> =
     Mutex::new(Workspace::new());
@@ -267,13 +281,16 @@ impl<'f> Bench<'f> {
 
     /// Runs tick `t` of `ctl` with the firmware's answer to the same reading: the host's
     /// clock reads what the firmware's did, and the commands must agree bit for bit.
-    fn tick_linked<P: Policy<Action = [[f32; 2]; 2]>>(
+    fn tick_linked<P: Policy>(
         &mut self,
         t: usize,
         ctl: &mut Controller<P>,
         reading: Option<&Reading>,
         fw: &Reply,
-    ) -> Command<P::Action> {
+    ) -> Command<P::Action>
+    where
+        P::Action: Wire + core::fmt::Debug,
+    {
         let start = std::time::Instant::now();
         let mut read = None;
         let mut clock = || {
@@ -282,11 +299,11 @@ impl<'f> Bench<'f> {
             c
         };
         let cmd = self.count(ctl, reading, &mut clock, start);
-        let bits = |a: &[[f32; 2]; 2]| a.map(|r| r.map(f32::to_bits));
-        let why = if bits(&cmd.action) != bits(&fw.action) {
+        let why = if cmd.action.to_words() != fw.words {
             Some(format!(
                 "host command {:?}, firmware {:?}",
-                cmd.action, fw.action
+                cmd.action,
+                P::Action::from_words(&fw.words)
             ))
         } else if cmd.flags != fw.flags {
             Some(format!(
@@ -419,7 +436,10 @@ pub fn run(
             let (iters, lr) = (settings.iters, settings.lr);
             let mpc = McuRopeMpc::new(model, mem, &task, settings)?;
             let fw = match firmware {
-                Some(elf) => Some(qemu::Qemu::start(elf, &task, iters, lr, budget)?),
+                Some(elf) => Some(qemu::Qemu::start(
+                    elf,
+                    &qemu::rope_task(&task, iters, lr, budget),
+                )?),
                 None => None,
             };
             rope_loop(Controller::new(mpc, budget), ep, faults, budget, fw)
@@ -455,7 +475,8 @@ fn rope_loop<P: Policy<Action = [[f32; 2]; 2]>>(
                 let host = bench.tick_linked(t, &mut ctl, delivered.as_ref(), &reply);
                 // The firmware's command drives the plant.
                 Command {
-                    action: reply.action,
+                    action: Wire::from_words(&reply.words)
+                        .ok_or_else(|| SimError::FirmwareProtocol(format!("{reply:?}")))?,
                     flags: host.flags,
                 }
             }
@@ -532,39 +553,87 @@ pub struct CradleRun {
     pub peak: f64,
 }
 
+/// One cradle episode's task: the right ball's target height, where the holder starts, and
+/// the planner's settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CradleEpisode {
+    /// Target of the right ball's peak height.
+    pub target: f32,
+    /// The holder's angle at the start (degrees).
+    pub start_deg: f32,
+    /// Adam's learning rate on the release angle (radians).
+    pub lr: f32,
+    /// Planning ticks (one Adam step each) before release.
+    pub release_after: usize,
+    /// Ticks the episode lasts at most.
+    pub ticks: usize,
+}
+
 /// Runs one cradle episode through the firmware loop with `faults`: the holder keeps the
 /// left ball at the commanded angle (the actuator saturates at `faults.actuator_max`
 /// degrees, and at 0..90), the sensor reads the balls at rest (noise, quantisation,
-/// latency, drops, stale and NaN/Inf readings), the controller plans for `ticks` ticks at
-/// most (`release_after` Adam steps, then release). After release the ground truth runs
+/// latency, drops, stale and NaN/Inf readings), the controller plans for `ep.ticks` ticks at
+/// most (`ep.release_after` Adam steps, then release). After release the ground truth runs
 /// [`cradle::HORIZON`] steps; the metric is `(peak - target)^2`.
-#[allow(clippy::too_many_arguments)]
+///
+/// `mcu` picks the microcontroller configuration (`cradle::McuCradlePolicy`: a checkpointed
+/// rollout in [`MCU_CRADLE_WORKSPACE`] and [`MCU_CRADLE_ROLLOUT`]; the same bits as the
+/// host's). With `firmware` (an ELF from [`qemu::build`] for [`qemu::LoopTask::Cradle`],
+/// microcontroller configuration only) the same controller also runs inside the firmware
+/// under QEMU on the same readings: its commands drive the holder, the host's copy must give
+/// the same bits at every tick ([`Report::link`]), and `budget` is in instructions.
 pub fn run_cradle(
     blob: &'static [u8],
-    target: f32,
-    start_deg: f32,
-    lr: f32,
-    release_after: usize,
-    ticks: usize,
+    ep: &CradleEpisode,
     faults: &Faults,
-    budget_us: u64,
-) -> Result<(Report, CradleRun), Error> {
+    budget: u64,
+    mcu: bool,
+    firmware: Option<&std::path::Path>,
+) -> Result<(Report, CradleRun), SimError> {
     let model = boot(flash(blob, faults))?;
-    let mut ws = CRADLE_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
-    let mut planner = CRADLE_PLANNER.lock().unwrap_or_else(|p| p.into_inner());
-    let ap = AnglePlanner::new(
-        model,
-        (&mut ws, &mut planner),
-        target,
-        Default::default(),
-        start_deg.to_radians(),
-        lr,
-    )?;
-    let mut ctl = Controller::new(CradlePolicy::new(ap, release_after), budget_us);
-    let mut bench = Bench::new(faults, budget_us);
-    let mut hold = start_deg;
+    let start = ep.start_deg.to_radians();
+    if !mcu {
+        if firmware.is_some() {
+            return Err(SimError::Core(Error::CallParameter {
+                what: "the firmware in the loop runs the microcontroller configuration",
+            }));
+        }
+        let mut ws = CRADLE_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
+        let mut ro = CRADLE_ROLLOUT.lock().unwrap_or_else(|p| p.into_inner());
+        let mem = (&mut *ws, &mut *ro);
+        let ap = AnglePlanner::new(model, mem, ep.target, Default::default(), start, ep.lr)?;
+        let ctl = Controller::new(CradlePolicy::new(ap, ep.release_after), budget);
+        return cradle_loop(ctl, ep, faults, budget, None);
+    }
+    let mut ws = MCU_CRADLE_WORKSPACE
+        .lock()
+        .unwrap_or_else(|p| p.into_inner());
+    let mut ro = MCU_CRADLE_ROLLOUT.lock().unwrap_or_else(|p| p.into_inner());
+    let mem = (&mut *ws, &mut *ro);
+    let ap = McuAnglePlanner::new(model, mem, ep.target, Default::default(), start, ep.lr)?;
+    let ctl = Controller::new(CradlePolicy::new(ap, ep.release_after), budget);
+    let fw = match firmware {
+        Some(elf) => {
+            let task = qemu::cradle_task(ep.target, start, ep.lr, ep.release_after, budget);
+            Some(qemu::Qemu::start(elf, &task)?)
+        }
+        None => None,
+    };
+    cradle_loop(ctl, ep, faults, budget, fw)
+}
+
+/// The cradle's loop around `ctl` (and the firmware's copy, when linked).
+fn cradle_loop<P: Policy<Action = CradleCommand>>(
+    mut ctl: Controller<P>,
+    ep: &CradleEpisode,
+    faults: &Faults,
+    budget: u64,
+    mut fw: Option<qemu::Qemu>,
+) -> Result<(Report, CradleRun), SimError> {
+    let mut bench = Bench::new(faults, budget);
+    let mut hold = ep.start_deg;
     let mut released = None;
-    for t in 0..ticks {
+    for t in 0..ep.ticks {
         // The balls at rest, the left one held at the holder's angle.
         let (g, _) = cradle::start_graph((hold as f64).to_radians())?;
         let rows: Vec<[f32; MAX_STATE]> = (0..g.n_objects())
@@ -576,7 +645,20 @@ pub fn run_cradle(
             })
             .collect();
         let delivered = bench.sense(t, &rows, 4);
-        let cmd = bench.tick(t, &mut ctl, delivered.as_ref());
+        let cmd = match fw.as_mut() {
+            None => bench.tick(t, &mut ctl, delivered.as_ref()),
+            Some(q) => {
+                let overrun = faults.overrun_ticks.contains(&t);
+                let reply = q.tick(delivered.as_ref(), overrun)?;
+                let host = bench.tick_linked(t, &mut ctl, delivered.as_ref(), &reply);
+                // The firmware's command drives the holder.
+                Command {
+                    action: Wire::from_words(&reply.words)
+                        .ok_or_else(|| SimError::FirmwareProtocol(format!("{reply:?}")))?,
+                    flags: host.flags,
+                }
+            }
+        };
         let (u, sat) = bench.saturate(cmd.action.hold_deg);
         bench.rep.saturated += sat as usize;
         hold = u.clamp(0.0, 90.0);
@@ -585,10 +667,13 @@ pub fn run_cradle(
             break;
         }
     }
+    if let Some(q) = fw {
+        q.finish()?;
+    }
     let peak = released.map_or(f64::NAN, |deg| {
         cradle::true_peak(deg as f64, cradle::HORIZON)
     });
-    let err = (peak - target as f64).powi(2);
+    let err = (peak - ep.target as f64).powi(2);
     let metric = if err.is_finite() { err } else { f64::INFINITY };
     Ok((
         bench.finish(metric),

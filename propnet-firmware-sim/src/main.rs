@@ -4,6 +4,7 @@
 
 use clap::Parser;
 use propnet_firmware_sim::firmware::{self, Faults};
+use propnet_firmware_sim::qemu::LoopTask;
 use propnet_tasks::rope::{self, MpcSettings};
 use propnet_tasks::RopeGraph;
 use propnet_tasks::{boxes, cradle, outln};
@@ -63,9 +64,10 @@ struct Cli {
     /// release (one Adam step each; default 50).
     #[arg(long)]
     iters: Option<usize>,
-    /// Rope: the microcontroller configuration (`MpcSettings::mcu`: chain graph, horizon 3,
+    /// The microcontroller configuration. Rope: `MpcSettings::mcu` (chain graph, horizon 3,
     /// one Adam iteration per tick) with `models/rope-mcu.pnb` by default; overrides
-    /// --rope-graph and --horizon.
+    /// --rope-graph and --horizon. Cradle: `McuCradlePolicy` (the rollout in checkpoints)
+    /// with `models/cradle-mcu.pnb` by default.
     #[arg(long)]
     mcu: bool,
     /// Rope: the relations of the model's graph (`full`, or `chain` for a model trained
@@ -80,24 +82,33 @@ struct Cli {
     /// --budget-instructions on the firmware's clock).
     #[arg(long, default_value_t = 5_000_000)]
     budget_us: u64,
-    /// Rope --mcu: run the controller inside the Cortex-M4F firmware under QEMU as well (built
-    /// from `firmware/` with the model embedded); its commands drive the plant, the host's copy
-    /// must give the same bits at every tick, and each tick's instructions are reported.
+    /// With --mcu (rope or cradle): run the controller inside the Cortex-M4F firmware under
+    /// QEMU as well (built from `firmware/` with the model embedded); its commands drive the
+    /// plant, the host's copy must give the same bits at every tick, and each tick's
+    /// instructions are reported.
     #[arg(long)]
     qemu: bool,
-    /// With --qemu: the tick budget in instructions (20 ms at 168 MHz at one instruction per
-    /// cycle).
-    #[arg(long, default_value_t = 3_360_000)]
-    budget_instructions: u64,
-    /// Rope --mcu: instead of running episodes, build the closed-loop firmware and check
-    /// that nothing its model load and control tick reach can panic (the call graph of its
-    /// disassembly, `arm-none-eabi-objdump`); exit status 1 if something can.
+    /// With --qemu: the tick budget in instructions (default: rope 3,360,000, 20 ms at 168 MHz
+    /// at one instruction per cycle; cradle 1,680,000,000, 10 s at 168 MHz: the cradle plans
+    /// while it holds the ball).
+    #[arg(long)]
+    budget_instructions: Option<u64>,
+    /// With --mcu (rope or cradle): instead of running episodes, build the closed-loop
+    /// firmware and check that nothing its model load and control tick reach can panic (the
+    /// call graph of its disassembly, `arm-none-eabi-objdump`); exit status 1 if something
+    /// can.
     #[arg(long)]
     panic_path: bool,
     /// Print one JSON object of the numbers as the last line.
     #[arg(long)]
     json: bool,
 }
+
+/// Instructions in one tick of the 50 Hz loop: 20 ms at 168 MHz, one instruction per cycle.
+const TICK_INSTRUCTIONS: u64 = 3_360_000;
+/// The cradle's default tick budget under QEMU: 10 s at 168 MHz. The cradle plans while it
+/// holds the ball, one Adam step per tick through the whole 1000-step rollout and back.
+const CRADLE_TICK_INSTRUCTIONS: u64 = 1_680_000_000;
 
 /// Ticks the cradle loop may spend beyond its planning budget (missed readings).
 const CRADLE_SPARE_TICKS: usize = 20;
@@ -113,8 +124,17 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     }
-    if (cli.qemu || cli.panic_path) && !(matches!(cli.task, Task::Rope) && cli.mcu) {
-        eprintln!("propnet-firmware-sim: --qemu and --panic-path are for the rope's microcontroller configuration: --task rope --mcu");
+    let loop_task = match cli.task {
+        Task::Rope => LoopTask::Rope,
+        Task::Cradle => LoopTask::Cradle,
+        Task::Box => LoopTask::Rope,
+    };
+    if cli.mcu && matches!(cli.task, Task::Box) {
+        eprintln!("propnet-firmware-sim: --mcu is for --task rope or --task cradle");
+        return ExitCode::from(2);
+    }
+    if (cli.qemu || cli.panic_path) && !cli.mcu {
+        eprintln!("propnet-firmware-sim: --qemu and --panic-path are for the microcontroller configurations: --task rope --mcu or --task cradle --mcu");
         return ExitCode::from(2);
     }
     let seed = cli.seed;
@@ -123,14 +143,15 @@ fn main() -> ExitCode {
     let model = cli.model.clone().unwrap_or_else(|| {
         PathBuf::from(match cli.task {
             Task::Box => "models/box-propnet.pnb",
+            Task::Cradle if cli.mcu => "models/cradle-mcu.pnb",
             Task::Cradle => "models/cradle-propnet.pnb",
             Task::Rope if cli.mcu => "models/rope-mcu.pnb",
             Task::Rope => "models/rope-propnet.pnb",
         })
     });
     if cli.panic_path {
-        let report = propnet_firmware_sim::qemu::build(&model)
-            .and_then(|elf| propnet_firmware_sim::panics::check_elf(&elf));
+        let report = propnet_firmware_sim::qemu::build(&model, loop_task)
+            .and_then(|elf| propnet_firmware_sim::panics::check_elf(&elf, loop_task));
         return match report {
             Ok(r) => {
                 outln!("{r}");
@@ -171,20 +192,59 @@ fn main() -> ExitCode {
         (Profile::Typical, Task::Box) => Faults::typical_box(),
     };
     faults.corrupt_blob = cli.corrupt_blob;
+    let budget_instructions = cli.budget_instructions.unwrap_or(match loop_task {
+        LoopTask::Rope => TICK_INSTRUCTIONS,
+        LoopTask::Cradle => CRADLE_TICK_INSTRUCTIONS,
+    });
+    let elf = if cli.qemu {
+        match propnet_firmware_sim::qemu::build(&model, loop_task) {
+            Ok(elf) => {
+                outln!(
+                    "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {budget_instructions} instructions per tick",
+                    elf.display(),
+                );
+                Some(elf)
+            }
+            Err(e) => {
+                eprintln!("propnet-firmware-sim: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    } else {
+        None
+    };
+    let budget = if cli.qemu {
+        budget_instructions
+    } else {
+        cli.budget_us
+    };
+    let budget_unit = if cli.qemu { "instructions" } else { "us" };
     let (task, metric, episode): (&str, &str, Box<dyn Fn(usize) -> Outcome>) = if is_cradle {
         let iters = cli.iters.unwrap_or(50);
         let lr = cli.lr.unwrap_or(0.1);
+        let memory = if cli.mcu {
+            cradle::McuAnglePlanner::memory_bytes()
+        } else {
+            <cradle::AnglePlanner>::memory_bytes()
+        };
+        let rollout = if cli.mcu {
+            format!(
+                "{}-step rollout ({} checkpoints of {} steps)",
+                cradle::HORIZON,
+                cradle::MCU_CHECKPOINTS,
+                cradle::MCU_SEGMENT
+            )
+        } else {
+            format!("{}-step rollout", cradle::HORIZON)
+        };
         outln!(
-            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr {lr} rad) on the release angle per tick through a {}-step rollout, release after {} planning ticks (at most {} ticks), start 45 deg, budget {} us, seed {seed}; static memory {} bytes",
+            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr {lr} rad) on the release angle per tick through a {rollout}, release after {} planning ticks (at most {} ticks), start 45 deg, budget {budget} {budget_unit}, seed {seed}; static memory {memory} bytes",
             model.display(),
             blob.len(),
-            cradle::HORIZON,
             iters,
             iters + CRADLE_SPARE_TICKS,
-            cli.budget_us,
-            cradle::AnglePlanner::memory_bytes()
         );
-        let (f, b) = (faults.clone(), cli.budget_us);
+        let (f, mcu) = (faults.clone(), cli.mcu);
         (
             "cradle",
             "peak error^2",
@@ -192,16 +252,14 @@ fn main() -> ExitCode {
                 // The host task's targets: the peak of a true angle U(15, 75), seeded per episode.
                 let true_deg = propnet_tasks::Rng::for_rollout(seed, e as u64).uniform(15.0, 75.0);
                 let target = cradle::true_peak(true_deg, cradle::HORIZON) as f32;
-                let (r, run) = firmware::run_cradle(
-                    blob,
+                let ep = firmware::CradleEpisode {
                     target,
-                    45.0,
+                    start_deg: 45.0,
                     lr,
-                    iters,
-                    iters + CRADLE_SPARE_TICKS,
-                    &f,
-                    b,
-                )?;
+                    release_after: iters,
+                    ticks: iters + CRADLE_SPARE_TICKS,
+                };
+                let (r, run) = firmware::run_cradle(blob, &ep, &f, budget, mcu, elf.as_deref())?;
                 outln!(
                     "episode {e}: true angle {true_deg:.2} deg, target {target:.2}; released at {} -> peak {:.2}",
                     run.released_deg
@@ -292,30 +350,7 @@ fn main() -> ExitCode {
             cli.budget_us,
             memory
         );
-        let elf = if cli.qemu {
-            match propnet_firmware_sim::qemu::build(&model) {
-                Ok(elf) => {
-                    outln!(
-                        "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {} instructions per tick",
-                        elf.display(),
-                        cli.budget_instructions
-                    );
-                    Some(elf)
-                }
-                Err(e) => {
-                    eprintln!("propnet-firmware-sim: {e}");
-                    return ExitCode::FAILURE;
-                }
-            }
-        } else {
-            None
-        };
         let f = faults.clone();
-        let b = if cli.qemu {
-            cli.budget_instructions
-        } else {
-            cli.budget_us
-        };
         (
             "rope",
             "goal MSE",
@@ -325,7 +360,7 @@ fn main() -> ExitCode {
                     &rope::episode(15, seed, e as u64),
                     settings.clone(),
                     &f,
-                    b,
+                    budget,
                     elf.as_deref(),
                 )
             }),
@@ -366,10 +401,11 @@ fn main() -> ExitCode {
                 if let Some(l) = &r.link {
                     let (lo, mean, hi) = l.instructions;
                     outln!(
-                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} against the budget of {} ({:.1} % at the max)",
+                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} against the budget of {} ({:.1} % at the max; {:.1} % of the 50 Hz tick, {TICK_INSTRUCTIONS})",
                         l.ticks,
                         l.budget,
-                        100.0 * hi as f64 / l.budget as f64
+                        100.0 * hi as f64 / l.budget as f64,
+                        100.0 * hi as f64 / TICK_INSTRUCTIONS as f64
                     );
                     match &l.first_mismatch {
                         None => outln!("episode {e}: commands identical at every tick"),
@@ -382,6 +418,7 @@ fn main() -> ExitCode {
                         "first_mismatch": l.first_mismatch.as_ref().map(|m| m.0),
                         "instructions_min": lo, "instructions_mean": mean,
                         "instructions_max": hi, "budget_instructions": l.budget,
+                        "tick_50hz_instructions": TICK_INSTRUCTIONS,
                     });
                     if l.first_mismatch.is_some() {
                         mismatch = true;

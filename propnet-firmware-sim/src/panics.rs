@@ -3,24 +3,30 @@
 //! -C`).
 //!
 //! Every direct branch from one function into another (`bl`, `b.w`, a conditional `bcs.w`
-//! ...) is an edge. From the roots (the firmware's never-inlined `load_model`, `bind_mpc`
-//! and `control_tick`) the check walks the edges and reports each branch into a panic entry
+//! ...) is an edge. From the roots (the firmware's never-inlined `load_model`, `bind_mpc` or
+//! `bind_planner`, and `control_tick`) the check walks the edges and reports each branch into a panic entry
 //! (`core::panicking::*`, `core::slice::index::*`, `unwrap_failed`, `len_mismatch_fail`,
 //! the panic handler), and each indirect call (`blx rN`) it cannot follow: an indirect call
 //! in the reachable code could reach anything, so the check cannot pass with one.
 
+use crate::qemu::LoopTask;
 use crate::SimError;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::process::Command;
 
-/// The roots of the firmware's panic-path check: model load, the MPC's binding to its
-/// memory, and the control tick (`firmware/src/main.rs`).
-pub const ROOTS: [&str; 3] = [
-    "propnet_firmware::load_model",
-    "propnet_firmware::bind_mpc",
-    "propnet_firmware::control_tick",
-];
+/// The roots of the loop firmware's panic-path check for `task`: model load, the
+/// controller's binding to its memory, and the control tick (`firmware/src/main.rs`).
+pub fn roots(task: LoopTask) -> [&'static str; 3] {
+    [
+        "propnet_firmware::load_model",
+        match task {
+            LoopTask::Rope => "propnet_firmware::bind_mpc",
+            LoopTask::Cradle => "propnet_firmware::bind_planner",
+        },
+        "propnet_firmware::control_tick",
+    ]
+}
 
 /// One branch from a function to another.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -224,8 +230,9 @@ impl std::fmt::Display for PanicReport {
     }
 }
 
-/// Disassembles `elf` with `arm-none-eabi-objdump` and checks it from [`ROOTS`].
-pub fn check_elf(elf: &Path) -> Result<PanicReport, SimError> {
+/// Disassembles `elf`, the loop firmware of `task`, with `arm-none-eabi-objdump` and checks
+/// it from [`roots`].
+pub fn check_elf(elf: &Path, task: LoopTask) -> Result<PanicReport, SimError> {
     let out = Command::new("arm-none-eabi-objdump")
         .args(["-d", "-C", "--no-show-raw-insn"])
         .arg(elf)
@@ -240,7 +247,7 @@ pub fn check_elf(elf: &Path) -> Result<PanicReport, SimError> {
         )));
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    Ok(CallGraph::parse(&text).check(&ROOTS))
+    Ok(CallGraph::parse(&text).check(&roots(task)))
 }
 
 #[cfg(test)]

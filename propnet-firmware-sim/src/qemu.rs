@@ -1,12 +1,14 @@
-//! Firmware in the loop: the rope controller inside the Cortex-M4F firmware under QEMU
-//! (`firmware/`, built with `PROPNET_FW_MODE=loop`), linked to the fault bench over two named
-//! pipes that the firmware opens by semihosting. Each tick the bench sends the (faulted)
-//! reading and whether the tick overruns; the firmware answers with its command's bits, its
-//! flags, the value its tick clock gave the overrun check and the tick's instructions
-//! (QEMU `-icount shift=0`). A firmware that dies is an error with QEMU's exit status and its
-//! output; one that stops answering is killed after [`TICK_TIMEOUT`].
+//! Firmware in the loop: the rope or cradle controller inside the Cortex-M4F firmware under
+//! QEMU (`firmware/`, built with `PROPNET_FW_MODE=loop`), linked to the fault bench over two
+//! named pipes that the firmware opens by semihosting. The bench sends the episode's task
+//! ([`rope_task`], [`cradle_task`]), then each tick the (faulted) reading and whether the
+//! tick overruns; the firmware answers with its command's bits ([`Wire`]), its flags, the
+//! value its tick clock gave the overrun check and the tick's instructions (QEMU `-icount
+//! shift=0`). A firmware that dies is an error with QEMU's exit status and its output; one
+//! that stops answering is killed after [`TICK_TIMEOUT`].
 
 use crate::SimError;
+use propnet_tasks::cradle::CradleCommand;
 use propnet_tasks::rope::RopeGoal;
 use propnet_tasks::tick::{Flags, Reading};
 use std::fmt::Write as _;
@@ -19,6 +21,62 @@ use std::time::Duration;
 /// The longest a tick may take under QEMU before the firmware counts as hung.
 pub const TICK_TIMEOUT: Duration = Duration::from_secs(120);
 
+/// The controller a loop firmware runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LoopTask {
+    /// The rope MPC of the microcontroller configuration (`McuRopeMpc`).
+    Rope,
+    /// The cradle's release-angle planner of the microcontroller configuration
+    /// (`McuCradlePolicy`).
+    Cradle,
+}
+
+impl LoopTask {
+    /// The firmware's `PROPNET_FW_TASK`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rope => "rope",
+            Self::Cradle => "cradle",
+        }
+    }
+}
+
+/// A command as it crosses the link: 32-bit words (a float as its bits).
+pub trait Wire: Sized {
+    /// The command's words.
+    fn to_words(&self) -> Vec<u32>;
+    /// The command of `words` (`None`: not one).
+    fn from_words(words: &[u32]) -> Option<Self>;
+}
+
+/// The rope's impulses on its two controlled masses: four floats.
+impl Wire for [[f32; 2]; 2] {
+    fn to_words(&self) -> Vec<u32> {
+        self.as_flattened().iter().map(|v| v.to_bits()).collect()
+    }
+    fn from_words(w: &[u32]) -> Option<Self> {
+        let &[a, b, c, d] = w else { return None };
+        let f = f32::from_bits;
+        Some([[f(a), f(b)], [f(c), f(d)]])
+    }
+}
+
+/// The cradle's holding angle (a float) and release (0 or 1).
+impl Wire for CradleCommand {
+    fn to_words(&self) -> Vec<u32> {
+        vec![self.hold_deg.to_bits(), self.release as u32]
+    }
+    fn from_words(w: &[u32]) -> Option<Self> {
+        match *w {
+            [h, r @ (0 | 1)] => Some(Self {
+                hold_deg: f32::from_bits(h),
+                release: r == 1,
+            }),
+            _ => None,
+        }
+    }
+}
+
 /// What the firmware answered for one tick.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Reply {
@@ -29,8 +87,8 @@ pub struct Reply {
     pub clock: Option<u64>,
     /// Instructions the tick executed.
     pub instructions: u64,
-    /// The impulses of the two controlled masses.
-    pub action: [[f32; 2]; 2],
+    /// The command ([`Wire`]).
+    pub words: Vec<u32>,
 }
 
 /// The firmware directory of this crate.
@@ -55,17 +113,20 @@ pub fn qemu_system() -> Command {
     c
 }
 
-/// Builds the closed-loop rope firmware embedding `blob` (a file); returns the ELF's path.
-/// Its own target directory, so that the bench build's is left as it is.
-pub fn build(blob: &Path) -> Result<PathBuf, SimError> {
+/// Builds the closed-loop firmware of `task` embedding `blob` (a file); returns the ELF's
+/// path. Its own target directory per task, so that the bench build's is left as it is.
+pub fn build(blob: &Path, task: LoopTask) -> Result<PathBuf, SimError> {
     let dir = firmware_dir();
-    let target = dir.join("target/loop");
+    let target = dir.join(match task {
+        LoopTask::Rope => "target/loop",
+        LoopTask::Cradle => "target/loop-cradle",
+    });
     let blob = std::fs::canonicalize(blob)
         .map_err(|e| SimError::FirmwareStart(format!("{}: {e}", blob.display())))?;
     let out = Command::new("cargo")
         .args(["build", "--release", "-q"])
         .current_dir(&dir)
-        .env("PROPNET_FW_TASK", "rope")
+        .env("PROPNET_FW_TASK", task.name())
         .env("PROPNET_FW_MODE", "loop")
         .env("PROPNET_FW_BLOB", &blob)
         .env("CARGO_TARGET_DIR", &target)
@@ -96,16 +157,46 @@ fn hex(v: f32) -> String {
     format!("{:08x}", v.to_bits())
 }
 
+/// The rope firmware's task line: `T <masses> <iters> <lr> <budget> <r0> <r1> <goal x y
+/// ...>`, the MPC's Adam iterations and learning rate, the tick budget in instructions, the
+/// cylinders' radii and the goal.
+pub fn rope_task(task: &RopeGoal, iters: usize, lr: f32, budget: u64) -> String {
+    let mut line = format!(
+        "T {} {} {} {budget} {} {}",
+        task.masses,
+        iters,
+        hex(lr),
+        hex(task.cyl_radius[0]),
+        hex(task.cyl_radius[1])
+    );
+    for g in &task.goal[..task.masses.min(task.goal.len())] {
+        let _ = write!(line, " {} {}", hex(g[0]), hex(g[1]));
+    }
+    line
+}
+
+/// The cradle firmware's task line: `T <target> <start> <lr> <release_after> <budget>`, the
+/// right ball's target height, the starting angle and Adam's learning rate (radians), the
+/// planning ticks before release and the tick budget in instructions.
+pub fn cradle_task(
+    target: f32,
+    start_rad: f32,
+    lr: f32,
+    release_after: usize,
+    budget: u64,
+) -> String {
+    format!(
+        "T {} {} {} {release_after} {budget}",
+        hex(target),
+        hex(start_rad),
+        hex(lr)
+    )
+}
+
 impl Qemu {
     /// Starts `elf` under QEMU (`netduinoplus2`, `-icount shift=0`) and sends the episode's
-    /// task: the MPC's `iters` and `lr`, and the tick budget in instructions.
-    pub fn start(
-        elf: &Path,
-        task: &RopeGoal,
-        iters: usize,
-        lr: f32,
-        budget: u64,
-    ) -> Result<Self, SimError> {
+    /// task line ([`rope_task`], [`cradle_task`]).
+    pub fn start(elf: &Path, task: &str) -> Result<Self, SimError> {
         let dir = tempfile::tempdir().map_err(|e| SimError::FirmwareStart(e.to_string()))?;
         for name in ["to-firmware", "from-firmware"] {
             let p = dir.path().join(name);
@@ -169,18 +260,7 @@ impl Qemu {
             _dir: dir,
             tick: 0,
         };
-        let mut line = format!(
-            "T {} {} {} {budget} {} {}",
-            task.masses,
-            iters,
-            hex(lr),
-            hex(task.cyl_radius[0]),
-            hex(task.cyl_radius[1])
-        );
-        for g in &task.goal[..task.masses.min(task.goal.len())] {
-            let _ = write!(line, " {} {}", hex(g[0]), hex(g[1]));
-        }
-        match q.exchange(&line)?.as_str() {
+        match q.exchange(task)?.as_str() {
             "ok" => Ok(q),
             other => Err(SimError::FirmwareProtocol(format!(
                 "to the task: {other:?}"
@@ -248,7 +328,7 @@ impl Qemu {
     }
 }
 
-/// Parses `C <flags> <clock|-> <instructions> <a00> <a01> <a10> <a11>`.
+/// Parses `C <flags> <clock|-> <instructions> <word> ...` (at least one word, in hex).
 fn parse_reply(s: &str) -> Option<Reply> {
     let mut t = s.split_ascii_whitespace();
     if t.next()? != "C" {
@@ -260,15 +340,17 @@ fn parse_reply(s: &str) -> Option<Reply> {
         c => Some(c.parse().ok()?),
     };
     let instructions = t.next()?.parse().ok()?;
-    let mut a = [0f32; 4];
-    for v in &mut a {
-        *v = f32::from_bits(u32::from_str_radix(t.next()?, 16).ok()?);
+    let words = t
+        .map(|w| u32::from_str_radix(w, 16).ok())
+        .collect::<Option<Vec<u32>>>()?;
+    if words.is_empty() {
+        return None;
     }
     Some(Reply {
         flags,
         clock,
         instructions,
-        action: [[a[0], a[1]], [a[2], a[3]]],
+        words,
     })
 }
 
@@ -323,10 +405,34 @@ mod tests {
         assert_eq!(r.flags, Flags::OVERRUN);
         assert_eq!(r.clock, Some(3_360_001));
         assert_eq!(r.instructions, 2_953_270);
-        assert_eq!(r.action, [[-40.0, 40.0], [0.0, -0.0]]);
+        let a = <[[f32; 2]; 2]>::from_words(&r.words).unwrap();
+        assert_eq!(
+            a.map(|r| r.map(f32::to_bits)),
+            [[-40f32, 40.0], [0.0, -0.0]].map(|r| r.map(f32::to_bits))
+        );
+        assert_eq!(a.to_words(), r.words);
         assert_eq!(parse_reply("C 1 - 47 0 0 0 0").unwrap().clock, None);
-        for bad in ["", "X 0 - 1 0 0 0 0", "C 0 - 1 0 0 0", "C z - 1 0 0 0 0"] {
+        for bad in [
+            "",
+            "X 0 - 1 0 0 0 0",
+            "C 0 - 1",
+            "C z - 1 0 0 0 0",
+            "C 0 - 1 0 g",
+        ] {
             assert!(parse_reply(bad).is_none(), "{bad:?}");
         }
+        // A rope command is four words, a cradle command two, its release 0 or 1.
+        assert!(<[[f32; 2]; 2]>::from_words(&[0, 0, 0]).is_none());
+        let c = CradleCommand::from_words(&parse_reply("C 0 5 9 42340000 1").unwrap().words);
+        assert_eq!(
+            c,
+            Some(CradleCommand {
+                hold_deg: 45.0,
+                release: true
+            })
+        );
+        assert_eq!(c.unwrap().to_words(), vec![0x4234_0000, 1]);
+        assert!(CradleCommand::from_words(&[0x4234_0000, 2]).is_none());
+        assert!(CradleCommand::from_words(&[0x4234_0000]).is_none());
     }
 }

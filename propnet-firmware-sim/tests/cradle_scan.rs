@@ -1,7 +1,7 @@
 //! The cradle planner's coarse scan: it moves the angle to the scanned angle of lowest model
 //! cost and keeps that cost as the best seen.
 
-use propnet_firmware_sim::firmware::{CRADLE_PLANNER, CRADLE_WORKSPACE};
+use propnet_firmware_sim::firmware::{CRADLE_ROLLOUT, CRADLE_WORKSPACE};
 use propnet_tasks::cradle::{self, AnglePlanner};
 use propnet_tasks::propnet_core::Model;
 
@@ -11,7 +11,7 @@ fn scan_moves_to_the_cheapest_angle() {
     let blob = propnet_firmware_sim::read_flash(std::path::Path::new(path))
         .unwrap_or_else(|e| panic!("models/cradle-mcu.pnb is shipped: {e}"));
     let mut ws = CRADLE_WORKSPACE.lock().unwrap();
-    let mut planner = CRADLE_PLANNER.lock().unwrap();
+    let mut planner = CRADLE_ROLLOUT.lock().unwrap();
     let target = cradle::true_peak(30.0, cradle::HORIZON) as f32;
     let angles = [20f32, 35.0, 50.0, 65.0].map(f32::to_radians);
     let mut p = AnglePlanner::new(

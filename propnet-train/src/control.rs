@@ -83,8 +83,12 @@ pub struct CradleOutcome {
     pub achieved: f64,
 }
 
+use propnet_core::control::CheckpointedRollout;
 pub use propnet_tasks::cradle::true_peak;
 use propnet_tasks::cradle::AnglePlanner;
+
+/// The cradle planner's rollout: every state of the horizon kept (the host configuration).
+type CradleRollout = CheckpointedRollout<CRADLE_N, CRADLE_R, CRADLE_HORIZON, 1>;
 
 /// Runs the cradle task with one model; returns the outcomes and the mean time per
 /// planning iteration (seconds).
@@ -101,9 +105,7 @@ pub fn run_cradle(
             "model needs {need} gradient arena floats, the cradle task has {CRADLE_GRAD_F}"
         )));
     }
-    let mut planner = Box::new(Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::new(
-        propnet_tasks::cradle::DIMS,
-    ));
+    let mut planner = Box::new(CradleRollout::new(propnet_tasks::cradle::DIMS));
     let mut out = Vec::new();
     let t0 = Instant::now();
     let mut iters = 0usize;
@@ -299,9 +301,9 @@ pub fn cradle_report(
         }
     ));
     s.push_str(&format!(
-        "memory per planner: workspace {} bytes (Workspace<{CRADLE_N}, {CRADLE_R}, {CRADLE_GRAD_F}>) + planner {} bytes (Planner<{CRADLE_N}, {CRADLE_R}, {CRADLE_HORIZON}>: the {CRADLE_HORIZON} predicted states, plan, Adam moments)\n",
+        "memory per planner: workspace {} bytes (Workspace<{CRADLE_N}, {CRADLE_R}, {CRADLE_GRAD_F}>) + rollout {} bytes (CheckpointedRollout<{CRADLE_N}, {CRADLE_R}, {CRADLE_HORIZON}, 1>: the {CRADLE_HORIZON} predicted states)\n",
         propnet_core::Workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>::BYTES,
-        Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::BYTES
+        CradleRollout::BYTES
     ));
     for (label, blob) in &blobs {
         let m = blob.model()?;
@@ -414,7 +416,7 @@ pub fn true_sweep_point(theta_deg: f64, steps: usize) -> SweepPoint {
 /// gradient, through the planner the cradle task uses.
 fn model_sweep_point(
     engine: &mut propnet_core::Engine<'_, '_, CRADLE_N, CRADLE_R, CRADLE_GRAD_F>,
-    planner: &mut Planner<CRADLE_N, CRADLE_R, CRADLE_HORIZON>,
+    planner: &mut CradleRollout,
     cost: &propnet_tasks::cradle::CostSettings,
     theta_deg: f64,
 ) -> Result<SweepPoint> {
@@ -460,9 +462,7 @@ pub fn cradle_sweep(
         let model = blob.model()?;
         let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, CRADLE_GRAD_F>();
         let mut engine = propnet_core::Engine::new(model, &mut ws)?;
-        let mut planner = Box::new(Planner::<CRADLE_N, CRADLE_R, CRADLE_HORIZON>::new(
-            propnet_tasks::cradle::DIMS,
-        ));
+        let mut planner = Box::new(CradleRollout::new(propnet_tasks::cradle::DIMS));
         angles
             .iter()
             .map(|a| {

@@ -5,7 +5,9 @@
 // Objects are addressed by index in graph and plan alike.
 #![allow(clippy::needless_range_loop)]
 
-use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, Planner};
+use propnet_core::control::{
+    adapt_attributes, CheckpointedRollout, GoalL2, Objective, PlanConfig, Planner, TargetHeight,
+};
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
 use propnet_core::{Engine, Graph, GraphDims, GraphGrad, ModelKind, Workspace};
 use propnet_train::blobio::encode;
@@ -153,6 +155,87 @@ fn shooting_lowers_the_cost_within_bounds_and_mpc_replans() {
         let end = p.cost(&mut e, &mut (), &plant, &mut goal).unwrap();
         assert!(end.is_finite() && start.is_finite());
     }
+}
+
+/// The cost of a rollout without controls and its gradient with respect to the initial
+/// states and the attributes, through a checkpointed rollout of `C` checkpoints of `S` steps
+/// over `h` steps: (cost, cost with gradient, initial-state gradient, attribute gradient).
+fn checkpointed<const C: usize, const S: usize>(
+    e: &mut Engine<'_, '_, N, R, F>,
+    g: &Graph<N, R>,
+    h: usize,
+    obj: &mut impl Objective<N>,
+) -> (f32, f32, [[f32; MAX_STATE]; N], [[f32; MAX_ATTR]; N]) {
+    let mut ck = Box::new(CheckpointedRollout::<N, R, C, S>::new(g.dims()));
+    assert_eq!(ck.set_horizon(h), h);
+    let c = ck.cost(e, &mut (), g, obj).unwrap();
+    let cg = ck.cost_and_grad(e, &mut (), g, obj).unwrap();
+    (c, cg, *ck.initial_state_grad(), *ck.attr_grad())
+}
+
+/// The same through a planner with its zero plan.
+fn planned<const H: usize>(
+    planner: &mut Planner<N, R, H>,
+    e: &mut Engine<'_, '_, N, R, F>,
+    g: &Graph<N, R>,
+    obj: &mut impl Objective<N>,
+) -> (f32, f32, [[f32; MAX_STATE]; N], [[f32; MAX_ATTR]; N]) {
+    let c = planner.cost(e, &mut (), g, obj).unwrap();
+    let cg = planner.cost_and_grad(e, &mut (), g, obj).unwrap();
+    (c, cg, *planner.initial_state_grad(), *planner.attr_grad())
+}
+
+#[test]
+fn a_checkpointed_rollout_gives_the_planners_bits() {
+    const H: usize = 12;
+    let (blob, g) = rope_like(ModelKind::PropNet, 9);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let mut goal = GoalL2::<N> {
+        goal: core::array::from_fn(|i| [i as f32 * 0.5 + 0.3, 0.4]),
+        mask: core::array::from_fn(|i| i >= 3),
+        horizon: H,
+        running: 0.1,
+    };
+    let mut peak = TargetHeight::new(5, 1, 2.0).apex(9.8);
+    for h in [H, 7] {
+        goal.horizon = h;
+        let mut planner = Box::new(Planner::<N, R, H>::new(g.dims()));
+        planner.set_horizon(h);
+        let bits = |r: (f32, f32, [[f32; MAX_STATE]; N], [[f32; MAX_ATTR]; N])| {
+            let f = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            (
+                r.0.to_bits(),
+                r.1.to_bits(),
+                f(r.2.as_flattened()),
+                f(r.3.as_flattened()),
+            )
+        };
+        let w_goal = bits(planned(&mut planner, &mut e, &g, &mut goal));
+        let w_peak = bits(planned(&mut planner, &mut e, &g, &mut peak));
+        assert!(w_goal.0 > 0 && w_peak.0 > 0);
+        assert!(
+            w_goal.2.iter().any(|&b| f32::from_bits(b) != 0.0),
+            "a gradient flows"
+        );
+        // Every state kept; segments of 3 and 4; a last segment cut short; one checkpoint.
+        let layouts = [
+            bits(checkpointed::<12, 1>(&mut e, &g, h, &mut goal)),
+            bits(checkpointed::<4, 3>(&mut e, &g, h, &mut goal)),
+            bits(checkpointed::<3, 4>(&mut e, &g, h, &mut goal)),
+            bits(checkpointed::<3, 5>(&mut e, &g, h, &mut goal)),
+            bits(checkpointed::<1, 12>(&mut e, &g, h, &mut goal)),
+        ];
+        for (k, got) in layouts.iter().enumerate() {
+            assert_eq!(got, &w_goal, "goal, horizon {h}, layout {k}");
+        }
+        assert_eq!(bits(checkpointed::<4, 3>(&mut e, &g, h, &mut peak)), w_peak);
+        assert_eq!(bits(checkpointed::<3, 5>(&mut e, &g, h, &mut peak)), w_peak);
+    }
+    let mut ck = CheckpointedRollout::<N, R, 3, 4>::new(g.dims());
+    assert_eq!(ck.set_horizon(0), 1, "at least one step");
+    assert_eq!(ck.set_horizon(100), 12, "at most C × S");
 }
 
 /// A planner of capacity `T` shortened to `h` steps plans bit for bit as a planner of

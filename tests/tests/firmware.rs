@@ -4,6 +4,7 @@
 //! without them the test is skipped with a banner, and fails under `PROPNET_REQUIRE_ALL=1`.
 
 use propnet_core::{Engine, Workspace};
+use propnet_firmware_sim::qemu::LoopTask;
 use propnet_tests::{program_runs, rust_target_installed, skip};
 use propnet_train::blobio::write_atomic;
 use std::path::Path;
@@ -269,7 +270,8 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
         return;
     }
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
-    let elf = propnet_firmware_sim::qemu::build(&path).expect("the loop firmware builds");
+    let elf =
+        propnet_firmware_sim::qemu::build(&path, LoopTask::Rope).expect("the loop firmware builds");
     let blob = propnet_firmware_sim::read_flash(&path).expect("models/rope-mcu.pnb is shipped");
     let ep = episode(15, 2019, 0);
     let budget = 3_360_000;
@@ -296,9 +298,61 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
     eprintln!("firmware in the loop: {link:?}, goal MSE {}", linked.metric);
 }
 
-/// Nothing the loop firmware's model load, MPC binding and control tick reach can panic:
-/// the call graph of its thumbv7em binary, from those functions, has no branch into a panic
-/// and no indirect call it cannot follow.
+#[test]
+fn the_cradle_firmware_in_the_loop_gives_the_host_planners_commands() {
+    use propnet_firmware_sim::firmware::{run_cradle, CradleEpisode, Faults};
+    if !firmware_tools() {
+        return;
+    }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/cradle-mcu.pnb");
+    let elf = propnet_firmware_sim::qemu::build(&path, LoopTask::Cradle)
+        .expect("the cradle loop firmware builds");
+    let blob = propnet_firmware_sim::read_flash(&path).expect("models/cradle-mcu.pnb is shipped");
+    let ep = CradleEpisode {
+        target: propnet_tasks::cradle::true_peak(30.0, propnet_tasks::cradle::HORIZON) as f32,
+        start_deg: 45.0,
+        lr: 0.1,
+        release_after: 2,
+        ticks: 6,
+    };
+    // One tick injected over the budget: the firmware's clock reads it as well.
+    let faults = Faults {
+        overrun_ticks: vec![1],
+        ..Faults::typical_cradle()
+    };
+    let budget = 1_680_000_000;
+    let (linked, run) = run_cradle(blob, &ep, &faults, budget, true, Some(&elf)).unwrap();
+    let link = linked.link.clone().expect("the firmware was in the loop");
+    assert_eq!(link.first_mismatch, None, "{link:?}");
+    assert!(run.released_deg.is_some(), "{linked:?}");
+    assert_eq!(link.ticks, linked.counts.iter().sum::<usize>());
+    assert_eq!(linked.counts[5], 1, "the injected overrun: {linked:?}");
+    assert_eq!(
+        link.timed,
+        linked.counts[0] + linked.counts[5],
+        "{linked:?}"
+    );
+    assert!(
+        link.instructions.0 > 0 && link.instructions.2 < budget,
+        "{link:?}"
+    );
+    // The host alone, on the same readings and clock, releases where the firmware did, in
+    // the microcontroller configuration and in the host's (every state kept).
+    let alone = run_cradle(blob, &ep, &faults, budget, true, None).unwrap();
+    assert_eq!(alone.0.metric.to_bits(), linked.metric.to_bits());
+    assert_eq!(alone.0.counts, linked.counts);
+    let host = run_cradle(blob, &ep, &faults, budget, false, None).unwrap();
+    assert_eq!(host.0.metric.to_bits(), linked.metric.to_bits());
+    assert_eq!(host.1.released_deg, run.released_deg);
+    eprintln!(
+        "cradle firmware in the loop: {link:?}, peak error^2 {}",
+        linked.metric
+    );
+}
+
+/// Nothing the loop firmwares' model load, controller binding and control tick reach can
+/// panic: the call graph of each thumbv7em binary (rope, cradle), from those functions, has
+/// no branch into a panic and no indirect call it cannot follow.
 #[test]
 fn the_control_tick_has_no_panic_path() {
     if !firmware_tools() {
@@ -312,10 +366,18 @@ fn the_control_tick_has_no_panic_path() {
         );
         return;
     }
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/rope-mcu.pnb");
-    let elf = propnet_firmware_sim::qemu::build(&path).expect("the loop firmware builds");
-    let report = propnet_firmware_sim::panics::check_elf(&elf).expect("objdump reads the ELF");
-    assert!(report.missing.is_empty(), "{report}");
-    assert!(report.reachable > 10, "{report}");
-    assert!(report.clean(), "{report}");
+    for (model, task) in [
+        ("rope-mcu.pnb", LoopTask::Rope),
+        ("cradle-mcu.pnb", LoopTask::Cradle),
+    ] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(model);
+        let elf = propnet_firmware_sim::qemu::build(&path, task).expect("the loop firmware builds");
+        let report =
+            propnet_firmware_sim::panics::check_elf(&elf, task).expect("objdump reads the ELF");
+        assert!(report.missing.is_empty(), "{task:?}: {report}");
+        assert!(report.reachable > 10, "{task:?}: {report}");
+        assert!(report.clean(), "{task:?}: {report}");
+    }
 }

@@ -249,11 +249,18 @@ fn box_loop_faults_have_their_outcomes() {
 /// and no command is non-finite.
 #[test]
 fn cradle_loop_faults_have_their_outcomes() {
-    use propnet_firmware_sim::firmware::run_cradle;
+    use propnet_firmware_sim::firmware::{run_cradle, CradleEpisode};
     let spec = small_spec(ModelKind::PropNet, Scene::Cradle, 2).unwrap();
     let flash = leak_aligned(encode(&spec, &random_weights(&spec, 6)).unwrap().bytes());
+    let ep = CradleEpisode {
+        target: -50.0,
+        start_deg: 45.0,
+        lr: 0.1,
+        release_after: 3,
+        ticks: 8,
+    };
     let go = |f: &Faults| {
-        let (r, run) = run_cradle(flash, -50.0, 45.0, 0.1, 3, 8, f, u64::MAX / 4).unwrap();
+        let (r, run) = run_cradle(flash, &ep, f, u64::MAX / 4, false, None).unwrap();
         assert!(
             !r.emitted_non_finite,
             "{f:?}: a non-finite command was emitted"
@@ -294,7 +301,10 @@ fn cradle_loop_faults_have_their_outcomes() {
         corrupt_blob: true,
         ..Faults::none()
     };
-    assert!(run_cradle(flash, -50.0, 45.0, 0.1, 3, 8, &f, 1).is_err());
+    assert!(run_cradle(flash, &ep, &f, 1, false, None).is_err());
+    // The firmware in the loop runs the microcontroller configuration only.
+    let fw = std::path::Path::new("no-such.elf");
+    assert!(run_cradle(flash, &ep, &Faults::none(), 1, false, Some(fw)).is_err());
 }
 
 #[test]

@@ -8,8 +8,22 @@ use crate::graph::{Graph, MAX_STATE};
 pub trait Objective<const N: usize> {
     /// Called once per rollout with every predicted state (`traj[t - 1]` is the state after
     /// step `t`), before the stage costs: a cost on the whole trajectory (a maximum, say)
-    /// can find what it needs here.
-    fn prepare(&mut self, _traj: &[[[f32; MAX_STATE]; N]]) {}
+    /// can find what it needs here. By default [`Objective::begin`], then
+    /// [`Objective::observe`] for each state in order.
+    fn prepare(&mut self, traj: &[[[f32; MAX_STATE]; N]]) {
+        self.begin();
+        for (t, s) in traj.iter().enumerate() {
+            self.observe(t + 1, s);
+        }
+    }
+
+    /// The streaming form of [`Objective::prepare`], for rollouts that do not keep every
+    /// state: a new rollout starts.
+    fn begin(&mut self) {}
+
+    /// The streaming form of [`Objective::prepare`]: the state after step `t`, `t = 1, 2, ...`
+    /// in order.
+    fn observe(&mut self, _t: usize, _state: &[[f32; MAX_STATE]; N]) {}
 
     /// The cost of the state after step `t` (`1..=T`), whose gradient with respect to that
     /// state is *added* into `grad`.
@@ -154,15 +168,19 @@ impl TargetHeight {
 }
 
 impl<const N: usize> Objective<N> for TargetHeight {
-    fn prepare(&mut self, traj: &[[[f32; MAX_STATE]; N]]) {
+    fn begin(&mut self) {
         self.max = f32::NEG_INFINITY;
         self.argmax = 0;
-        for (t, s) in traj.iter().take(self.until).enumerate() {
-            if let Some((v, _)) = s.get(self.object).and_then(|o| self.read(o)) {
-                if v > self.max {
-                    self.max = v;
-                    self.argmax = t + 1;
-                }
+    }
+
+    fn observe(&mut self, t: usize, s: &[[f32; MAX_STATE]; N]) {
+        if t > self.until {
+            return;
+        }
+        if let Some((v, _)) = s.get(self.object).and_then(|o| self.read(o)) {
+            if v > self.max {
+                self.max = v;
+                self.argmax = t;
             }
         }
     }

@@ -10,10 +10,11 @@
 //!   way. `PROPNET_FW_TASK` picks the task: `cradle` (default; the MPC tick is the cost of the
 //!   right ball's peak height over 20 steps and its gradient) or `rope` (the chain-graph rope
 //!   and the rope MPC's tick: `PROPNET_FW_ITERS` Adam iterations, default 1).
-//! - `loop` (rope): the closed loop. The host sends the episode's task, then one sensor
-//!   reading per tick; the firmware runs `propnet_tasks::tick::Controller` around the rope
-//!   MPC of the microcontroller configuration (`McuRopeMpc`) and answers each tick with the
-//!   command's bits, its flags and its cost in instructions (`link.rs` has the protocol).
+//! - `loop`: the closed loop. The host sends the episode's task, then one sensor reading per
+//!   tick; the firmware runs `propnet_tasks::tick::Controller` around the task's controller
+//!   of the microcontroller configuration (rope: the MPC `McuRopeMpc`; cradle: the
+//!   release-angle planner `McuCradlePolicy`) and answers each tick with the command's bits,
+//!   its flags and its cost in instructions (`link.rs` has the protocol).
 //!
 //! Exit code 0 on success, 1 on any error or fault.
 #![no_std]
@@ -28,10 +29,11 @@ use cortex_m_rt::{entry, exception, ExceptionFrame};
 use cortex_m_semihosting::{debug, hprintln};
 use panic_semihosting as _;
 use propnet_core::blob::Relations;
-use propnet_core::control::{Planner, TargetHeight};
+use propnet_core::control::{CheckpointedRollout, Planner, TargetHeight};
 use propnet_core::{include_blob, Engine, Graph, GraphGrad, Model, Workspace};
+use propnet_tasks::cradle::{CradleCommand, CradlePolicy, McuAnglePlanner};
 use propnet_tasks::rope::{self, McuRopeMpc, MpcSettings, RopeGoal};
-use propnet_tasks::tick::{Command, Controller, Reading};
+use propnet_tasks::tick::{Command, Controller, Policy, Reading};
 use propnet_tasks::{cradle, RopeGraph};
 use static_cell::ConstStaticCell;
 
@@ -114,6 +116,18 @@ static ROPE_PLANNER: ConstStaticCell<
 /// The rope MPC's gradient scratch (online adaptation).
 static ROPE_GRAD: ConstStaticCell<GraphGrad<{ rope::MCU_N }, { rope::MCU_R }>> =
     ConstStaticCell::new(GraphGrad::new());
+/// Activation memory of the cradle loop's planner.
+static CRADLE_LOOP_WS: ConstStaticCell<Workspace<{ cradle::N }, { cradle::R }, { cradle::MCU_F }>> =
+    ConstStaticCell::new(Workspace::new());
+/// The cradle loop's rollout: its checkpoints and one segment of states.
+static CRADLE_LOOP_ROLLOUT: ConstStaticCell<
+    CheckpointedRollout<
+        { cradle::N },
+        { cradle::R },
+        { cradle::MCU_CHECKPOINTS },
+        { cradle::MCU_SEGMENT },
+    >,
+> = ConstStaticCell::new(CheckpointedRollout::new(cradle::DIMS));
 
 fn fail(what: &str) -> ! {
     hprintln!("error: {}", what);
@@ -207,8 +221,8 @@ fn cradle_bench(clock: &Clock, model: Model<'static>) {
     let g0 = scenario::cradle().unwrap_or_else(|_| fail("graph"));
     let mut obj = TargetHeight::new(4, 1, -100.0);
     let m0 = clock.now();
-    let cost = cradle_mpc_tick(planner, &mut engine, &g0, &mut obj)
-        .unwrap_or_else(|_| fail("mpc tick"));
+    let cost =
+        cradle_mpc_tick(planner, &mut engine, &g0, &mut obj).unwrap_or_else(|_| fail("mpc tick"));
     let m1 = clock.now();
     let d = planner.initial_state_grad()[0];
     hprintln!(
@@ -335,9 +349,79 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
             fail("the rope MPC refused the task");
         }
     };
+    serve(&mut link, Controller::new(mpc, budget), clock, budget);
+}
+
+/// The closed loop of the cradle (the rope's protocol, another task line and command):
+///
+/// - host: `T <target> <start> <lr> <release_after> <budget>`: the right ball's target
+///   height, the starting angle and Adam's learning rate (radians), the planning ticks
+///   before release, the tick budget; firmware: `ok` or `err <what>`.
+/// - per tick, as the rope's; the command's words are the holding angle's bits (degrees)
+///   and the release (0 or 1).
+fn cradle_loop(clock: &Clock, model: Model<'static>) {
+    let mut link = link::Link::open().unwrap_or_else(|_| fail("the host link's pipes"));
+    let (target, start, lr, release_after, budget) = {
+        let mut t = link.line().unwrap_or_else(|_| fail("task line"));
+        let task = (|| {
+            if t.word()? != "T" {
+                return Err(link::LinkError::Field);
+            }
+            Ok((t.f32()?, t.f32()?, t.f32()?, t.int()?, t.int()? as u64))
+        })();
+        task.unwrap_or_else(|_| fail("task line fields"))
+    };
+    let planner = match bind_planner(model, target, start, lr) {
+        Some(p) => p,
+        None => {
+            let _ = link.send(format_args!("err planner"));
+            fail("the cradle planner refused the task");
+        }
+    };
+    let policy = CradlePolicy::new(planner, release_after);
+    serve(&mut link, Controller::new(policy, budget), clock, budget);
+}
+
+/// A command's words on the link (floats as their bits).
+trait Wire {
+    /// The words, and how many of them are used.
+    fn words(&self) -> ([u32; 4], usize);
+}
+
+impl Wire for [[f32; 2]; 2] {
+    fn words(&self) -> ([u32; 4], usize) {
+        let a = self;
+        let w = [a[0][0], a[0][1], a[1][0], a[1][1]].map(f32::to_bits);
+        (w, 4)
+    }
+}
+
+impl Wire for CradleCommand {
+    fn words(&self) -> ([u32; 4], usize) {
+        ([self.hold_deg.to_bits(), self.release as u32, 0, 0], 2)
+    }
+}
+
+/// Words as ` <hex> <hex> ...`.
+struct Words([u32; 4], usize);
+
+impl core::fmt::Display for Words {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        for w in self.0.iter().take(self.1) {
+            write!(f, " {w:08x}")?;
+        }
+        Ok(())
+    }
+}
+
+/// The ticks of a closed loop after its task line was accepted: answers `ok`, then one `C`
+/// line per `R` or `D` line until `Q`.
+fn serve<P: Policy>(link: &mut link::Link, mut ctl: Controller<P>, clock: &Clock, budget: u64)
+where
+    P::Action: Wire,
+{
     let ok = link.send(format_args!("ok"));
     ok.unwrap_or_else(|_| fail("host link"));
-    let mut ctl = Controller::new(mpc, budget);
     let mut rows = [[0f32; propnet_core::graph::MAX_STATE]; propnet_tasks::tick::ROWS];
     loop {
         let mut t = link.line().unwrap_or_else(|_| fail("tick line"));
@@ -362,16 +446,13 @@ fn rope_loop(clock: &Clock, model: Model<'static>) {
             _ => fail("tick line kind"),
         };
         let (cmd, seen, spent) = control_tick(&mut ctl, reading.as_ref(), clock, overrun, budget);
-        let a = cmd.action;
+        let (w, n) = cmd.action.words();
         let sent = link.send(format_args!(
-            "C {} {} {} {:08x} {:08x} {:08x} {:08x}",
+            "C {} {} {}{}",
             cmd.flags.0,
             ClockField(seen),
             spent,
-            a[0][0].to_bits(),
-            a[0][1].to_bits(),
-            a[1][0].to_bits(),
-            a[1][1].to_bits()
+            Words(w, n)
         ));
         sent.unwrap_or_else(|_| fail("host link"));
     }
@@ -403,23 +484,38 @@ fn bind_mpc(
     McuRopeMpc::new(model, mem, task, settings).ok()
 }
 
+/// Binds the cradle planner to its static memory for the target height `target`, from the
+/// angle `start` with Adam's step `lr` (`None`: refused). A root of the panic-path check.
+#[inline(never)]
+fn bind_planner(
+    model: Model<'static>,
+    target: f32,
+    start: f32,
+    lr: f32,
+) -> Option<McuAnglePlanner<'static, 'static>> {
+    let mem = (CRADLE_LOOP_WS.try_take()?, CRADLE_LOOP_ROLLOUT.try_take()?);
+    McuAnglePlanner::new(model, mem, target, Default::default(), start, lr).ok()
+}
+
 /// One control tick: the shared controller on `reading`, its overrun check on the
 /// firmware's instruction clock (`overrun`: the host's injected overrun, one instruction over
 /// `budget`). Returns the command, the value the check read (`None`: it did not run) and the
 /// tick's instructions. A root of the panic-path check: nothing it reaches may panic.
 #[inline(never)]
-fn control_tick(
-    ctl: &mut Controller<McuRopeMpc<'static, 'static>>,
+fn control_tick<P: Policy>(
+    ctl: &mut Controller<P>,
     reading: Option<&Reading>,
     clock: &Clock,
     overrun: bool,
     budget: u64,
-) -> (Command<[[f32; 2]; 2]>, Option<u64>, u64) {
+) -> (Command<P::Action>, Option<u64>, u64) {
     let mut seen = None;
     let t0 = clock.now();
     let cmd = ctl.tick(reading, &mut || {
         let injected = if overrun { budget.saturating_add(1) } else { 0 };
-        let c = clock.instructions(clock.now() - t0).saturating_add(injected);
+        let c = clock
+            .instructions(clock.now() - t0)
+            .saturating_add(injected);
         seen = Some(c);
         c
     });
@@ -453,7 +549,8 @@ fn main() -> ! {
     match (ROPE, LOOP) {
         (true, true) => rope_loop(&clock, model),
         (true, false) => rope_bench(&clock, model),
-        (false, _) => cradle_bench(&clock, model),
+        (false, true) => cradle_loop(&clock, model),
+        (false, false) => cradle_bench(&clock, model),
     }
     hprintln!("stack high-water {} bytes", stack_high_water());
     debug::exit(debug::EXIT_SUCCESS);

@@ -2,15 +2,34 @@
 //! rollout of [`HORIZON`] steps (back-propagated to the initial state by the core, then
 //! chained to the angle), keeping the best angle seen; and the per-tick policy that holds
 //! the ball while it plans and then releases it.
+//!
+//! The rollout keeps `C` checkpoints and recomputes `S` states at a time in the backward
+//! pass (`C × S` = [`HORIZON`]): the host keeps every state (`C` = [`HORIZON`], `S` = 1,
+//! nothing recomputed); the microcontroller configuration ([`McuAnglePlanner`]) keeps
+//! [`MCU_CHECKPOINTS`] + [`MCU_SEGMENT`] states and recomputes each segment once. Both give
+//! the same bits.
 
-use super::{start_graph, CradleParams, F, HORIZON, N, R};
+use super::{start_graph, CradleParams, F, HORIZON, MCU_CHECKPOINTS, MCU_F, MCU_SEGMENT, N, R};
 use crate::tick::{Policy, Reading};
-use propnet_core::control::{Adam, Planner, TargetHeight};
+use propnet_core::control::{Adam, CheckpointedRollout, TargetHeight};
 use propnet_core::{Engine, Error, Model, Workspace};
 
-/// Memory of the cradle planner: the core's workspace and the planner (the predicted states
-/// of the horizon).
-pub type Memory<'w> = (&'w mut Workspace<N, R, F>, &'w mut Planner<N, R, HORIZON>);
+/// Memory of the cradle planner: the core's workspace (`F` floats) and the checkpointed
+/// rollout of [`HORIZON`] steps (`C` checkpoints of `S` steps).
+pub type Memory<'w, const F_: usize = F, const C: usize = HORIZON, const S: usize = 1> = (
+    &'w mut Workspace<N, R, F_>,
+    &'w mut CheckpointedRollout<N, R, C, S>,
+);
+
+/// Memory of the microcontroller configuration's planner.
+pub type McuMemory<'w> = Memory<'w, MCU_F, MCU_CHECKPOINTS, MCU_SEGMENT>;
+
+/// The cradle planner of the microcontroller configuration: [`MCU_F`] workspace floats,
+/// [`MCU_CHECKPOINTS`] checkpoints of [`MCU_SEGMENT`] steps.
+pub type McuAnglePlanner<'b, 'w> = AnglePlanner<'b, 'w, MCU_F, MCU_CHECKPOINTS, MCU_SEGMENT>;
+
+/// The cradle policy of the microcontroller configuration.
+pub type McuCradlePolicy<'b, 'w> = CradlePolicy<'b, 'w, MCU_F, MCU_CHECKPOINTS, MCU_SEGMENT>;
 
 /// How the cradle's cost reads the right ball's highest height from a predicted rollout.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -61,10 +80,11 @@ impl CostSettings {
     }
 }
 
-/// Gradient descent on the release angle towards a target height of the right ball.
-pub struct AnglePlanner<'b, 'w> {
-    engine: Engine<'b, 'w, N, R, F>,
-    planner: &'w mut Planner<N, R, HORIZON>,
+/// Gradient descent on the release angle towards a target height of the right ball, in a
+/// workspace of `F_` floats and a rollout of `C` checkpoints of `S` steps.
+pub struct AnglePlanner<'b, 'w, const F_: usize = F, const C: usize = HORIZON, const S: usize = 1> {
+    engine: Engine<'b, 'w, N, R, F_>,
+    planner: &'w mut CheckpointedRollout<N, R, C, S>,
     adam: Adam<1>,
     obj: TargetHeight,
     slope_bound: f32,
@@ -72,25 +92,31 @@ pub struct AnglePlanner<'b, 'w> {
     best: (f32, f32),
 }
 
-impl<'b, 'w> AnglePlanner<'b, 'w> {
+impl<'b, 'w, const F_: usize, const C: usize, const S: usize> AnglePlanner<'b, 'w, F_, C, S> {
     /// A planner for `target` under `cost`, starting from `start_rad`, Adam with learning
-    /// rate `lr` (radians). A model whose gradient calls do not fit the workspace is refused.
+    /// rate `lr` (radians). A model whose gradient calls do not fit the workspace is refused,
+    /// and so is a rollout memory shorter than [`HORIZON`].
     pub fn new(
         model: Model<'b>,
-        mem: Memory<'w>,
+        mem: Memory<'w, F_, C, S>,
         target: f32,
         cost: CostSettings,
         start_rad: f32,
         lr: f32,
     ) -> Result<Self, Error> {
         let need = model.grad_arena_floats(N, R);
-        if need > F {
+        if need > F_ {
             return Err(Error::WorkspaceTooSmall {
                 need_bytes: 4 * need,
-                have_bytes: 4 * F,
+                have_bytes: 4 * F_,
             });
         }
         let (ws, planner) = mem;
+        if planner.set_horizon(HORIZON) != HORIZON {
+            return Err(Error::CallParameter {
+                what: "cradle planner: C x S must cover the horizon",
+            });
+        }
         Ok(Self {
             engine: Engine::new(model, ws)?,
             planner,
@@ -102,9 +128,9 @@ impl<'b, 'w> AnglePlanner<'b, 'w> {
         })
     }
 
-    /// Memory the planner owns: workspace and planner, in bytes.
+    /// Memory the planner owns: workspace and rollout, in bytes.
     pub fn memory_bytes() -> usize {
-        Workspace::<N, R, F>::BYTES + Planner::<N, R, HORIZON>::BYTES
+        Workspace::<N, R, F_>::BYTES + CheckpointedRollout::<N, R, C, S>::BYTES
     }
 
     /// One Adam step on the angle (kept within [0, π/2]); returns the model cost at the
@@ -195,17 +221,17 @@ pub struct CradleCommand {
 /// the new angle, and releases at the best angle after `release_after` planning ticks. Safe
 /// action: keep holding where it is (or stay released); a cradle that never gets readings
 /// is never released.
-pub struct CradlePolicy<'b, 'w> {
-    planner: AnglePlanner<'b, 'w>,
+pub struct CradlePolicy<'b, 'w, const F_: usize = F, const C: usize = HORIZON, const S: usize = 1> {
+    planner: AnglePlanner<'b, 'w, F_, C, S>,
     release_after: usize,
     planned: usize,
     hold_deg: f32,
     released: bool,
 }
 
-impl<'b, 'w> CradlePolicy<'b, 'w> {
+impl<'b, 'w, const F_: usize, const C: usize, const S: usize> CradlePolicy<'b, 'w, F_, C, S> {
     /// A cradle policy over `planner`, releasing after `release_after` planning ticks.
-    pub fn new(planner: AnglePlanner<'b, 'w>, release_after: usize) -> Self {
+    pub fn new(planner: AnglePlanner<'b, 'w, F_, C, S>, release_after: usize) -> Self {
         let hold_deg = planner.angle().to_degrees();
         Self {
             planner,
@@ -217,7 +243,7 @@ impl<'b, 'w> CradlePolicy<'b, 'w> {
     }
 }
 
-impl Policy for CradlePolicy<'_, '_> {
+impl<const F_: usize, const C: usize, const S: usize> Policy for CradlePolicy<'_, '_, F_, C, S> {
     type Action = CradleCommand;
     fn safe(&self) -> CradleCommand {
         CradleCommand {

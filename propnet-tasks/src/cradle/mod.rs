@@ -12,7 +12,10 @@ pub mod control;
 #[cfg(feature = "std")]
 pub mod sim;
 
-pub use control::{AnglePlanner, CostSettings, CradleCommand, CradlePolicy, HeightReading, Memory};
+pub use control::{
+    AnglePlanner, CostSettings, CradleCommand, CradlePolicy, HeightReading, McuAnglePlanner,
+    McuCradlePolicy, McuMemory, Memory,
+};
 #[cfg(feature = "std")]
 pub use sim::{true_peak, Cradle};
 
@@ -22,9 +25,18 @@ pub const N: usize = 10;
 pub const R: usize = 18;
 /// Workspace arena floats (the published cradle PropNet's gradient calls need 48,232).
 pub const F: usize = 65_536;
+/// Workspace arena floats of the microcontroller configuration (`models/cradle-mcu.pnb`'s
+/// gradient calls need 5,768).
+pub const MCU_F: usize = 6_144;
+/// Checkpoints of the microcontroller configuration's rollout.
+pub const MCU_CHECKPOINTS: usize = 40;
+/// Steps per checkpoint of the microcontroller configuration's rollout
+/// ([`MCU_CHECKPOINTS`] × [`MCU_SEGMENT`] = [`HORIZON`]).
+pub const MCU_SEGMENT: usize = 25;
 /// Steps of a planning rollout: the right ball peaks before step 1000 for every angle up to
 /// 90°.
 pub const HORIZON: usize = 1000;
+const _: () = assert!(MCU_CHECKPOINTS * MCU_SEGMENT == HORIZON);
 /// Time step (s).
 pub const DT: f64 = 0.001;
 /// Graph dimensions: attributes `[ball, anchor]`, state `[x, y, vx, vy]`.

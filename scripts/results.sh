@@ -135,6 +135,10 @@ firmware() {
     rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
     rec firmware-cycles --note "Cortex-M4 TRM cycles per executed instruction (propnet-firmware-sim/src/cycles.rs: P = 2, SDIV 7, loads/stores pipelined), no flash wait states (ART hits, data in SRAM or the ART data cache), 168 MHz" -- \
         cargo run --release -q -p propnet-tests --example firmware_cycles
+    rec firmware-loop-rope --note "the rope-mcu controller inside the QEMU firmware beside the host's copy, typical faults; instructions under QEMU -icount" -- \
+        propnet-firmware-sim --task rope --mcu --qemu --episodes 1 --json
+    rec firmware-loop-cradle --note "the cradle-mcu angle planner inside the QEMU firmware beside the host's copy, typical faults, 50 planning ticks; instructions under QEMU -icount" -- \
+        propnet-firmware-sim --task cradle --mcu --qemu --episodes 1 --json
 }
 
 mainjob() {

@@ -68,4 +68,4 @@ pub use blob::{write_blob, ModelKind, ModelSpec};
 pub use error::{Error, Result};
 pub use graph::{Graph, GraphDims};
 pub use model::engine::{Decoding, Encoding};
-pub use model::{Engine, GraphGrad, Model, Workspace};
+pub use model::{Engine, GraphGrad, Model, Work, Workspace};

@@ -23,15 +23,55 @@ use crate::qemu::{self, Reply, Wire};
 use crate::SimError;
 use propnet_core::control::{CheckpointedRollout, LatentPlanner, Planner};
 use propnet_core::graph::MAX_STATE;
-use propnet_core::{Error, GraphGrad, Workspace};
+use propnet_core::{Error, GraphGrad, Work, Workspace};
 use propnet_tasks::boxes::{self, BoxMpc, BoxPolicy};
+use propnet_tasks::clock::m4_cycles;
 use propnet_tasks::cradle::{self, AnglePlanner, CradleCommand, CradlePolicy, McuAnglePlanner};
 use propnet_tasks::rope::{self, Episode, McuRopeMpc, MpcSettings, RopeMpc, DIMS, HORIZON};
 use propnet_tasks::rope::{MCU_F, MCU_HORIZON, MCU_N, MCU_R, MPC_F, N, R};
 use propnet_tasks::tick::ROWS;
 pub use propnet_tasks::tick::{boot, Command, Controller, Flags, Policy, Reading};
 use propnet_tasks::Rng;
+use std::cell::Cell;
 use std::sync::Mutex;
+
+/// The clock that judges whether a tick overran, with its budget per tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Budget {
+    /// Cortex-M4F cycles: the cost model's for the tick's work
+    /// ([`propnet_tasks::clock::m4_cycles`]: the same on every host), or with the firmware in
+    /// the loop the firmware's own clock under QEMU (instructions, one per cycle).
+    Cycles(u64),
+    /// Microseconds of the host's time.
+    HostMicros(u64),
+}
+
+impl Budget {
+    /// The budget in the clock's unit.
+    pub fn limit(self) -> u64 {
+        match self {
+            Budget::Cycles(b) | Budget::HostMicros(b) => b,
+        }
+    }
+
+    /// The clock's unit.
+    pub fn unit(self) -> &'static str {
+        match self {
+            Budget::Cycles(_) => "cycles",
+            Budget::HostMicros(_) => "us",
+        }
+    }
+
+    /// The firmware's clock counts cycles: a host-time budget cannot judge its ticks.
+    fn for_firmware(self) -> Result<u64, SimError> {
+        match self {
+            Budget::Cycles(b) => Ok(b),
+            Budget::HostMicros(_) => Err(SimError::Core(Error::CallParameter {
+                what: "the firmware in the loop counts cycles: a Budget::Cycles",
+            })),
+        }
+    }
+}
 
 /// The core's workspace of the rope controller (static, zeroed).
 pub static WORKSPACE: Mutex<Workspace<N, R, MPC_F>> = Mutex::new(Workspace::new());
@@ -155,8 +195,11 @@ pub struct Report {
     /// The task metric: the rope's final goal MSE of the masses, or the box pile's final
     /// Chamfer distance to the goal's visible boxes.
     pub metric: f64,
-    /// Compute time per planning tick (µs): min, mean, max.
+    /// Compute time per planning tick (µs of the host): min, mean, max.
     pub tick_us: (u64, f64, u64),
+    /// Estimated Cortex-M4F cycles per planning tick (the cost model's for its work, the
+    /// same on every host): min, mean, max.
+    pub tick_cycles: (u64, f64, u64),
     /// Ticks by outcome: normal, dropped, stale, non-finite, plan failed, overrun,
     /// non-finite output.
     pub counts: [usize; 7],
@@ -195,13 +238,13 @@ struct Bench<'f> {
     last: Option<Reading>,
     rep: Report,
     planned: usize,
-    /// The tick budget in the clock's unit (µs of host time, or the firmware's
-    /// instructions when it is in the loop).
-    budget: u64,
+    /// The clock and its budget per tick (the firmware's instructions when it is in the
+    /// loop).
+    budget: Budget,
 }
 
 impl<'f> Bench<'f> {
-    fn new(faults: &'f Faults, budget: u64) -> Self {
+    fn new(faults: &'f Faults, budget: Budget) -> Self {
         Self {
             faults,
             noise_rng: Rng::new(faults.seed),
@@ -210,6 +253,7 @@ impl<'f> Bench<'f> {
             last: None,
             rep: Report {
                 tick_us: (u64::MAX, 0.0, 0),
+                tick_cycles: (u64::MAX, 0.0, 0),
                 ..Default::default()
             },
             planned: 0,
@@ -268,15 +312,21 @@ impl<'f> Bench<'f> {
         let start = std::time::Instant::now();
         let overrun = self.faults.overrun_ticks.contains(&t);
         let budget = self.budget;
-        let mut clock = || {
-            let us = start.elapsed().as_micros() as u64;
+        let cycles = Cell::new(None);
+        let mut clock = |w: Work| {
+            let c = m4_cycles(w);
+            cycles.set(Some(c));
+            let used = match budget {
+                Budget::Cycles(_) => c,
+                Budget::HostMicros(_) => start.elapsed().as_micros() as u64,
+            };
             if overrun {
-                us + budget + 1
+                used.saturating_add(budget.limit()).saturating_add(1)
             } else {
-                us
+                used
             }
         };
-        self.count(ctl, reading, &mut clock, start)
+        self.count(ctl, reading, &mut clock, start, &cycles)
     }
 
     /// Runs tick `t` of `ctl` with the firmware's answer to the same reading: the host's
@@ -293,12 +343,14 @@ impl<'f> Bench<'f> {
     {
         let start = std::time::Instant::now();
         let mut read = None;
-        let mut clock = || {
+        let cycles = Cell::new(None);
+        let mut clock = |w: Work| {
+            cycles.set(Some(m4_cycles(w)));
             let c = fw.clock.unwrap_or(0);
             read = Some(c);
             c
         };
-        let cmd = self.count(ctl, reading, &mut clock, start);
+        let cmd = self.count(ctl, reading, &mut clock, start, &cycles);
         let why = if cmd.action.to_words() != fw.words {
             Some(format!(
                 "host command {:?}, firmware {:?}",
@@ -317,7 +369,7 @@ impl<'f> Bench<'f> {
         };
         let link = self.rep.link.get_or_insert_with(|| LinkStats {
             instructions: (u64::MAX, 0.0, 0),
-            budget: self.budget,
+            budget: self.budget.limit(),
             ..Default::default()
         });
         link.ticks += 1;
@@ -334,13 +386,15 @@ impl<'f> Bench<'f> {
         cmd
     }
 
-    /// Ticks `ctl` with `clock` and counts the outcome.
+    /// Ticks `ctl` with `clock` and counts the outcome; `cycles` holds the tick's estimated
+    /// cycles once the clock has read them.
     fn count<P: Policy>(
         &mut self,
         ctl: &mut Controller<P>,
         reading: Option<&Reading>,
-        clock: &mut dyn FnMut() -> u64,
+        clock: &mut dyn FnMut(Work) -> u64,
         start: std::time::Instant,
+        cycles: &Cell<Option<u64>>,
     ) -> Command<P::Action> {
         let cmd = ctl.tick(reading, clock);
         let us = start.elapsed().as_micros() as u64;
@@ -361,6 +415,10 @@ impl<'f> Bench<'f> {
             self.rep.tick_us.0 = self.rep.tick_us.0.min(us);
             self.rep.tick_us.1 += us as f64;
             self.rep.tick_us.2 = self.rep.tick_us.2.max(us);
+            let c = cycles.get().unwrap_or(0);
+            self.rep.tick_cycles.0 = self.rep.tick_cycles.0.min(c);
+            self.rep.tick_cycles.1 += c as f64;
+            self.rep.tick_cycles.2 = self.rep.tick_cycles.2.max(c);
         }
         self.rep.emitted_non_finite |= !P::finite(&cmd.action);
         cmd
@@ -380,8 +438,10 @@ impl<'f> Bench<'f> {
             }
         }
         self.rep.tick_us.1 /= self.planned.max(1) as f64;
+        self.rep.tick_cycles.1 /= self.planned.max(1) as f64;
         if self.planned == 0 {
             self.rep.tick_us.0 = 0;
+            self.rep.tick_cycles.0 = 0;
         }
         self.rep.metric = metric;
         self.rep
@@ -408,13 +468,15 @@ fn flash(blob: &'static [u8], faults: &Faults) -> &'static [u8] {
 /// With `firmware` (an ELF from [`qemu::build`], microcontroller configuration only) the
 /// same controller also runs inside the firmware under QEMU on the same readings: its
 /// commands drive the plant, the host's copy must give the same bits at every tick
-/// ([`Report::link`]), and `budget` is in instructions (the firmware's clock).
+/// ([`Report::link`]), judged on the firmware's clock (instructions): `budget` must be a
+/// [`Budget::Cycles`]. Without it, `budget` names the clock: the M4 cost model's cycles for
+/// each tick's work, or the host's time.
 pub fn run(
     blob: &'static [u8],
     ep: &Episode,
     settings: MpcSettings,
     faults: &Faults,
-    budget: u64,
+    budget: Budget,
     firmware: Option<&std::path::Path>,
 ) -> Result<Report, SimError> {
     let model = boot(flash(blob, faults))?;
@@ -425,7 +487,13 @@ pub fn run(
             let mut grad = GRAD.lock().unwrap_or_else(|p| p.into_inner());
             let mem = (&mut *ws, &mut *planner, &mut *grad);
             let mpc = RopeMpc::<HORIZON>::new(model, mem, &ep.task(), settings)?;
-            rope_loop(Controller::new(mpc, budget), ep, faults, budget, None)
+            rope_loop(
+                Controller::new(mpc, budget.limit()),
+                ep,
+                faults,
+                budget,
+                None,
+            )
         }
         MCU_HORIZON => {
             let mut ws = MCU_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
@@ -438,11 +506,11 @@ pub fn run(
             let fw = match firmware {
                 Some(elf) => Some(qemu::Qemu::start(
                     elf,
-                    &qemu::rope_task(&task, iters, lr, budget),
+                    &qemu::rope_task(&task, iters, lr, budget.for_firmware()?),
                 )?),
                 None => None,
             };
-            rope_loop(Controller::new(mpc, budget), ep, faults, budget, fw)
+            rope_loop(Controller::new(mpc, budget.limit()), ep, faults, budget, fw)
         }
         HORIZON => Err(SimError::Core(Error::CallParameter {
             what: "the firmware in the loop runs the microcontroller configuration",
@@ -458,7 +526,7 @@ fn rope_loop<P: Policy<Action = [[f32; 2]; 2]>>(
     mut ctl: Controller<P>,
     ep: &Episode,
     faults: &Faults,
-    budget: u64,
+    budget: Budget,
     mut fw: Option<qemu::Qemu>,
 ) -> Result<Report, SimError> {
     let mut rope = ep.init.clone();
@@ -511,16 +579,16 @@ pub fn run_box(
     ep: &boxes::Episode,
     settings: &boxes::MpcSettings,
     faults: &Faults,
-    budget_us: u64,
+    budget: Budget,
 ) -> Result<Report, Error> {
     let model = boot(flash(blob, faults))?;
     let mut ws = BOX_WORKSPACE.lock().unwrap_or_else(|p| p.into_inner());
     let mut planner = BOX_PLANNER.lock().unwrap_or_else(|p| p.into_inner());
     let mpc = BoxMpc::new(model, (&mut ws, &mut planner), &ep.goal_visible(), settings)?;
     let (mut scene, _) = boxes::pile(ep.seed, ep.index);
-    let mut ctl = Controller::new(BoxPolicy::new(mpc, scene.pusher_x), budget_us);
+    let mut ctl = Controller::new(BoxPolicy::new(mpc, scene.pusher_x), budget.limit());
     let range = propnet_tasks::BoxParams::default().xdot;
-    let mut bench = Bench::new(faults, budget_us);
+    let mut bench = Bench::new(faults, budget);
     let mut st = scene.step(0.0);
     for t in 0..boxes::EPISODE - 1 {
         let vis = scene.visible(&st);
@@ -581,12 +649,13 @@ pub struct CradleEpisode {
 /// host's). With `firmware` (an ELF from [`qemu::build`] for [`qemu::LoopTask::Cradle`],
 /// microcontroller configuration only) the same controller also runs inside the firmware
 /// under QEMU on the same readings: its commands drive the holder, the host's copy must give
-/// the same bits at every tick ([`Report::link`]), and `budget` is in instructions.
+/// the same bits at every tick ([`Report::link`]), judged on the firmware's clock: `budget`
+/// must be a [`Budget::Cycles`].
 pub fn run_cradle(
     blob: &'static [u8],
     ep: &CradleEpisode,
     faults: &Faults,
-    budget: u64,
+    budget: Budget,
     mcu: bool,
     firmware: Option<&std::path::Path>,
 ) -> Result<(Report, CradleRun), SimError> {
@@ -602,7 +671,7 @@ pub fn run_cradle(
         let mut ro = CRADLE_ROLLOUT.lock().unwrap_or_else(|p| p.into_inner());
         let mem = (&mut *ws, &mut *ro);
         let ap = AnglePlanner::new(model, mem, ep.target, Default::default(), start, ep.lr)?;
-        let ctl = Controller::new(CradlePolicy::new(ap, ep.release_after), budget);
+        let ctl = Controller::new(CradlePolicy::new(ap, ep.release_after), budget.limit());
         return cradle_loop(ctl, ep, faults, budget, None);
     }
     let mut ws = MCU_CRADLE_WORKSPACE
@@ -611,10 +680,11 @@ pub fn run_cradle(
     let mut ro = MCU_CRADLE_ROLLOUT.lock().unwrap_or_else(|p| p.into_inner());
     let mem = (&mut *ws, &mut *ro);
     let ap = McuAnglePlanner::new(model, mem, ep.target, Default::default(), start, ep.lr)?;
-    let ctl = Controller::new(CradlePolicy::new(ap, ep.release_after), budget);
+    let ctl = Controller::new(CradlePolicy::new(ap, ep.release_after), budget.limit());
     let fw = match firmware {
         Some(elf) => {
-            let task = qemu::cradle_task(ep.target, start, ep.lr, ep.release_after, budget);
+            let limit = budget.for_firmware()?;
+            let task = qemu::cradle_task(ep.target, start, ep.lr, ep.release_after, limit);
             Some(qemu::Qemu::start(elf, &task)?)
         }
         None => None,
@@ -627,7 +697,7 @@ fn cradle_loop<P: Policy<Action = CradleCommand>>(
     mut ctl: Controller<P>,
     ep: &CradleEpisode,
     faults: &Faults,
-    budget: u64,
+    budget: Budget,
     mut fw: Option<qemu::Qemu>,
 ) -> Result<(Report, CradleRun), SimError> {
     let mut bench = Bench::new(faults, budget);

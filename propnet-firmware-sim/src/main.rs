@@ -3,11 +3,11 @@
 //! statistics and the faults seen.
 
 use clap::Parser;
-use propnet_firmware_sim::firmware::{self, Faults};
+use propnet_firmware_sim::firmware::{self, Budget, Faults};
 use propnet_firmware_sim::qemu::LoopTask;
 use propnet_tasks::rope::{self, MpcSettings};
 use propnet_tasks::RopeGraph;
-use propnet_tasks::{boxes, cradle, outln};
+use propnet_tasks::{boxes, clock, cradle, outln};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -78,8 +78,18 @@ struct Cli {
     /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
     #[arg(long, default_value_t = rope::HORIZON)]
     horizon: usize,
-    /// Compute budget per tick in microseconds (host time; with --qemu the budget is
-    /// --budget-instructions on the firmware's clock).
+    /// The clock that judges a tick's overrun: `m4`, the Cortex-M4F's cycles for the work the
+    /// tick's model passes did (`propnet_tasks::clock`: the same on every host), against
+    /// --budget-cycles; or `host`, the host's time against --budget-us. With --qemu the
+    /// firmware's own clock judges (instructions, against --budget-cycles).
+    #[arg(long, value_enum, default_value = "m4")]
+    clock: ClockKind,
+    /// With --clock m4 or --qemu: the tick budget in cycles (default: rope and box
+    /// 3,360,000, 20 ms at 168 MHz; cradle 1,680,000,000, 10 s at 168 MHz: the cradle plans
+    /// while it holds the ball).
+    #[arg(long, alias = "budget-instructions")]
+    budget_cycles: Option<u64>,
+    /// With --clock host: the tick budget in microseconds of host time.
     #[arg(long, default_value_t = 5_000_000)]
     budget_us: u64,
     /// With --mcu (rope or cradle): run the controller inside the Cortex-M4F firmware under
@@ -88,11 +98,6 @@ struct Cli {
     /// instructions are reported.
     #[arg(long)]
     qemu: bool,
-    /// With --qemu: the tick budget in instructions (default: rope 3,360,000, 20 ms at 168 MHz
-    /// at one instruction per cycle; cradle 1,680,000,000, 10 s at 168 MHz: the cradle plans
-    /// while it holds the ball).
-    #[arg(long)]
-    budget_instructions: Option<u64>,
     /// With --mcu (rope or cradle): instead of running episodes, build the closed-loop
     /// firmware and check that nothing its model load and control tick reach can panic (the
     /// call graph of its disassembly, `arm-none-eabi-objdump`); exit status 1 if something
@@ -104,11 +109,14 @@ struct Cli {
     json: bool,
 }
 
-/// Instructions in one tick of the 50 Hz loop: 20 ms at 168 MHz, one instruction per cycle.
-const TICK_INSTRUCTIONS: u64 = 3_360_000;
-/// The cradle's default tick budget under QEMU: 10 s at 168 MHz. The cradle plans while it
-/// holds the ball, one Adam step per tick through the whole 1000-step rollout and back.
-const CRADLE_TICK_INSTRUCTIONS: u64 = 1_680_000_000;
+/// The clocks of `--clock`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ClockKind {
+    /// The Cortex-M4F's cycles for the tick's work.
+    M4,
+    /// The host's time.
+    Host,
+}
 
 /// Ticks the cradle loop may spend beyond its planning budget (missed readings).
 const CRADLE_SPARE_TICKS: usize = 20;
@@ -192,15 +200,35 @@ fn main() -> ExitCode {
         (Profile::Typical, Task::Box) => Faults::typical_box(),
     };
     faults.corrupt_blob = cli.corrupt_blob;
-    let budget_instructions = cli.budget_instructions.unwrap_or(match loop_task {
-        LoopTask::Rope => TICK_INSTRUCTIONS,
-        LoopTask::Cradle => CRADLE_TICK_INSTRUCTIONS,
+    let budget_cycles = cli.budget_cycles.unwrap_or(if is_cradle {
+        clock::CRADLE_PLAN_CYCLES
+    } else {
+        clock::TICK_CYCLES
     });
+    let budget = match (cli.clock, cli.qemu) {
+        (ClockKind::Host, true) => {
+            eprintln!("propnet-firmware-sim: --qemu runs on the firmware's clock: --clock m4");
+            return ExitCode::from(2);
+        }
+        (ClockKind::Host, false) => Budget::HostMicros(cli.budget_us),
+        (ClockKind::M4, _) => Budget::Cycles(budget_cycles),
+    };
+    let clock_text = match (budget, cli.qemu) {
+        (Budget::HostMicros(us), _) => format!("budget {us} us of host time per tick"),
+        (Budget::Cycles(c), true) => {
+            format!("budget {c} instructions per tick (the firmware's clock)")
+        }
+        (Budget::Cycles(c), false) => format!(
+            "budget {c} Cortex-M4F cycles per tick ({} ms at {} MHz; the cycles of each tick's model work)",
+            c as f64 * 1e3 / clock::M4_HZ as f64,
+            clock::M4_HZ / 1_000_000
+        ),
+    };
     let elf = if cli.qemu {
         match propnet_firmware_sim::qemu::build(&model, loop_task) {
             Ok(elf) => {
                 outln!(
-                    "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {budget_instructions} instructions per tick",
+                    "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {budget_cycles} instructions per tick",
                     elf.display(),
                 );
                 Some(elf)
@@ -213,12 +241,6 @@ fn main() -> ExitCode {
     } else {
         None
     };
-    let budget = if cli.qemu {
-        budget_instructions
-    } else {
-        cli.budget_us
-    };
-    let budget_unit = if cli.qemu { "instructions" } else { "us" };
     let (task, metric, episode): (&str, &str, Box<dyn Fn(usize) -> Outcome>) = if is_cradle {
         let iters = cli.iters.unwrap_or(50);
         let lr = cli.lr.unwrap_or(0.1);
@@ -238,7 +260,7 @@ fn main() -> ExitCode {
             format!("{}-step rollout", cradle::HORIZON)
         };
         outln!(
-            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr {lr} rad) on the release angle per tick through a {rollout}, release after {} planning ticks (at most {} ticks), start 45 deg, budget {budget} {budget_unit}, seed {seed}; static memory {memory} bytes",
+            "cradle firmware loop: {} (flash {} bytes), one Adam step (lr {lr} rad) on the release angle per tick through a {rollout}, release after {} planning ticks (at most {} ticks), start 45 deg, {clock_text}, seed {seed}; static memory {memory} bytes",
             model.display(),
             blob.len(),
             iters,
@@ -276,17 +298,16 @@ fn main() -> ExitCode {
             ..Default::default()
         };
         outln!(
-            "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), {} Adam iterations per tick (lr {}), budget {} us, seed {seed}; static memory {} bytes",
+            "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), {} Adam iterations per tick (lr {}), {clock_text}, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
             (1.0 / 0.02) as u32,
             boxes::EPISODE,
             settings.iters,
             settings.lr,
-            cli.budget_us,
             <boxes::BoxMpc>::memory_bytes()
         );
-        let (f, b) = (faults.clone(), cli.budget_us);
+        let (f, b) = (faults.clone(), budget);
         (
             "box",
             "Chamfer",
@@ -339,7 +360,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         };
         outln!(
-            "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick (lr {}), budget {} us, seed {seed}; static memory {} bytes",
+            "rope firmware loop: {} (flash {} bytes, {} graph), {} Hz, MPC horizon {}, {} Adam iterations per tick (lr {}), {clock_text}, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
             settings.graph,
@@ -347,7 +368,6 @@ fn main() -> ExitCode {
             settings.horizon,
             settings.iters,
             settings.lr,
-            cli.budget_us,
             memory
         );
         let f = faults.clone();
@@ -367,8 +387,8 @@ fn main() -> ExitCode {
         )
     };
     outln!("faults: {faults:?}");
-    outln!("\n| episode | {metric} | tick us min / mean / max | normal | dropped | stale | NaN/Inf | plan failed | overrun | NaN out | saturated |");
-    outln!("|---|---|---|---|---|---|---|---|---|---|---|");
+    outln!("\n| episode | {metric} | M4 cycles per tick min / mean / max | host us per tick min / mean / max | normal | dropped | stale | NaN/Inf | plan failed | overrun | NaN out | saturated |");
+    outln!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut js = Vec::new();
     let mut mismatch = false;
     for e in 0..cli.episodes {
@@ -376,8 +396,11 @@ fn main() -> ExitCode {
             Ok(r) => {
                 let c = r.counts;
                 outln!(
-                    "| {e} | {:.2} | {} / {:.0} / {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    "| {e} | {:.2} | {} / {:.0} / {} | {} / {:.0} / {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                     r.metric,
+                    r.tick_cycles.0,
+                    r.tick_cycles.1,
+                    r.tick_cycles.2,
                     r.tick_us.0,
                     r.tick_us.1,
                     r.tick_us.2,
@@ -396,16 +419,19 @@ fn main() -> ExitCode {
                 }
                 let mut j = serde_json::json!({
                     "metric": r.metric, "tick_us_mean": r.tick_us.1, "tick_us_max": r.tick_us.2,
+                    "tick_cycles_mean": r.tick_cycles.1, "tick_cycles_max": r.tick_cycles.2,
                     "counts": c, "saturated": r.saturated,
                 });
                 if let Some(l) = &r.link {
                     let (lo, mean, hi) = l.instructions;
                     outln!(
-                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} against the budget of {} ({:.1} % at the max; {:.1} % of the 50 Hz tick, {TICK_INSTRUCTIONS})",
+                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} against the budget of {} ({:.1} % at the max; {:.1} % of the 50 Hz tick, {}); the M4 clock's estimate for the same ticks' work: mean {:.0} cycles",
                         l.ticks,
                         l.budget,
                         100.0 * hi as f64 / l.budget as f64,
-                        100.0 * hi as f64 / TICK_INSTRUCTIONS as f64
+                        100.0 * hi as f64 / clock::TICK_CYCLES as f64,
+                        clock::TICK_CYCLES,
+                        r.tick_cycles.1
                     );
                     match &l.first_mismatch {
                         None => outln!("episode {e}: commands identical at every tick"),
@@ -418,7 +444,7 @@ fn main() -> ExitCode {
                         "first_mismatch": l.first_mismatch.as_ref().map(|m| m.0),
                         "instructions_min": lo, "instructions_mean": mean,
                         "instructions_max": hi, "budget_instructions": l.budget,
-                        "tick_50hz_instructions": TICK_INSTRUCTIONS,
+                        "tick_50hz_instructions": clock::TICK_CYCLES,
                     });
                     if l.first_mismatch.is_some() {
                         mismatch = true;

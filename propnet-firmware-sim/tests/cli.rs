@@ -22,6 +22,10 @@ fn mcu_metric(extra: &[&str]) -> f64 {
         "1",
         "--faults",
         "none",
+        // 30 ms at 168 MHz: the rope-mcu tick's estimated 4.19 M cycles fit, so every tick
+        // plans and the flags reach the metric.
+        "--budget-cycles",
+        "5040000",
         "--json",
     ];
     args.extend_from_slice(extra);
@@ -76,6 +80,8 @@ fn the_rope_graph_is_the_one_the_blob_records() {
         "1",
         "--faults",
         "none",
+        "--budget-cycles",
+        "5040000",
         "--json",
     ];
     let out = run(&chain);
@@ -141,4 +147,60 @@ fn a_closed_stdout_ends_the_run_quietly() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(out.status.code(), Some(0), "{err}");
+}
+
+#[test]
+fn the_m4_clock_judges_a_tick_by_its_work() {
+    let json = |extra: &[&str]| {
+        let mut args = vec![
+            "--task",
+            "rope",
+            "--mcu",
+            "--episodes",
+            "1",
+            "--faults",
+            "none",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let out = run(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let v: serde_json::Value =
+            serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("JSON");
+        v["episodes"][0].clone()
+    };
+    let counts = |e: &serde_json::Value| -> Vec<u64> {
+        e["counts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_u64().unwrap())
+            .collect()
+    };
+    // The default clock: the rope-mcu tick's work is over 20 ms of the M4, every tick overruns,
+    // and the figures are the same on every run.
+    let m4 = json(&[]);
+    let cycles = m4["tick_cycles_max"].as_f64().unwrap();
+    assert!(cycles > 3_360_000.0, "{m4}");
+    assert_eq!(counts(&m4)[0], 0, "{m4}");
+    assert_eq!(counts(&m4)[5], 40, "every tick overruns: {m4}");
+    let again = json(&[]);
+    for k in ["counts", "metric", "tick_cycles_mean", "tick_cycles_max"] {
+        assert_eq!(again[k], m4[k], "{k}");
+    }
+    // A budget the work fits: every tick plans, at the same estimated cycles.
+    let fits = json(&["--budget-cycles", "5040000"]);
+    assert_eq!(counts(&fits)[0], 40, "{fits}");
+    assert_eq!(fits["tick_cycles_max"], m4["tick_cycles_max"]);
+    // The host's time, as an option: on this rope-mcu model well within 5 s.
+    let host = json(&["--clock", "host"]);
+    assert_eq!(counts(&host)[0], 40, "{host}");
+    // The firmware in the loop runs on its own clock.
+    let out = run(&["--task", "rope", "--mcu", "--qemu", "--clock", "host"]);
+    assert_eq!(out.status.code(), Some(2));
 }

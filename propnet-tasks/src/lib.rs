@@ -10,6 +10,7 @@
 //! - [`tick`]: the tick logic every task shares ([`tick::Controller`] around a
 //!   [`tick::Policy`]): sensor validation, stale and dropped readings, the overrun budget, the
 //!   safe action and the flags that say why it was taken.
+//! - [`clock`]: the Cortex-M4F clock that charges a tick for its model passes' work.
 //! - [`rope`]: the rope (paper §5.3): PD and the MPC through a learned model, with online
 //!   adaptation of the radii.
 //! - [`cradle`]: Newton's cradle (paper §5.2): gradient descent on the release angle.
@@ -27,6 +28,7 @@
 extern crate std;
 
 pub mod boxes;
+pub mod clock;
 pub mod cradle;
 pub mod rng;
 pub mod rope;

@@ -17,7 +17,7 @@
 //! stopped. A corrupted blob is refused at [`boot`] with the core's error, and nothing runs.
 
 use propnet_core::graph::MAX_STATE;
-use propnet_core::{Error, Model};
+use propnet_core::{Error, Model, Work};
 
 /// Rows a reading holds: the most objects of any task (the rope's 20 masses and 2
 /// cylinders).
@@ -112,6 +112,12 @@ pub trait Policy {
     fn emitted(&mut self, _a: &Self::Action) {}
     /// Whether every component of `a` is finite.
     fn finite(a: &Self::Action) -> bool;
+    /// The arithmetic the policy's model passes have done so far (its engine's
+    /// [`Work`]): [`Controller::tick`] gives a tick's share to the clock, which may charge
+    /// the tick by it ([`crate::clock`]). A policy without a model does none.
+    fn work(&self) -> Work {
+        Work::default()
+    }
 }
 
 /// The firmware's tick logic around a [`Policy`].
@@ -124,7 +130,8 @@ pub struct Controller<P> {
 
 impl<P: Policy> Controller<P> {
     /// A controller over `policy` with a compute budget per tick, in the unit of the clock
-    /// given to [`Controller::tick`] (the MCU's instructions, or µs of host time).
+    /// given to [`Controller::tick`] (the MCU's instructions or estimated cycles, or µs of
+    /// host time).
     pub fn new(policy: P, budget: u64) -> Self {
         Self {
             policy,
@@ -135,12 +142,14 @@ impl<P: Policy> Controller<P> {
     }
 
     /// One tick: `reading` is the latest measurement (None if none arrived); `elapsed`
-    /// reports the tick's compute time once planning is done (the MCU's clock, or the
-    /// simulator's), judged against the budget given to [`Controller::new`].
+    /// reports the tick's compute time once planning is done, given the work the planning
+    /// did (the MCU's own clock, which can ignore it; the simulator's host time; or a cost
+    /// model of the MCU that charges the work, [`crate::clock::m4_cycles`]), judged against
+    /// the budget given to [`Controller::new`].
     pub fn tick(
         &mut self,
         reading: Option<&Reading>,
-        elapsed: &mut dyn FnMut() -> u64,
+        elapsed: &mut dyn FnMut(Work) -> u64,
     ) -> Command<P::Action> {
         let cmd = self.decide(reading, elapsed);
         self.policy.emitted(&cmd.action);
@@ -150,7 +159,7 @@ impl<P: Policy> Controller<P> {
     fn decide(
         &mut self,
         reading: Option<&Reading>,
-        elapsed: &mut dyn FnMut() -> u64,
+        elapsed: &mut dyn FnMut(Work) -> u64,
     ) -> Command<P::Action> {
         let t = self.tick;
         self.tick += 1;
@@ -180,10 +189,13 @@ impl<P: Policy> Controller<P> {
             return safe(Flags::DROPPED);
         };
         self.last_seq = Some(r.seq);
+        let before = self.policy.work();
         let cmd = match self.policy.act(t, r) {
             Err(_) => safe(Flags::PLAN_FAILED),
             // Late: the command would miss its slot; the plan stays as the next warm start.
-            Ok(_) if elapsed() > self.budget => safe(Flags::OVERRUN),
+            Ok(_) if elapsed(self.policy.work().since(before)) > self.budget => {
+                safe(Flags::OVERRUN)
+            }
             Ok(a) => Command {
                 action: a,
                 flags: Flags::default(),

@@ -1209,13 +1209,13 @@ pub fn mainjob_line(records: &[Named]) -> String {
         .unwrap_or_default();
     let c = |i: usize| counts.get(i).map_or("?".into(), |x| format!("{x}"));
     format!(
-        "Recorded (`results/mainjob-rope.json`, {}, {}): goal MSE {}; mean compute per planned \
-         tick {} µs; ticks planned {}, without a reading {}, stale {}, non-finite {}, plan \
-         failed {}, overrun {}, non-finite out {}; commands saturated {}.\n",
+        "Recorded (`results/mainjob-rope.json`, {}, {}): goal MSE {}; estimated Cortex-M4F \
+         cycles per planning tick {}; ticks planned {}, without a reading {}, stale {}, \
+         non-finite {}, plan failed {}, overrun {}, non-finite out {}; commands saturated {}.\n",
         n.record.date,
         n.record.machine,
         f(ep.and_then(|e| e.get("metric"))),
-        f(ep.and_then(|e| e.get("tick_us_mean"))),
+        f(ep.and_then(|e| e.get("tick_cycles_mean"))),
         c(0),
         c(1),
         c(2),

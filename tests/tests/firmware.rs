@@ -264,7 +264,7 @@ fn firmware_matches_host_bit_for_bit() {
 
 #[test]
 fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
-    use propnet_firmware_sim::firmware::{run, Faults};
+    use propnet_firmware_sim::firmware::{run, Budget, Faults};
     use propnet_tasks::rope::{episode, MpcSettings, EPISODE};
     if !firmware_tools() {
         return;
@@ -274,9 +274,17 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
         propnet_firmware_sim::qemu::build(&path, LoopTask::Rope).expect("the loop firmware builds");
     let blob = propnet_firmware_sim::read_flash(&path).expect("models/rope-mcu.pnb is shipped");
     let ep = episode(15, 2019, 0);
-    let budget = 3_360_000;
+    let budget = propnet_tasks::clock::TICK_CYCLES;
     let faults = Faults::typical();
-    let linked = run(blob, &ep, MpcSettings::mcu(), &faults, budget, Some(&elf)).unwrap();
+    let linked = run(
+        blob,
+        &ep,
+        MpcSettings::mcu(),
+        &faults,
+        Budget::Cycles(budget),
+        Some(&elf),
+    )
+    .unwrap();
     let link = linked.link.clone().expect("the firmware was in the loop");
     assert_eq!(link.first_mismatch, None, "{link:?}");
     assert_eq!(link.ticks, EPISODE);
@@ -290,9 +298,11 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
         link.instructions.0 > 0 && link.instructions.2 < budget,
         "{link:?}"
     );
-    // The host alone, on the same readings and clock, ends where the firmware's commands took
-    // the rope.
-    let alone = run(blob, &ep, MpcSettings::mcu(), &faults, budget, None).unwrap();
+    // The host alone, on the same readings, ends where the firmware's commands took the rope:
+    // with a budget that only the injected ticks overrun, as the firmware's instructions do
+    // (the M4 clock's cycles, at 1.3 per instruction, do not fit 20 ms: `tests/clock.rs`).
+    let never = Budget::Cycles(u64::MAX / 4);
+    let alone = run(blob, &ep, MpcSettings::mcu(), &faults, never, None).unwrap();
     assert_eq!(alone.metric.to_bits(), linked.metric.to_bits());
     assert_eq!(alone.counts, linked.counts);
     eprintln!("firmware in the loop: {link:?}, goal MSE {}", linked.metric);
@@ -300,7 +310,7 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
 
 #[test]
 fn the_cradle_firmware_in_the_loop_gives_the_host_planners_commands() {
-    use propnet_firmware_sim::firmware::{run_cradle, CradleEpisode, Faults};
+    use propnet_firmware_sim::firmware::{run_cradle, Budget, CradleEpisode, Faults};
     if !firmware_tools() {
         return;
     }
@@ -320,8 +330,9 @@ fn the_cradle_firmware_in_the_loop_gives_the_host_planners_commands() {
         overrun_ticks: vec![1],
         ..Faults::typical_cradle()
     };
-    let budget = 1_680_000_000;
-    let (linked, run) = run_cradle(blob, &ep, &faults, budget, true, Some(&elf)).unwrap();
+    let budget = propnet_tasks::clock::CRADLE_PLAN_CYCLES;
+    let clock = Budget::Cycles(budget);
+    let (linked, run) = run_cradle(blob, &ep, &faults, clock, true, Some(&elf)).unwrap();
     let link = linked.link.clone().expect("the firmware was in the loop");
     assert_eq!(link.first_mismatch, None, "{link:?}");
     assert!(run.released_deg.is_some(), "{linked:?}");
@@ -336,12 +347,13 @@ fn the_cradle_firmware_in_the_loop_gives_the_host_planners_commands() {
         link.instructions.0 > 0 && link.instructions.2 < budget,
         "{link:?}"
     );
-    // The host alone, on the same readings and clock, releases where the firmware did, in
-    // the microcontroller configuration and in the host's (every state kept).
-    let alone = run_cradle(blob, &ep, &faults, budget, true, None).unwrap();
+    // The host alone, on the same readings and its M4 clock (the planning ticks fit the
+    // budget there too), releases where the firmware did, in the microcontroller
+    // configuration and in the host's (every state kept).
+    let alone = run_cradle(blob, &ep, &faults, clock, true, None).unwrap();
     assert_eq!(alone.0.metric.to_bits(), linked.metric.to_bits());
     assert_eq!(alone.0.counts, linked.counts);
-    let host = run_cradle(blob, &ep, &faults, budget, false, None).unwrap();
+    let host = run_cradle(blob, &ep, &faults, clock, false, None).unwrap();
     assert_eq!(host.0.metric.to_bits(), linked.metric.to_bits());
     assert_eq!(host.1.released_deg, run.released_deg);
     eprintln!(

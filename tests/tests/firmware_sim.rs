@@ -2,7 +2,7 @@
 //! its defined outcome, and no command is ever non-finite.
 
 use propnet_core::ModelKind;
-use propnet_firmware_sim::firmware::{run, Faults, Report};
+use propnet_firmware_sim::firmware::{run, Budget, Faults, Report};
 use propnet_firmware_sim::leak_aligned;
 use propnet_tasks::rope::{episode, MpcSettings, EPISODE};
 use propnet_train::blobio::encode;
@@ -22,7 +22,15 @@ fn go(f: &Faults) -> Report {
         iters: 2,
         ..Default::default()
     };
-    let r = run(flash(), &ep, settings, f, u64::MAX / 4, None).unwrap();
+    let r = run(
+        flash(),
+        &ep,
+        settings,
+        f,
+        Budget::Cycles(u64::MAX / 4),
+        None,
+    )
+    .unwrap();
     assert!(
         !r.emitted_non_finite,
         "{f:?}: a non-finite command was emitted"
@@ -39,7 +47,15 @@ fn corrupted_blob_is_refused_at_boot() {
         ..Faults::none()
     };
     let ep = episode(15, 2019, 0);
-    let err = run(flash(), &ep, MpcSettings::default(), &f, 1, None).unwrap_err();
+    let err = run(
+        flash(),
+        &ep,
+        MpcSettings::default(),
+        &f,
+        Budget::Cycles(1),
+        None,
+    )
+    .unwrap_err();
     assert!(
         format!("{err}").contains("corrupt") || format!("{err}").contains("CRC"),
         "{err}"
@@ -117,7 +133,15 @@ fn the_microcontroller_rope_configuration_runs_under_faults_and_a_wrong_horizon_
     let blob = leak_aligned(blob.bytes());
     let ep = episode(15, 2019, 1);
     for f in [Faults::none(), Faults::typical()] {
-        let r = run(blob, &ep, MpcSettings::mcu(), &f, u64::MAX / 4, None).unwrap();
+        let r = run(
+            blob,
+            &ep,
+            MpcSettings::mcu(),
+            &f,
+            Budget::Cycles(u64::MAX / 4),
+            None,
+        )
+        .unwrap();
         assert!(!r.emitted_non_finite, "{f:?}");
         assert!(r.metric.is_finite(), "{f:?}: {r:?}");
         assert_eq!(r.counts.iter().sum::<usize>(), EPISODE);
@@ -128,7 +152,7 @@ fn the_microcontroller_rope_configuration_runs_under_faults_and_a_wrong_horizon_
         &ep,
         MpcSettings::mcu(),
         &Faults::none(),
-        u64::MAX / 4,
+        Budget::Cycles(u64::MAX / 4),
         None,
     )
     .unwrap();
@@ -140,7 +164,15 @@ fn the_microcontroller_rope_configuration_runs_under_faults_and_a_wrong_horizon_
         horizon: 7,
         ..MpcSettings::mcu()
     };
-    let err = run(blob, &ep, bad, &Faults::none(), u64::MAX / 4, None).unwrap_err();
+    let err = run(
+        blob,
+        &ep,
+        bad,
+        &Faults::none(),
+        Budget::Cycles(u64::MAX / 4),
+        None,
+    )
+    .unwrap_err();
     assert!(format!("{err}").contains("horizon"), "{err}");
 }
 
@@ -184,7 +216,7 @@ fn go_box(f: &Faults) -> Report {
         iters: 2,
         ..Default::default()
     };
-    let r = run_box(box_flash(), &ep, &settings, f, u64::MAX / 4).unwrap();
+    let r = run_box(box_flash(), &ep, &settings, f, Budget::Cycles(u64::MAX / 4)).unwrap();
     assert!(
         !r.emitted_non_finite,
         "{f:?}: a non-finite command was emitted"
@@ -204,7 +236,14 @@ fn box_loop_faults_have_their_outcomes() {
         corrupt_blob: true,
         ..Faults::none()
     };
-    assert!(run_box(box_flash(), &ep, &boxes::MpcSettings::default(), &f, 1).is_err());
+    assert!(run_box(
+        box_flash(),
+        &ep,
+        &boxes::MpcSettings::default(),
+        &f,
+        Budget::Cycles(1)
+    )
+    .is_err());
     let r = go_box(&Faults::none());
     assert_eq!(r.counts[0], ticks, "ideal: {r:?}");
     let r = go_box(&Faults {
@@ -260,7 +299,8 @@ fn cradle_loop_faults_have_their_outcomes() {
         ticks: 8,
     };
     let go = |f: &Faults| {
-        let (r, run) = run_cradle(flash, &ep, f, u64::MAX / 4, false, None).unwrap();
+        let (r, run) =
+            run_cradle(flash, &ep, f, Budget::Cycles(u64::MAX / 4), false, None).unwrap();
         assert!(
             !r.emitted_non_finite,
             "{f:?}: a non-finite command was emitted"
@@ -301,10 +341,18 @@ fn cradle_loop_faults_have_their_outcomes() {
         corrupt_blob: true,
         ..Faults::none()
     };
-    assert!(run_cradle(flash, &ep, &f, 1, false, None).is_err());
+    assert!(run_cradle(flash, &ep, &f, Budget::Cycles(1), false, None).is_err());
     // The firmware in the loop runs the microcontroller configuration only.
     let fw = std::path::Path::new("no-such.elf");
-    assert!(run_cradle(flash, &ep, &Faults::none(), 1, false, Some(fw)).is_err());
+    assert!(run_cradle(
+        flash,
+        &ep,
+        &Faults::none(),
+        Budget::Cycles(1),
+        false,
+        Some(fw)
+    )
+    .is_err());
 }
 
 #[test]
@@ -322,8 +370,22 @@ fn the_fault_pattern_does_not_depend_on_the_model() {
         non_finite: 0.2,
         ..Faults::typical_box()
     };
-    let a = run_box(box_flash_seeded(5), &ep, &settings, &f, u64::MAX / 4).unwrap();
-    let b = run_box(box_flash_seeded(6), &ep, &settings, &f, u64::MAX / 4).unwrap();
+    let a = run_box(
+        box_flash_seeded(5),
+        &ep,
+        &settings,
+        &f,
+        Budget::Cycles(u64::MAX / 4),
+    )
+    .unwrap();
+    let b = run_box(
+        box_flash_seeded(6),
+        &ep,
+        &settings,
+        &f,
+        Budget::Cycles(u64::MAX / 4),
+    )
+    .unwrap();
     assert_ne!(a.metric, b.metric, "the two models should act differently");
     // dropped, stale, NaN/Inf, overrun
     for k in [1, 2, 3, 5] {

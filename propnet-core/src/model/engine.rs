@@ -1,7 +1,7 @@
 //! The engine: a model bound to a statically sized workspace, and the calls of inference.
 
 use super::propnet::{self, GraphIn};
-use super::{carve, max_out, partial, vanilla, Model};
+use super::{carve, max_out, partial, vanilla, Model, Pass, Work};
 use crate::blob::ModelKind;
 use crate::error::{Error, Result};
 use crate::graph::{Graph, MAX_ACTION, MAX_ATTR, MAX_REL_ATTR, MAX_STATE};
@@ -134,6 +134,8 @@ pub struct Engine<'b, 'w, const N: usize, const R: usize, const F: usize> {
     plan: Plan,
     /// Floats the gradient calls need at capacity (`Model::grad_arena_floats(N, R)`).
     grad_need: usize,
+    /// The passes run since binding.
+    work: Work,
 }
 
 impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R, F> {
@@ -152,12 +154,25 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
             ws,
             plan,
             grad_need,
+            work: Work::default(),
         })
     }
 
     /// The bound model.
     pub fn model(&self) -> &Model<'b> {
         &self.model
+    }
+
+    /// The arithmetic of every pass run since binding (forward and backward multiply-adds
+    /// and layer outputs); [`Work::since`] gives one call's or one tick's.
+    pub fn work(&self) -> Work {
+        self.work
+    }
+
+    /// Counts a backward pass (and its recomputed forward) of `pass` on `n`, `r`.
+    pub(super) fn charge_backward(&mut self, pass: Pass, n: usize, r: usize) {
+        let cost = self.model.cost(pass, n, r);
+        self.work.backward(cost);
     }
 
     /// Refuses the gradient calls, with the numbers, if they do not fit the workspace.
@@ -283,6 +298,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
             }
             _ => vanilla::forward(model, &gi, arena, out),
         }
+        self.work.forward(model.cost(Pass::Dynamics, n, r));
         Ok(out)
     }
 
@@ -365,6 +381,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
             send: g.senders(),
         };
         partial::encode(model, &gi, arena, enc, latent);
+        self.work.forward(model.cost(Pass::Encoder, n, r));
         if with_decode {
             let gd = GraphIn {
                 n,
@@ -372,6 +389,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
                 ..gi
             };
             partial::decode(model, &gd, arena, dec);
+            self.work.forward(model.cost(Pass::Decoder, n, r));
         }
         Ok(Decoding {
             per_object: enc,
@@ -447,6 +465,7 @@ impl<'b, 'w, const N: usize, const R: usize, const F: usize> Engine<'b, 'w, N, R
             }
         }
         partial::roll(model, input, ra, rb, out);
+        self.work.forward(model.cost(Pass::Roller, 0, 0));
         Ok(out)
     }
 }

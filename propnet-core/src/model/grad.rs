@@ -8,7 +8,7 @@
 
 use super::engine::Engine;
 use super::propnet::{self, GraphIn};
-use super::{carve, partial, vanilla, Model};
+use super::{carve, partial, vanilla, Model, Pass};
 use crate::blob::{ModelKind, Stat};
 use crate::error::{Error, Result};
 use crate::graph::{Graph, MAX_ACTION, MAX_ATTR, MAX_REL_ATTR, MAX_STATE};
@@ -207,6 +207,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
             return Err(Error::CallWrongKind);
         }
         self.module_vjp(
+            Pass::Dynamics,
             g,
             fill,
             grad,
@@ -225,6 +226,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
     /// gradients) and adds the result into `grad` in raw units.
     fn module_vjp(
         &mut self,
+        pass: Pass,
         g: &Graph<N, R>,
         fill: impl FnOnce(&mut [f32]),
         grad: &mut GraphGrad<N, R>,
@@ -253,6 +255,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
         };
         backward(model, &gi, module, dbuf, dx, drel);
         add_input_grads(model, n, dx, drel, r, grad);
+        self.charge_backward(pass, n, r);
         Ok(())
     }
 
@@ -285,10 +288,16 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
                 row.copy_from_slice(dlatent);
             }
         };
-        self.module_vjp(g, fill, grad, |model, gi, module, dbuf, dx, drel| {
-            let steps = model.spec().steps as usize;
-            propnet::backward(model, partial::ENCODER, steps, gi, module, dbuf, dx, drel)
-        })
+        self.module_vjp(
+            Pass::Encoder,
+            g,
+            fill,
+            grad,
+            |model, gi, module, dbuf, dx, drel| {
+                let steps = model.spec().steps as usize;
+                propnet::backward(model, partial::ENCODER, steps, gi, module, dbuf, dx, drel)
+            },
+        )
     }
 
     /// Gradient of [`Engine::roll`]: given `dout` `(latent)`, adds the gradient with respect
@@ -368,6 +377,7 @@ impl<const N: usize, const R: usize, const F: usize> Engine<'_, '_, N, R, F> {
                 *d += *g / s.std;
             }
         }
+        self.charge_backward(Pass::Roller, 0, 0);
         Ok(())
     }
 }

@@ -16,6 +16,61 @@ use crate::nn::{Layers, Linear};
 use crate::part::Part;
 use heapless::Vec;
 
+/// The arithmetic of the forward and backward passes an [`Engine`] ran ([`Engine::work`]),
+/// what a target's cost model charges a tick for (the fault bench's Cortex-M4F clock).
+/// Multiply-adds are counted as [`Model::multiply_adds`] counts them; outputs are the layer
+/// outputs computed (rows times layer widths), each with its bias, activation and store.
+/// A backward pass recomputes its forward pass, which counts as forward work.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Work {
+    /// Multiply-adds of forward passes.
+    pub forward_macs: u64,
+    /// Layer outputs of forward passes.
+    pub forward_outputs: u64,
+    /// Multiply-adds of backward passes.
+    pub backward_macs: u64,
+    /// Layer outputs whose gradient backward passes computed.
+    pub backward_outputs: u64,
+}
+
+impl Work {
+    /// The work done since `earlier`, an earlier reading of the same counter.
+    pub fn since(self, earlier: Work) -> Work {
+        Work {
+            forward_macs: self.forward_macs.wrapping_sub(earlier.forward_macs),
+            forward_outputs: self.forward_outputs.wrapping_sub(earlier.forward_outputs),
+            backward_macs: self.backward_macs.wrapping_sub(earlier.backward_macs),
+            backward_outputs: self.backward_outputs.wrapping_sub(earlier.backward_outputs),
+        }
+    }
+
+    /// Counts one forward pass of `cost` (multiply-adds, outputs).
+    pub(crate) fn forward(&mut self, cost: (usize, usize)) {
+        self.forward_macs = self.forward_macs.wrapping_add(cost.0 as u64);
+        self.forward_outputs = self.forward_outputs.wrapping_add(cost.1 as u64);
+    }
+
+    /// Counts one backward pass of `cost` and the forward pass it recomputes.
+    pub(crate) fn backward(&mut self, cost: (usize, usize)) {
+        self.forward(cost);
+        self.backward_macs = self.backward_macs.wrapping_add(cost.0 as u64);
+        self.backward_outputs = self.backward_outputs.wrapping_add(cost.1 as u64);
+    }
+}
+
+/// The passes an engine runs, for their [`Work`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Pass {
+    /// One step of a dynamics model.
+    Dynamics,
+    /// The partial-observation encoder.
+    Encoder,
+    /// The partial-observation decoder.
+    Decoder,
+    /// The partial-observation roller (one row).
+    Roller,
+}
+
 /// A model read from a blob: the spec and every layer, whose weights stay in the blob
 /// bytes (flash on an MCU). Validated once, here; inference never re-checks the blob.
 #[derive(Debug, Clone)]
@@ -102,6 +157,41 @@ impl<'a> Model<'a> {
                 propnet::multiply_adds(self, 0, self.spec.steps as usize, n, r)
                     + propnet::multiply_adds(self, 5, self.spec.decoder_steps as usize, n, r)
             }
+        }
+    }
+
+    /// (multiply-adds, layer outputs) of one `pass` on a graph of `n` objects and `r`
+    /// relations.
+    pub(crate) fn cost(&self, pass: Pass, n: usize, r: usize) -> (usize, usize) {
+        let steps = self.spec.steps as usize;
+        match (pass, self.spec.kind) {
+            (Pass::Dynamics, ModelKind::PropNet) => (
+                propnet::multiply_adds(self, 0, steps, n, r),
+                propnet::outputs(self, 0, steps, n, r),
+            ),
+            (Pass::Dynamics, ModelKind::VanillaPropNet | ModelKind::Interaction) => (
+                vanilla::multiply_adds(self, n, r),
+                vanilla::outputs(self, n, r),
+            ),
+            (Pass::Encoder, _) => (
+                propnet::multiply_adds(self, partial::ENCODER, steps, n, r),
+                propnet::outputs(self, partial::ENCODER, steps, n, r),
+            ),
+            (Pass::Decoder, _) => {
+                let ds = self.spec.decoder_steps as usize;
+                (
+                    propnet::multiply_adds(self, partial::DECODER, ds, n, r),
+                    propnet::outputs(self, partial::DECODER, ds, n, r),
+                )
+            }
+            (Pass::Roller, _) => {
+                let mlp = self.mlp(partial::ROLLER);
+                (
+                    mlp.iter().map(|l| l.n_in * l.n_out).sum(),
+                    propnet::widths_sum(mlp),
+                )
+            }
+            (Pass::Dynamics, ModelKind::PartialObs) => (0, 0),
         }
     }
 

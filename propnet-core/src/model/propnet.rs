@@ -103,6 +103,20 @@ pub(crate) fn multiply_adds(
     total + n * sum(pr)
 }
 
+/// Layer outputs (rows times output width, every layer) of one call of the module: the
+/// per-output work (bias, activation, store) beside the multiply-adds.
+pub(crate) fn outputs(model: &Model<'_>, m: usize, steps: usize, n: usize, r: usize) -> usize {
+    let [oe, re, rp, op, pr] = mlps(model, m);
+    n * (widths_sum(oe) + widths_sum(pr))
+        + r * widths_sum(re)
+        + steps * (r * widths_sum(rp) + n * widths_sum(op))
+}
+
+/// The output widths of an MLP's layers, summed.
+pub(crate) fn widths_sum(mlp: &[Linear<'_>]) -> usize {
+    mlp.iter().map(|l| l.n_out).sum()
+}
+
 /// Graph inputs of one module call.
 pub(crate) struct GraphIn<'g> {
     /// Objects.

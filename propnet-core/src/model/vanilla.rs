@@ -5,7 +5,7 @@
 //! with `h^0 = 0`; then `out = f_out(h^L)`. The Interaction Network has no `h` inputs and its
 //! object MLP gives the output. Relation first layers are factored per object.
 
-use super::propnet::{blocks, GraphIn, REL_BLOCK};
+use super::propnet::{blocks, widths_sum, GraphIn, REL_BLOCK};
 use super::{
     carve, max_out, mlp_tail, relation_input_backward, relation_input_finish, relation_mlp_save,
     relation_tail_scatter, Model,
@@ -85,6 +85,19 @@ pub(crate) fn multiply_adds(model: &Model<'_>, n: usize, r: usize) -> usize {
     }
     if !is_in(model) {
         total += n * sum(model.mlp(2 * steps));
+    }
+    total
+}
+
+/// Layer outputs (rows times output width, every layer) of one forward step.
+pub(crate) fn outputs(model: &Model<'_>, n: usize, r: usize) -> usize {
+    let steps = n_steps(model);
+    let mut total = 0;
+    for step in 0..steps {
+        total += r * widths_sum(model.mlp(2 * step)) + n * widths_sum(model.mlp(2 * step + 1));
+    }
+    if !is_in(model) {
+        total += n * widths_sum(model.mlp(2 * steps));
     }
     total
 }

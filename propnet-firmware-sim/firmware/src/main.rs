@@ -511,7 +511,8 @@ fn control_tick<P: Policy>(
 ) -> (Command<P::Action>, Option<u64>, u64) {
     let mut seen = None;
     let t0 = clock.now();
-    let cmd = ctl.tick(reading, &mut || {
+    // The firmware's own clock: the tick's work (the argument) is for the bench's cost model.
+    let cmd = ctl.tick(reading, &mut |_work| {
         let injected = if overrun { budget.saturating_add(1) } else { 0 };
         let c = clock
             .instructions(clock.now() - t0)

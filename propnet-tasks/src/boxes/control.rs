@@ -6,7 +6,7 @@ use super::{graph, BoxParams, EPISODE, F, H, N, R, Z};
 use crate::tick::{Policy, Reading};
 use propnet_core::control::{Integral, LatentPlanConfig, LatentPlanner, PlanReport};
 use propnet_core::graph::MAX_ACTION;
-use propnet_core::{Engine, Error, Model, ModelKind, Workspace};
+use propnet_core::{Engine, Error, Model, ModelKind, Work, Workspace};
 
 /// Latent MPC settings.
 #[derive(Clone, Debug)]
@@ -245,6 +245,9 @@ impl Policy for BoxPolicy<'_, '_> {
     }
     fn emitted(&mut self, a: &f32) {
         self.action = [self.action[0] + a * self.dt, *a];
+    }
+    fn work(&self) -> Work {
+        self.mpc.engine.work()
     }
     fn finite(a: &f32) -> bool {
         a.is_finite()

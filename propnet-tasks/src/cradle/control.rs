@@ -12,7 +12,7 @@
 use super::{start_graph, CradleParams, F, HORIZON, MCU_CHECKPOINTS, MCU_F, MCU_SEGMENT, N, R};
 use crate::tick::{Policy, Reading};
 use propnet_core::control::{Adam, CheckpointedRollout, TargetHeight};
-use propnet_core::{Engine, Error, Model, Workspace};
+use propnet_core::{Engine, Error, Model, Work, Workspace};
 
 /// Memory of the cradle planner: the core's workspace (`F` floats) and the checkpointed
 /// rollout of [`HORIZON`] steps (`C` checkpoints of `S` steps).
@@ -283,5 +283,8 @@ impl<const F_: usize, const C: usize, const S: usize> Policy for CradlePolicy<'_
     }
     fn finite(a: &CradleCommand) -> bool {
         a.hold_deg.is_finite()
+    }
+    fn work(&self) -> Work {
+        self.planner.engine.work()
     }
 }

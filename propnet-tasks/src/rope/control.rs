@@ -8,7 +8,7 @@ use crate::tick::{Policy, Reading};
 use nalgebra::Vector2;
 use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, PlanReport, Planner};
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
-use propnet_core::{Engine, Error, Graph, GraphGrad, Model, Workspace};
+use propnet_core::{Engine, Error, Graph, GraphGrad, Model, Work, Workspace};
 
 /// What the MPC is asked to do: the rope's size, the cylinders' radii, and the goal position
 /// of every mass.
@@ -383,5 +383,8 @@ impl<const H: usize, const NN: usize, const RR: usize, const F: usize> Policy
     }
     fn finite(a: &Self::Action) -> bool {
         a.iter().flatten().all(|v| v.is_finite())
+    }
+    fn work(&self) -> Work {
+        self.engine.work()
     }
 }

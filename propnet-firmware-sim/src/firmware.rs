@@ -342,13 +342,18 @@ impl<'f> Bench<'f> {
         P::Action: Wire + core::fmt::Debug,
     {
         let start = std::time::Instant::now();
+        let injected = if self.faults.overrun_ticks.contains(&t) {
+            self.budget.limit().saturating_add(1)
+        } else {
+            0
+        };
         let mut read = None;
         let cycles = Cell::new(None);
         let mut clock = |w: Work| {
-            cycles.set(Some(m4_cycles(w)));
-            let c = fw.clock.unwrap_or(0);
-            read = Some(c);
-            c
+            let own = m4_cycles(w);
+            cycles.set(Some(own));
+            read = Some(own.saturating_add(injected));
+            fw.clock.unwrap_or(0)
         };
         let cmd = self.count(ctl, reading, &mut clock, start, &cycles);
         let why = if cmd.action.to_words() != fw.words {
@@ -364,6 +369,12 @@ impl<'f> Bench<'f> {
             ))
         } else if read.is_some() != fw.clock.is_some() {
             Some("the overrun check ran on one side only".to_string())
+        } else if read != fw.clock {
+            // The same work counted on both targets: the same M4 cycles.
+            Some(format!(
+                "host M4 clock {read:?} cycles, firmware {:?}",
+                fw.clock
+            ))
         } else {
             None
         };

@@ -215,10 +215,7 @@ fn main() -> ExitCode {
     };
     let clock_text = match (budget, cli.qemu) {
         (Budget::HostMicros(us), _) => format!("budget {us} us of host time per tick"),
-        (Budget::Cycles(c), true) => {
-            format!("budget {c} instructions per tick (the firmware's clock)")
-        }
-        (Budget::Cycles(c), false) => format!(
+        (Budget::Cycles(c), _) => format!(
             "budget {c} Cortex-M4F cycles per tick ({} ms at {} MHz; the cycles of each tick's model work)",
             c as f64 * 1e3 / clock::M4_HZ as f64,
             clock::M4_HZ / 1_000_000
@@ -228,7 +225,7 @@ fn main() -> ExitCode {
         match propnet_firmware_sim::qemu::build(&model, loop_task) {
             Ok(elf) => {
                 outln!(
-                    "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {budget_cycles} instructions per tick",
+                    "firmware in the loop: {} under QEMU (netduinoplus2, -icount shift=0), budget {budget_cycles} cycles per tick on its M4 clock",
                     elf.display(),
                 );
                 Some(elf)
@@ -425,13 +422,13 @@ fn main() -> ExitCode {
                 if let Some(l) = &r.link {
                     let (lo, mean, hi) = l.instructions;
                     outln!(
-                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} against the budget of {} ({:.1} % at the max; {:.1} % of the 50 Hz tick, {}); the M4 clock's estimate for the same ticks' work: mean {:.0} cycles",
+                        "episode {e}, firmware in the loop: {} ticks; instructions per planning tick min {lo} / mean {mean:.0} / max {hi} ({:.1} % of the 50 Hz tick's {} cycles at the max, at one cycle per instruction); the M4 clock's cycles for the same work: mean {:.0} ({:.1} % of the budget of {})",
                         l.ticks,
-                        l.budget,
-                        100.0 * hi as f64 / l.budget as f64,
                         100.0 * hi as f64 / clock::TICK_CYCLES as f64,
                         clock::TICK_CYCLES,
-                        r.tick_cycles.1
+                        r.tick_cycles.1,
+                        100.0 * r.tick_cycles.1 / l.budget as f64,
+                        l.budget,
                     );
                     match &l.first_mismatch {
                         None => outln!("episode {e}: commands identical at every tick"),

@@ -3,8 +3,8 @@
 //! named pipes that the firmware opens by semihosting. The bench sends the episode's task
 //! ([`rope_task`], [`cradle_task`]), then each tick the (faulted) reading and whether the
 //! tick overruns; the firmware answers with its command's bits ([`Wire`]), its flags, the
-//! value its tick clock gave the overrun check and the tick's instructions (QEMU `-icount
-//! shift=0`). A firmware that dies is an error with QEMU's exit status and its output; one
+//! cycles its M4 clock gave the overrun check (`propnet_tasks::clock`, the bench's) and the
+//! tick's instructions (QEMU `-icount shift=0`). A firmware that dies is an error with QEMU's exit status and its output; one
 //! that stops answering is killed after [`TICK_TIMEOUT`].
 
 use crate::SimError;
@@ -82,8 +82,8 @@ impl Wire for CradleCommand {
 pub struct Reply {
     /// The command's flags.
     pub flags: Flags,
-    /// The value the tick's clock gave the overrun check (instructions, plus the budget
-    /// when the bench injected an overrun); `None` when the check did not run.
+    /// The cycles the firmware's M4 clock gave the overrun check (plus the budget when the
+    /// bench injected an overrun); `None` when the check did not run.
     pub clock: Option<u64>,
     /// Instructions the tick executed.
     pub instructions: u64,

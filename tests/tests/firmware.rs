@@ -274,7 +274,9 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
         propnet_firmware_sim::qemu::build(&path, LoopTask::Rope).expect("the loop firmware builds");
     let blob = propnet_firmware_sim::read_flash(&path).expect("models/rope-mcu.pnb is shipped");
     let ep = episode(15, 2019, 0);
-    let budget = propnet_tasks::clock::TICK_CYCLES;
+    // 30 ms at 168 MHz: the M4 clock charges the rope-mcu tick 4.19 M cycles, over the 20 ms
+    // of the default budget; at this one every tick plans, so the MPC's commands are compared.
+    let budget = 5_040_000;
     let faults = Faults::typical();
     let linked = run(
         blob,
@@ -288,21 +290,32 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
     let link = linked.link.clone().expect("the firmware was in the loop");
     assert_eq!(link.first_mismatch, None, "{link:?}");
     assert_eq!(link.ticks, EPISODE);
-    // Every planning tick was timed by the firmware, and fits the 50 Hz budget.
+    // Every planning tick was timed by the firmware (on the host's M4 clock reading: the
+    // same work counted on both targets); only injected ticks overran; the instructions fit
+    // the 50 Hz tick.
     assert_eq!(
         link.timed,
         linked.counts[0] + linked.counts[5],
         "{linked:?}"
     );
+    // (An injected tick without a usable reading does not plan, so is not an overrun.)
+    let injected = faults.overrun_ticks.len();
+    assert!((1..=injected).contains(&linked.counts[5]), "{linked:?}");
     assert!(
-        link.instructions.0 > 0 && link.instructions.2 < budget,
+        link.instructions.0 > 0 && link.instructions.2 < propnet_tasks::clock::TICK_CYCLES,
         "{link:?}"
     );
-    // The host alone, on the same readings, ends where the firmware's commands took the rope:
-    // with a budget that only the injected ticks overrun, as the firmware's instructions do
-    // (the M4 clock's cycles, at 1.3 per instruction, do not fit 20 ms: `tests/clock.rs`).
-    let never = Budget::Cycles(u64::MAX / 4);
-    let alone = run(blob, &ep, MpcSettings::mcu(), &faults, never, None).unwrap();
+    // The host alone, on the same readings and clock, ends where the firmware's commands took
+    // the rope.
+    let alone = run(
+        blob,
+        &ep,
+        MpcSettings::mcu(),
+        &faults,
+        Budget::Cycles(budget),
+        None,
+    )
+    .unwrap();
     assert_eq!(alone.metric.to_bits(), linked.metric.to_bits());
     assert_eq!(alone.counts, linked.counts);
     eprintln!("firmware in the loop: {link:?}, goal MSE {}", linked.metric);

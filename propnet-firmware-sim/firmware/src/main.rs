@@ -31,6 +31,7 @@ use panic_semihosting as _;
 use propnet_core::blob::Relations;
 use propnet_core::control::{CheckpointedRollout, Planner, TargetHeight};
 use propnet_core::{include_blob, Engine, Graph, GraphGrad, Model, Workspace};
+use propnet_tasks::clock::m4_cycles;
 use propnet_tasks::cradle::{CradleCommand, CradlePolicy, McuAnglePlanner};
 use propnet_tasks::rope::{self, McuRopeMpc, MpcSettings, RopeGoal};
 use propnet_tasks::tick::{Command, Controller, Policy, Reading};
@@ -302,12 +303,12 @@ fn rope_bench(clock: &Clock, model: Model<'static>) {
 ///   `err <what>`.
 /// - host, per tick: `R <seq> <overrun> <n> <x y vx vy ...>` (a reading of `n` rows) or
 ///   `D <overrun>` (none arrived); firmware: `C <flags> <clock> <instructions> <a00> <a01>
-///   <a10> <a11>`: the command's flags, the value the tick's clock gave the overrun check
+///   <a10> <a11>`: the command's flags, the cycles the M4 clock gave the overrun check
 ///   (`-` when the check did not run), the tick's instructions, and the impulses' bits.
 /// - host: `Q`; the firmware exits with code 0.
 ///
 /// Floats are the hex of their bits; `overrun` 1 makes the tick's clock report one
-/// instruction over the budget (the fault bench's injected overrun).
+/// cycle over the budget (the fault bench's injected overrun).
 fn rope_loop(clock: &Clock, model: Model<'static>) {
     let mut link = link::Link::open().unwrap_or_else(|_| fail("the host link's pipes"));
     let (task, settings, budget) = {
@@ -497,10 +498,12 @@ fn bind_planner(
     McuAnglePlanner::new(model, mem, target, Default::default(), start, lr).ok()
 }
 
-/// One control tick: the shared controller on `reading`, its overrun check on the
-/// firmware's instruction clock (`overrun`: the host's injected overrun, one instruction over
-/// `budget`). Returns the command, the value the check read (`None`: it did not run) and the
-/// tick's instructions. A root of the panic-path check: nothing it reaches may panic.
+/// One control tick: the shared controller on `reading`, its overrun check on the M4 clock
+/// (`propnet_tasks::clock::m4_cycles` of the tick's work, the fault bench's clock: QEMU
+/// counts instructions, not cycles; a board would read its cycle counter here), `overrun`
+/// the host's injected overrun, one cycle over `budget`. Returns the command, the value the
+/// check read (`None`: it did not run) and the tick's instructions. A root of the panic-path
+/// check: nothing it reaches may panic.
 #[inline(never)]
 fn control_tick<P: Policy>(
     ctl: &mut Controller<P>,
@@ -511,12 +514,9 @@ fn control_tick<P: Policy>(
 ) -> (Command<P::Action>, Option<u64>, u64) {
     let mut seen = None;
     let t0 = clock.now();
-    // The firmware's own clock: the tick's work (the argument) is for the bench's cost model.
-    let cmd = ctl.tick(reading, &mut |_work| {
+    let cmd = ctl.tick(reading, &mut |work| {
         let injected = if overrun { budget.saturating_add(1) } else { 0 };
-        let c = clock
-            .instructions(clock.now() - t0)
-            .saturating_add(injected);
+        let c = m4_cycles(work).saturating_add(injected);
         seen = Some(c);
         c
     });

@@ -280,9 +280,12 @@ fn main() -> ExitCode {
                 };
                 let (r, run) = firmware::run_cradle(blob, &ep, &f, budget, mcu, elf.as_deref())?;
                 outln!(
-                    "episode {e}: true angle {true_deg:.2} deg, target {target:.2}; released at {} -> peak {:.2}",
-                    run.released_deg
-                        .map_or("never (no usable readings)".to_string(), |d| format!("{d:.2} deg")),
+                    "episode {e}: true angle {true_deg:.2} deg, target {target:.2}; {} -> peak {:.2}",
+                    run.released_deg.map_or(
+                        "never released (no release tick had a usable reading within its budget)"
+                            .to_string(),
+                        |d| format!("released at {d:.2} deg")
+                    ),
                     run.peak
                 );
                 Ok(r)

@@ -159,6 +159,8 @@ control() {
     rec control-rope-authors-bias --note "the authors' rope protocol, the Bias condition only (every cylinder radius the model is given 15 % too large), 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
         propnet control --task rope --protocol authors --conditions bias --episodes 2 --model PropNet=models/rope-propnet.pnb \
         --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json --json
+    rec control-rope-authors-adapt --note "the authors' rope protocol, the Adapt condition only (radii 15 % too large, estimated online), our PropNet and PD, 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
+        propnet control --task rope --protocol authors --conditions adapt --episodes 2 --model PropNet=models/rope-propnet.pnb --json
     rec control-rope-authors-baselines --note "the authors' rope protocol, PD and the model-free policy only, 10 episodes per condition (the MPC rows: control-rope-authors-normal)" -- \
         propnet control --task rope --protocol authors --episodes 10 --model DRL=runs/history/rope-authors-ppo/best.json \
         --gif target/control-rope-authors-baselines.gif --json

@@ -54,14 +54,6 @@ impl Budget {
         }
     }
 
-    /// The clock's unit.
-    pub fn unit(self) -> &'static str {
-        match self {
-            Budget::Cycles(_) => "cycles",
-            Budget::HostMicros(_) => "us",
-        }
-    }
-
     /// The firmware's clock counts cycles: a host-time budget cannot judge its ticks.
     fn for_firmware(self) -> Result<u64, SimError> {
         match self {
@@ -329,6 +321,32 @@ impl<'f> Bench<'f> {
         self.count(ctl, reading, &mut clock, start, &cycles)
     }
 
+    /// Runs tick `t` of `ctl` on `reading`: alone ([`Bench::tick`]), or with the firmware
+    /// `fw` in the loop, which gets the same reading and whether the tick overruns, and whose
+    /// command is returned, to drive the plant ([`Bench::tick_linked`] checks the host's).
+    fn tick_maybe_linked<P: Policy>(
+        &mut self,
+        t: usize,
+        ctl: &mut Controller<P>,
+        reading: Option<&Reading>,
+        fw: Option<&mut qemu::Qemu>,
+    ) -> Result<Command<P::Action>, SimError>
+    where
+        P::Action: Wire + core::fmt::Debug,
+    {
+        let Some(q) = fw else {
+            return Ok(self.tick(t, ctl, reading));
+        };
+        let overrun = self.faults.overrun_ticks.contains(&t);
+        let reply = q.tick(reading, overrun)?;
+        let host = self.tick_linked(t, ctl, reading, overrun, &reply);
+        Ok(Command {
+            action: Wire::from_words(&reply.words)
+                .ok_or_else(|| SimError::FirmwareProtocol(format!("{reply:?}")))?,
+            flags: host.flags,
+        })
+    }
+
     /// Runs tick `t` of `ctl` with the firmware's answer to the same reading: the host's
     /// clock reads what the firmware's did, and the commands must agree bit for bit.
     fn tick_linked<P: Policy>(
@@ -336,13 +354,14 @@ impl<'f> Bench<'f> {
         t: usize,
         ctl: &mut Controller<P>,
         reading: Option<&Reading>,
+        overrun: bool,
         fw: &Reply,
     ) -> Command<P::Action>
     where
         P::Action: Wire + core::fmt::Debug,
     {
         let start = std::time::Instant::now();
-        let injected = if self.faults.overrun_ticks.contains(&t) {
+        let injected = if overrun {
             self.budget.limit().saturating_add(1)
         } else {
             0
@@ -546,20 +565,7 @@ fn rope_loop<P: Policy<Action = [[f32; 2]; 2]>>(
     let mut bench = Bench::new(faults, budget);
     for t in 0..rope::EPISODE {
         let delivered = bench.sense(t, &rope::sense(&rope, &vel), 4);
-        let cmd = match fw.as_mut() {
-            None => bench.tick(t, &mut ctl, delivered.as_ref()),
-            Some(q) => {
-                let overrun = faults.overrun_ticks.contains(&t);
-                let reply = q.tick(delivered.as_ref(), overrun)?;
-                let host = bench.tick_linked(t, &mut ctl, delivered.as_ref(), &reply);
-                // The firmware's command drives the plant.
-                Command {
-                    action: Wire::from_words(&reply.words)
-                        .ok_or_else(|| SimError::FirmwareProtocol(format!("{reply:?}")))?,
-                    flags: host.flags,
-                }
-            }
-        };
+        let cmd = bench.tick_maybe_linked(t, &mut ctl, delivered.as_ref(), fw.as_mut())?;
         // Actuate: saturation, then the plant.
         let mut imp = vec![[0.0f64; 2]; m];
         for (j, a) in cmd.action.iter().enumerate() {
@@ -726,20 +732,7 @@ fn cradle_loop<P: Policy<Action = CradleCommand>>(
             })
             .collect();
         let delivered = bench.sense(t, &rows, 4);
-        let cmd = match fw.as_mut() {
-            None => bench.tick(t, &mut ctl, delivered.as_ref()),
-            Some(q) => {
-                let overrun = faults.overrun_ticks.contains(&t);
-                let reply = q.tick(delivered.as_ref(), overrun)?;
-                let host = bench.tick_linked(t, &mut ctl, delivered.as_ref(), &reply);
-                // The firmware's command drives the holder.
-                Command {
-                    action: Wire::from_words(&reply.words)
-                        .ok_or_else(|| SimError::FirmwareProtocol(format!("{reply:?}")))?,
-                    flags: host.flags,
-                }
-            }
-        };
+        let cmd = bench.tick_maybe_linked(t, &mut ctl, delivered.as_ref(), fw.as_mut())?;
         let (u, sat) = bench.saturate(cmd.action.hold_deg);
         bench.rep.saturated += sat as usize;
         hold = u.clamp(0.0, 90.0);

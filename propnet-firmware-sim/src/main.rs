@@ -213,9 +213,9 @@ fn main() -> ExitCode {
         (ClockKind::Host, false) => Budget::HostMicros(cli.budget_us),
         (ClockKind::M4, _) => Budget::Cycles(budget_cycles),
     };
-    let clock_text = match (budget, cli.qemu) {
-        (Budget::HostMicros(us), _) => format!("budget {us} us of host time per tick"),
-        (Budget::Cycles(c), _) => format!(
+    let clock_text = match budget {
+        Budget::HostMicros(us) => format!("budget {us} us of host time per tick"),
+        Budget::Cycles(c) => format!(
             "budget {c} Cortex-M4F cycles per tick ({} ms at {} MHz; the cycles of each tick's model work)",
             c as f64 * 1e3 / clock::M4_HZ as f64,
             clock::M4_HZ / 1_000_000

@@ -11,9 +11,9 @@ fn run(args: &[&str]) -> Output {
         .expect("run propnet-firmware-sim")
 }
 
-/// The goal MSE of one microcontroller-configuration rope episode (fast: chain graph,
-/// horizon 3, one Adam iteration per tick).
-fn mcu_metric(extra: &[&str]) -> f64 {
+/// The JSON of one microcontroller-configuration rope episode without faults (fast: chain
+/// graph, horizon 3, one Adam iteration per tick).
+fn mcu_episode(extra: &[&str]) -> serde_json::Value {
     let mut args = vec![
         "--task",
         "rope",
@@ -22,10 +22,6 @@ fn mcu_metric(extra: &[&str]) -> f64 {
         "1",
         "--faults",
         "none",
-        // 30 ms at 168 MHz: the rope-mcu tick's estimated 4.19 M cycles fit, so every tick
-        // plans and the flags reach the metric.
-        "--budget-cycles",
-        "5040000",
         "--json",
     ];
     args.extend_from_slice(extra);
@@ -38,7 +34,15 @@ fn mcu_metric(extra: &[&str]) -> f64 {
     let stdout = String::from_utf8_lossy(&out.stdout);
     let last = stdout.lines().last().expect("a JSON line");
     let v: serde_json::Value = serde_json::from_str(last).expect("JSON");
-    v["episodes"][0]["metric"].as_f64().expect("metric")
+    v["episodes"][0].clone()
+}
+
+/// The goal MSE of [`mcu_episode`] at a budget of 30 ms at 168 MHz: the rope-mcu tick's
+/// estimated 4.19 M cycles fit, so every tick plans and the flags reach the metric.
+fn mcu_metric(extra: &[&str]) -> f64 {
+    let mut args = vec!["--budget-cycles", "5040000"];
+    args.extend_from_slice(extra);
+    mcu_episode(&args)["metric"].as_f64().expect("metric")
 }
 
 #[test]
@@ -151,29 +155,7 @@ fn a_closed_stdout_ends_the_run_quietly() {
 
 #[test]
 fn the_m4_clock_judges_a_tick_by_its_work() {
-    let json = |extra: &[&str]| {
-        let mut args = vec![
-            "--task",
-            "rope",
-            "--mcu",
-            "--episodes",
-            "1",
-            "--faults",
-            "none",
-            "--json",
-        ];
-        args.extend_from_slice(extra);
-        let out = run(&args);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let stdout = String::from_utf8_lossy(&out.stdout);
-        let v: serde_json::Value =
-            serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("JSON");
-        v["episodes"][0].clone()
-    };
+    let json = mcu_episode;
     let counts = |e: &serde_json::Value| -> Vec<u64> {
         e["counts"]
             .as_array()

@@ -11,6 +11,7 @@
 //! for a graph without actions: a cradle released from rest.
 
 use super::objective::{Objective, Relations};
+use super::shooting::{backprop_step, finite_cost};
 use crate::error::{Error, Result};
 use crate::graph::{Graph, GraphDims, MAX_ATTR, MAX_STATE};
 use crate::model::{Engine, GraphGrad};
@@ -216,10 +217,7 @@ impl<const N: usize, const R: usize, const C: usize, const S: usize>
                 }
             }
         }
-        if !c.is_finite() {
-            return Err(Error::OutputNotFinite { index: 0 });
-        }
-        Ok(c)
+        finite_cost(c)
     }
 
     /// The cost of the rollout from `g0` and its gradient with respect to the initial
@@ -233,7 +231,6 @@ impl<const N: usize, const R: usize, const C: usize, const S: usize>
         obj: &mut impl Objective<N>,
     ) -> Result<f32> {
         let segments = self.forward(engine, rel, g0, obj)?;
-        let n = g0.n_objects();
         let mut dstate = [[0f32; MAX_STATE]; N];
         self.dattr = [[0.0; MAX_ATTR]; N];
         let mut c = 0.0;
@@ -245,20 +242,11 @@ impl<const N: usize, const R: usize, const C: usize, const S: usize>
                 }
                 let before = self.before(k, t).copied();
                 Self::load(&mut self.graph, g0, before.as_ref(), rel)?;
-                self.grad.clear();
-                engine.step_vjp(&self.graph, dstate.part(..n), &mut self.grad)?;
-                dstate = self.grad.state;
-                for (a, g) in self.dattr.iter_mut().zip(&self.grad.attr) {
-                    for (x, y) in a.iter_mut().zip(g) {
-                        *x += *y;
-                    }
-                }
+                let (graph, grad) = (&self.graph, &mut self.grad);
+                backprop_step(engine, graph, &mut dstate, grad, &mut self.dattr)?;
             }
         }
         self.dinit = dstate;
-        if !c.is_finite() {
-            return Err(Error::OutputNotFinite { index: 0 });
-        }
-        Ok(c)
+        finite_cost(c)
     }
 }

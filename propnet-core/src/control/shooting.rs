@@ -8,6 +8,37 @@ use crate::graph::{Graph, GraphDims, MAX_ACTION, MAX_ATTR, MAX_STATE};
 use crate::model::{Engine, GraphGrad};
 use crate::part::{copy, Part};
 
+/// One step of back-propagation through time on `graph`, the step's loaded input graph:
+/// `dstate`, the cost's gradient with respect to the state after the step, becomes its
+/// gradient with respect to the state before it, and the step's attribute gradient is added
+/// into `dattr`; `grad` holds the step's whole gradient afterwards.
+pub(super) fn backprop_step<const N: usize, const R: usize, const F: usize>(
+    engine: &mut Engine<'_, '_, N, R, F>,
+    graph: &Graph<N, R>,
+    dstate: &mut [[f32; MAX_STATE]; N],
+    grad: &mut GraphGrad<N, R>,
+    dattr: &mut [[f32; MAX_ATTR]; N],
+) -> Result<()> {
+    grad.clear();
+    engine.step_vjp(graph, dstate.part(..graph.n_objects()), grad)?;
+    *dstate = grad.state;
+    for (a, g) in dattr.iter_mut().zip(&grad.attr) {
+        for (x, y) in a.iter_mut().zip(g) {
+            *x += *y;
+        }
+    }
+    Ok(())
+}
+
+/// A rollout's summed cost, or the error of a non-finite one.
+pub(super) fn finite_cost(c: f32) -> Result<f32> {
+    if c.is_finite() {
+        Ok(c)
+    } else {
+        Err(Error::OutputNotFinite { index: 0 })
+    }
+}
+
 /// How to plan: iterations, step size, which objects' actions are controls, and bounds.
 #[derive(Clone, Debug)]
 pub struct PlanConfig<const N: usize> {
@@ -189,10 +220,7 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         for (t, state) in self.traj.part(..h).iter().enumerate().rev() {
             c += obj.stage(t + 1, state, &mut scratch);
         }
-        if !c.is_finite() {
-            return Err(Error::OutputNotFinite { index: 0 });
-        }
-        Ok(c)
+        finite_cost(c)
     }
 
     /// The cost of the current plan from `g0` and its gradient with respect to the plan,
@@ -208,7 +236,6 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         self.rollout(engine, rel, g0)?;
         let h = self.horizon.min(T);
         obj.prepare(self.traj.part(..h));
-        let n = g0.n_objects();
         let mut dstate = [[0f32; MAX_STATE]; N];
         self.dattr = [[0.0; MAX_ATTR]; N];
         for d in self.dplan.part_mut(h..) {
@@ -220,23 +247,14 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
                 c += obj.stage(t + 1, state, &mut dstate);
             }
             self.load_step(g0, t, rel)?;
-            self.grad.clear();
-            engine.step_vjp(&self.graph, dstate.part(..n), &mut self.grad)?;
+            let (graph, grad) = (&self.graph, &mut self.grad);
+            backprop_step(engine, graph, &mut dstate, grad, &mut self.dattr)?;
             if let Some(d) = self.dplan.part_mut(t..t + 1).first_mut() {
                 *d = self.grad.action;
             }
-            dstate = self.grad.state;
-            for (a, g) in self.dattr.iter_mut().zip(&self.grad.attr) {
-                for (x, y) in a.iter_mut().zip(g) {
-                    *x += *y;
-                }
-            }
         }
         self.dinit = dstate;
-        if !c.is_finite() {
-            return Err(Error::OutputNotFinite { index: 0 });
-        }
-        Ok(c)
+        finite_cost(c)
     }
 
     /// Shooting: `cfg.iters` Adam steps on the controlled actions from the current plan

@@ -119,12 +119,9 @@ curves() {
     rec curve-cradle-long --note "the run that made models/cradle-propnet.pnb; validation = cradle_train 100-199, held out from training; the authors at the 440 M samples of their schedule" -- propnet curve --run runs/history/cradle-long \
         --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 10 \
         --png docs/figures/curve-cradle-propnet.png --speed-png docs/figures/speed-cradle-propnet.png --json
-    # The rope run in progress, while its checkpoint is in runs/.
-    if [ -d runs/rope-long/rope-propnet.pnb.ckpt ]; then
-        rec curve-rope-long --note "the rope run in progress (runs/rope-long); validation = rope_train 600-699, held out from training; the authors at the 150 M samples of their schedule" -- \
-            propnet curve --run runs/rope-long/rope-propnet.pnb.ckpt --reference "authors=150e6=results/accuracy-rope-authors-valid600.json" \
-            --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
-    fi
+    rec curve-rope-long --note "the one-step rope run (runs/history/rope-long), whose epoch-188 average starts runs/rope-u5; validation = rope_train 600-699, held out from training; the authors at the 150 M samples of their schedule" -- \
+        propnet curve --run runs/history/rope-long --reference "authors=150e6=results/accuracy-rope-authors-valid600.json" \
+        --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
     # The model-free baseline's runs (propnet ppo; docs/CONTROL.md).
     for r in rope rope-authors box box-authors; do
         rec ppo-curve-$r -- propnet curve --run runs/history/$r-ppo --every 50 --png docs/figures/ppo-curve-$r.png --json

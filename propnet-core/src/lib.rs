@@ -48,6 +48,18 @@
 //! weight section (4 bytes; embed with [`include_blob!`]) and finiteness. Any failure is a
 //! typed [`Error`]; no input panics.
 //!
+//! ## Kernels
+//! All arithmetic is in [`nn`]: dense products tiled in registers, each output summed in
+//! its one defined order, never fused (no FMA contraction: Rust emits none), so the tile
+//! shape and the instruction set never change a bit. The tile is sized to the target's
+//! registers: 4 × 4 scalars on a Cortex-M4F, 4 × 8 with SSE2, 4 × 16 with AVX2, 4 × 32 with
+//! AVX-512. With the `std` feature (std hosts) [`nn::matmul_acc`] and [`nn::matmul_t_acc`]
+//! are compiled for each and the CPU's widest is chosen at its first call (run-time
+//! detection by the `multiversion` crate, which generates the one `unsafe` call into a
+//! `#[target_feature]` function; AVX-512 is chosen on CPUs with Ice Lake's extensions, as
+//! multiversion does to avoid older CPUs' AVX-512 clock penalty). Without `std` (the
+//! firmware) the choice is made at compile time from the build's target features.
+//!
 //! ## Memory
 //! A [`Workspace<N, R, F>`] is `F` f32 for graphs of up to `N` objects and `R` relations.
 //! [`Model::arena_floats`] gives what a model needs; [`Engine::new`] refuses a model that
@@ -55,6 +67,9 @@
 #![no_std]
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
+
+#[cfg(feature = "std")]
+extern crate std;
 
 pub mod blob;
 pub mod control;

@@ -5,6 +5,8 @@
 //! fit), and its loops then run on lengths the compiler sees, without bounds checks.
 
 use crate::part::{copy, Part};
+use multiversion::multiversion;
+use multiversion::target::target_cfg_f;
 
 /// A dense layer `y = x · W + b` (then ReLU if `relu`), read in place from the blob.
 #[derive(Debug, Clone, Copy)]
@@ -59,23 +61,51 @@ impl<'a> Layers<'a> for [Linear<'a>] {
     }
 }
 
-/// Columns per register tile: 4 rows x 16 columns fill 8 AVX registers; without AVX,
-/// 4 x 8 fill 8 of the 16 SSE registers (4 x 16 would spill); on Arm (Cortex-M4F, 32
-/// single-precision registers, no SIMD) 4 x 4 scalar accumulators. The tile shape never
-/// changes the order of any sum, so results are the same bits on every target.
-#[cfg(all(target_feature = "avx", not(target_arch = "arm")))]
-const TC: usize = 16;
-#[cfg(all(not(target_feature = "avx"), not(target_arch = "arm")))]
-const TC: usize = 8;
-#[cfg(target_arch = "arm")]
-const TC: usize = 4;
+/// Columns per register tile for the target a kernel is compiled for: 4 rows x 32
+/// columns fill 8 of the 32 AVX-512 registers, 4 x 16 fill 8 of the 16 AVX registers,
+/// without AVX 4 x 8 fill 8 of the 16 SSE registers (4 x 16 would spill); on Arm
+/// (Cortex-M4F, 32 single-precision registers, no SIMD) 4 x 4 scalar accumulators. The tile
+/// shape never changes the order of any sum, so results are the same bits on every target.
+const fn tile_cols(avx512: bool, avx2: bool) -> usize {
+    if cfg!(target_arch = "arm") {
+        4
+    } else if avx512 {
+        32
+    } else if avx2 {
+        16
+    } else {
+        8
+    }
+}
 /// Rows per register tile.
 const TR: usize = 4;
 
 /// `out(n, no) += x(n, ni) · w(ni, no)`; rows of `x` are `xs` apart, rows of `out` packed.
 ///
-/// Each `out[r][j]` accumulates `x[r][k] * w[k][j]` for `k = 0..ni` in order.
+/// Each `out[r][j]` accumulates `x[r][k] * w[k][j]` for `k = 0..ni` in order. With the
+/// `std` feature on x86-64 the CPU's widest vectors are chosen at run time (AVX-512, AVX2,
+/// else SSE2: see the crate's "Kernels" section); every choice gives the same bits.
+#[multiversion(targets("x86_64+avx512f+avx2+fma", "x86_64+avx2+fma"))]
 pub fn matmul_acc(
+    out: &mut [f32],
+    x: &[f32],
+    xs: usize,
+    w: &[f32],
+    n: usize,
+    ni: usize,
+    no: usize,
+) {
+    const TC: usize = tile_cols(
+        target_cfg_f!(target_feature = "avx512f"),
+        target_cfg_f!(target_feature = "avx2"),
+    );
+    matmul_acc_tiled::<TC>(out, x, xs, w, n, ni, no);
+}
+
+/// [`matmul_acc`] with register tiles of [`TR`] rows by `TC` columns, compiled with the
+/// target features of its caller.
+#[inline(always)]
+pub(crate) fn matmul_acc_tiled<const TC: usize>(
     out: &mut [f32],
     x: &[f32],
     xs: usize,
@@ -95,32 +125,42 @@ pub fn matmul_acc(
     };
     let row = |r: usize| x.part(r * xs..r * xs + ni);
     let mut r = 0;
+    // With AVX2 or AVX-512 (`TC >= 16`), 6-row tiles first: 12 vector accumulators, 2
+    // weight vectors and a broadcast fill 15 of the 16 AVX registers, and each weight load
+    // and loop step serves 6 rows instead of 4.
+    while TC >= 16 && r + 6 <= n {
+        let [x0, x1, x2, x3, x4, x5]: [&[f32]; 6] = core::array::from_fn(|rr| row(r + rr));
+        let cols = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5);
+        let cols = cols.map(|(((((a, b), c), d), e), f)| [*a, *b, *c, *d, *e, *f]);
+        tile_rows::<6, TC, _>(out.part_mut(r * no..(r + 6) * no), cols, w, ni, no);
+        r += 6;
+    }
     // 4-row tiles; on Arm (32 FPU registers, a 6 x 4 tile spills) a 2-row tile before the
     // single rows.
     while r + TR <= n {
         let [x0, x1, x2, x3]: [&[f32]; TR] = core::array::from_fn(|rr| row(r + rr));
         let cols = x0.iter().zip(x1).zip(x2).zip(x3);
         let cols = cols.map(|(((a, b), c), d)| [*a, *b, *c, *d]);
-        tile_rows(out.part_mut(r * no..(r + TR) * no), cols, w, ni, no);
+        tile_rows::<TR, TC, _>(out.part_mut(r * no..(r + TR) * no), cols, w, ni, no);
         r += TR;
     }
     #[cfg(target_arch = "arm")]
     while r + 2 <= n {
         let cols = row(r).iter().zip(row(r + 1)).map(|(a, b)| [*a, *b]);
-        tile_rows(out.part_mut(r * no..(r + 2) * no), cols, w, ni, no);
+        tile_rows::<2, TC, _>(out.part_mut(r * no..(r + 2) * no), cols, w, ni, no);
         r += 2;
     }
     while r < n {
         let cols = row(r).iter().map(|a| [*a]);
-        tile_rows(out.part_mut(r * no..(r + 1) * no), cols, w, ni, no);
+        tile_rows::<1, TC, _>(out.part_mut(r * no..(r + 1) * no), cols, w, ni, no);
         r += 1;
     }
 }
 
 /// Rows of `out` (`RR` of them, packed) += the rows of `x` given as `cols`, its columns
-/// (`cols` yields `x[..][k]` for `k = 0..ni`), times `w`.
+/// (`cols` yields `x[..][k]` for `k = 0..ni`), times `w`, in tiles of `TC` columns.
 #[inline(always)]
-fn tile_rows<const RR: usize, I: Iterator<Item = [f32; RR]> + Clone>(
+fn tile_rows<const RR: usize, const TC: usize, I: Iterator<Item = [f32; RR]> + Clone>(
     out: &mut [f32],
     cols: I,
     w: &[f32],
@@ -134,6 +174,10 @@ fn tile_rows<const RR: usize, I: Iterator<Item = [f32; RR]> + Clone>(
     while c + TC <= no {
         tile::<RR, TC, I>(out, cols.clone(), w, c, no);
         c += TC;
+    }
+    while TC > 8 && c + 8 <= no {
+        tile::<RR, 8, I>(out, cols.clone(), w, c, no);
+        c += 8;
     }
     if c + 4 <= no {
         tile::<RR, 4, I>(out, cols.clone(), w, c, no);
@@ -192,6 +236,8 @@ const LANES: usize = 8;
 ///
 /// Each `dx[r][k]` adds the dot product of `dy[r]` and `w[k]`, computed as 8 partial
 /// sums over `j = l, l + LANES, ...` (in order), reduced pairwise, then the tail `j` in order.
+/// Chosen at run time like [`matmul_acc`], with the same bits.
+#[multiversion(targets("x86_64+avx512f+avx2+fma", "x86_64+avx2+fma"))]
 pub fn matmul_t_acc(
     dx: &mut [f32],
     dxs: usize,
@@ -584,8 +630,8 @@ mod tests {
         }
     }
 
-    fn naive(x: &[f32], w: &[f32], b: &[f32], n: usize, ni: usize, no: usize) -> [f32; 256] {
-        let mut out = [0f32; 256];
+    fn naive(x: &[f32], w: &[f32], b: &[f32], n: usize, ni: usize, no: usize) -> [f32; 1024] {
+        let mut out = [0f32; 1024];
         for r in 0..n {
             for j in 0..no {
                 let mut s = b[j];
@@ -598,9 +644,11 @@ mod tests {
         out
     }
 
+    /// `linear_forward` (the kernel this CPU dispatches to) and the product at every tile
+    /// width some target uses, all compiled here, against the naive order.
     #[test]
     fn tiled_matmul_is_bitwise_the_naive_order() {
-        // Shapes exercising full tiles, column tails and row tails.
+        // Shapes exercising full tiles of every width, column tails and row tails.
         for &(n, ni, no) in &[
             (5usize, 7usize, 19usize),
             (4, 3, 16),
@@ -610,10 +658,12 @@ mod tests {
             (2, 4, 8),
             (7, 6, 12),
             (10, 4, 16),
+            (9, 8, 70),
+            (5, 6, 100),
         ] {
-            let mut x = [0f32; 64];
-            let mut w = [0f32; 512];
-            let mut b = [0f32; 64];
+            let mut x = [0f32; 128];
+            let mut w = [0f32; 1024];
+            let mut b = [0f32; 128];
             let mut rnd = uniform(12345);
             x.iter_mut().for_each(|v| *v = rnd());
             w.iter_mut().for_each(|v| *v = rnd());
@@ -625,15 +675,32 @@ mod tests {
                 n_out: no,
                 relu: false,
             };
-            let mut out = [0f32; 256];
-            linear_forward(&mut out, &x, ni, &l, n);
             let want = naive(&x, &w, &b, n, ni, no);
-            for i in 0..n * no {
-                assert_eq!(
-                    out[i].to_bits(),
-                    want[i].to_bits(),
-                    "shape {n}x{ni}x{no} at {i}"
-                );
+            let mut out = [0f32; 1024];
+            linear_forward(&mut out, &x, ni, &l, n);
+            let mut tiled = [[0f32; 1024]; 4];
+            for o in &mut tiled {
+                fill_rows(o, l.b, n);
+            }
+            let [t4, t8, t16, t32] = &mut tiled;
+            matmul_acc_tiled::<4>(t4, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<8>(t8, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<16>(t16, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<32>(t32, &x, ni, l.w, n, ni, no);
+            let got = [("dispatched", &out), ("4 columns", &tiled[0])];
+            let got = got.into_iter().chain([
+                ("8 columns", &tiled[1]),
+                ("16 columns", &tiled[2]),
+                ("32 columns", &tiled[3]),
+            ]);
+            for (name, o) in got {
+                for i in 0..n * no {
+                    assert_eq!(
+                        o[i].to_bits(),
+                        want[i].to_bits(),
+                        "{name}, shape {n}x{ni}x{no} at {i}"
+                    );
+                }
             }
         }
     }

@@ -104,9 +104,15 @@ sizes() {
 }
 
 speed() {
-    rec speed-forward-step "${LOAD[@]}" -- cargo run --release -q -p propnet-tests --example steptime -- \
-        models/cradle-propnet.pnb models/cradle-mcu.pnb models/rope-propnet.pnb \
-        target/authors/cradle.pnb target/authors/rope.pnb
+    # One thread on both sides (ours, and burn-flex on the same weights and graph); the
+    # default build, then the same with every crate built for this CPU.
+    local blobs=(models/cradle-propnet.pnb models/cradle-mcu.pnb models/rope-propnet.pnb
+        target/authors/cradle.pnb target/authors/rope.pnb)
+    RAYON_NUM_THREADS=1 rec speed-forward-step "${LOAD[@]}" -- \
+        cargo run --release -q -p propnet-tests --example steptime -- "${blobs[@]}"
+    RAYON_NUM_THREADS=1 rec speed-forward-step-native "${LOAD[@]}" -- \
+        env CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
+        cargo run --release -q -p propnet-tests --example steptime -- "${blobs[@]}"
 }
 
 scenes() {

@@ -61,9 +61,9 @@ impl<'a> Layers<'a> for [Linear<'a>] {
     }
 }
 
-/// Columns per register tile for the target a kernel is compiled for: 4 rows x 32
-/// columns fill 8 of the 32 AVX-512 registers, 4 x 16 fill 8 of the 16 AVX registers,
-/// without AVX 4 x 8 fill 8 of the 16 SSE registers (4 x 16 would spill); on Arm
+/// Columns per register tile for the target a kernel is compiled for: 32 with AVX-512 and
+/// 16 with AVX2 (two vectors a row; [`matmul_acc`] tiles 6 rows, then 4), without
+/// AVX 4 x 8 fill 8 of the 16 SSE registers (4 x 16 would spill); on Arm
 /// (Cortex-M4F, 32 single-precision registers, no SIMD) 4 x 4 scalar accumulators. The tile
 /// shape never changes the order of any sum, so results are the same bits on every target.
 const fn tile_cols(avx512: bool, avx2: bool) -> usize {
@@ -77,7 +77,7 @@ const fn tile_cols(avx512: bool, avx2: bool) -> usize {
         8
     }
 }
-/// Rows per register tile.
+/// Rows per register tile (after the 6-row tiles of AVX2 and AVX-512).
 const TR: usize = 4;
 
 /// `out(n, no) += x(n, ni) · w(ni, no)`; rows of `x` are `xs` apart, rows of `out` packed.

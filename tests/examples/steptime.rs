@@ -27,42 +27,17 @@ fn min_time(mut f: impl FnMut(), batch: usize) -> f64 {
     best
 }
 
-/// The scene's graph (the cradle, or a rope of 15 masses with the full graph) at capacity
-/// `N`, `R`.
-fn scene_graph<const N: usize, const R: usize>(scene: Scene) -> Graph<N, R> {
-    if scene == Scene::Cradle {
-        copy_graph(&scene::cradle_graph().unwrap())
-    } else {
-        copy_graph(&scene::rope_graph(15, scene::RopeGraph::Full).unwrap())
-    }
-}
-
-fn copy_graph<const A: usize, const B: usize, const N: usize, const R: usize>(
-    g: &Graph<A, B>,
-) -> Graph<N, R> {
-    let mut out = Graph::<N, R>::new(g.dims()).unwrap();
-    for i in 0..g.n_objects() {
-        let (s, a, u) = (g.state(i), g.attr(i), g.action(i));
-        out.add_object(s.unwrap(), a.unwrap(), u.unwrap()).unwrap();
-    }
-    for k in 0..g.n_relations() {
-        let (r, s) = g.relation(k).unwrap();
-        out.add_relation(r, s, g.relation_attr(k).unwrap()).unwrap();
-    }
-    out
-}
-
 /// Seconds per forward step of `model` on its scene's graph, and its multiply-adds.
 fn time_model(model: &propnet_core::Model<'_>, scene: Scene) -> (f64, usize) {
     if scene == Scene::Cradle {
-        let g = scene_graph::<CRADLE_N, CRADLE_R>(scene);
+        let g = scene::cradle_graph().unwrap();
         let mut ws = boxed_workspace::<CRADLE_N, CRADLE_R, { run::CRADLE_F }>();
         let mut e = Engine::new(model.clone(), &mut ws).unwrap();
         let macs = model.multiply_adds(g.n_objects(), g.n_relations());
         let t = min_time(|| _ = black_box(e.predict(black_box(&g)).unwrap()[0]), 50);
         (t, macs)
     } else {
-        let g = scene_graph::<ROPE_N, ROPE_R>(scene);
+        let g = scene::rope_graph(15, scene::RopeGraph::Full).unwrap();
         let mut ws = boxed_workspace::<ROPE_N, ROPE_R, { run::ROPE_F }>();
         let mut e = Engine::new(model.clone(), &mut ws).unwrap();
         let macs = model.multiply_adds(g.n_objects(), g.n_relations());
@@ -117,9 +92,10 @@ fn time_burn(bytes: &[u8], scene: Scene) -> f64 {
     let device = Device::flex();
     let net = Net::from_weights(spec, parsed.weights, &device);
     let batch = if scene == Scene::Cradle {
-        burn_batch(&scene_graph::<CRADLE_N, CRADLE_R>(scene), spec, &device)
+        burn_batch(&scene::cradle_graph().unwrap(), spec, &device)
     } else {
-        burn_batch(&scene_graph::<ROPE_N, ROPE_R>(scene), spec, &device)
+        let g = scene::rope_graph(15, scene::RopeGraph::Full).unwrap();
+        burn_batch(&g, spec, &device)
     };
     let run = || {
         let y = forward(&net, spec, &batch).unwrap();

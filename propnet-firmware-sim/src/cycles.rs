@@ -189,12 +189,27 @@ pub struct Estimate {
     pub cycles: u64,
     /// Instructions and cycles per class.
     pub mix: BTreeMap<Class, (u64, u64)>,
+    /// Instructions and cycles per function executed (a flat profile: each instruction is
+    /// charged to the function whose code holds it, callees apart).
+    pub functions: BTreeMap<String, (u64, u64)>,
 }
 
 impl Estimate {
     /// Cycles per instruction.
     pub fn cpi(&self) -> f64 {
         self.cycles as f64 / self.instructions.max(1) as f64
+    }
+
+    /// The `n` functions of most cycles: (name, instructions, cycles), most first.
+    pub fn top_functions(&self, n: usize) -> Vec<(&str, u64, u64)> {
+        let mut v: Vec<_> = self
+            .functions
+            .iter()
+            .map(|(f, &(i, c))| (f.as_str(), i, c))
+            .collect();
+        v.sort_by_key(|&(f, _, c)| (core::cmp::Reverse(c), f));
+        v.truncate(n);
+        v
     }
 }
 
@@ -251,6 +266,12 @@ pub fn estimate(disassembly: &str, pcs: &[u64], roots: &[&str]) -> Vec<(String, 
         let block = prog.block(pc);
         let next = pcs.get(k + 1).copied();
         let e = &mut out[r].1;
+        let holder = prog
+            .functions
+            .range(..=pc)
+            .next_back()
+            .map_or("?", |(_, f)| f);
+        let (mut bi, mut bc) = (0, 0);
         let mut prev_ls = false;
         for (j, i) in block.iter().enumerate() {
             let mut c = i.base;
@@ -267,9 +288,16 @@ pub fn estimate(disassembly: &str, pcs: &[u64], roots: &[&str]) -> Vec<(String, 
             }
             e.instructions += 1;
             e.cycles += c;
+            bi += 1;
+            bc += c;
             let m = e.mix.entry(i.class).or_default();
             m.0 += 1;
             m.1 += c;
+        }
+        if bi > 0 {
+            let f = e.functions.entry(holder.to_string()).or_default();
+            f.0 += bi;
+            f.1 += bc;
         }
     }
     out
@@ -321,6 +349,13 @@ mod tests {
         assert_eq!(e.instructions, 5 + 5 + 1 + 2 + 1);
         assert_eq!(e.mix[&Class::FpMac], (2, 6));
         assert_eq!(e.mix[&Class::FpLong], (1, 14));
+        // The flat profile: the callee's two instructions are its own, the rest the root's.
+        assert_eq!(e.functions["k::f"], (2, 14 + 1 + REFILL));
+        assert_eq!(e.functions["fw::tick"], (12, e.cycles - (14 + 1 + REFILL)));
+        assert_eq!(
+            e.top_functions(1),
+            vec![("fw::tick", 12, e.cycles - 15 - REFILL)]
+        );
     }
 
     #[test]

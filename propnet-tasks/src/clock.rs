@@ -28,13 +28,13 @@ pub const TICK_CYCLES: u64 = M4_HZ / TICK_HZ;
 pub const CRADLE_PLAN_CYCLES: u64 = 10 * M4_HZ;
 
 /// Cycles per multiply-add of a forward pass, in thousandths.
-pub const A_MILLI: u64 = 2_630;
+pub const A_MILLI: u64 = 2_674;
 
 /// Cycles per layer output of a forward pass, in thousandths.
-pub const B_MILLI: u64 = 61_900;
+pub const B_MILLI: u64 = 61_453;
 
 /// A backward pass's cost per unit of its forward pass's, in thousandths.
-pub const KAPPA_MILLI: u64 = 2_248;
+pub const KAPPA_MILLI: u64 = 2_245;
 
 /// The estimated Cortex-M4F cycles of `work` (integer arithmetic: the same number on every
 /// host and target).

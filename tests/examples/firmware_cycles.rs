@@ -4,8 +4,8 @@
 //! what the firmware's `steps` and `*_mpc_tick` functions executed by the Cortex-M4 TRM's
 //! cycle counts ([`propnet_firmware_sim::cycles`] states the table and the assumptions).
 //! Ends with one JSON line (for `propnet record`): per model, instructions and estimated
-//! cycles per forward step and per MPC tick, cycles per instruction, and the cycles of each
-//! instruction class, against the real-time budgets at 168 MHz (a cradle step at dt = 1 ms:
+//! cycles per forward step and per MPC tick, cycles per instruction, the cycles of each
+//! instruction class and of the functions of most cycles (a flat profile), against the real-time budgets at 168 MHz (a cradle step at dt = 1 ms:
 //! 168,000 cycles; a rope tick at 50 Hz: 3,360,000).
 //!
 //! `cargo run --release -p propnet-tests --example firmware_cycles` (needs `qemu-system-arm`,
@@ -44,6 +44,9 @@ fn share(x: u64, budget: Option<u64>) -> String {
 
 /// Forward steps of the bench.
 const STEPS: u64 = 3;
+
+/// Functions listed per profile.
+const TOP: usize = 12;
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -97,6 +100,24 @@ fn main() {
             mpc.cpi(),
             share(mpc.cycles, tick_budget),
         );
+        // Where the cycles go: the functions of most cycles (a flat profile), per call.
+        let top = |e: &propnet_firmware_sim::cycles::Estimate, calls: u64| {
+            e.top_functions(TOP)
+                .into_iter()
+                .map(|(f, i, c)| serde_json::json!({"function": f, "instructions": i / calls, "cycles": c / calls}))
+                .collect::<Vec<_>>()
+        };
+        for (what, e, calls) in [("step", step, STEPS), ("MPC tick", mpc, 1)] {
+            println!("  {what}, most cycles:");
+            for (f, i, c) in e.top_functions(TOP) {
+                let pct = 100.0 * c as f64 / e.cycles.max(1) as f64;
+                println!(
+                    "    {:>9} cycles {:>9} instructions {pct:5.1} %  {f}",
+                    c / calls,
+                    i / calls
+                );
+            }
+        }
         // Per call: the steps' mix is divided by their number.
         let mix = |e: &propnet_firmware_sim::cycles::Estimate, calls: u64| {
             e.mix
@@ -121,6 +142,8 @@ fn main() {
                 "mpc_tick_budget_cycles": tick_budget,
                 "step_mix": mix(step, STEPS),
                 "mpc_tick_mix": mix(mpc, 1),
+                "step_functions": top(step, STEPS),
+                "mpc_tick_functions": top(mpc, 1),
             }),
         );
     }

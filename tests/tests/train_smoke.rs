@@ -389,3 +389,51 @@ fn select_pools_the_sets_and_checks_them_first() {
         assert!(!called, "nothing is scored before the inputs are checked");
     }
 }
+
+/// A fine-tuning's weight average starts at the initial weights: after one epoch it is
+/// `β init + (1 - β) w`, not the epoch's weights `w`.
+#[test]
+fn a_fine_tunings_weight_average_starts_at_the_initial_weights() {
+    let (dir, data) = scratch(
+        "propnet-smoke-avg",
+        "cradle.safetensors",
+        generate_cradle(6, 5, false).unwrap(),
+    );
+    let weights = |p: &std::path::Path| {
+        let b = propnet_train::blobio::AlignedBlob::read(p).unwrap();
+        propnet_core::blob::parse(b.bytes())
+            .unwrap()
+            .weights
+            .to_vec()
+    };
+    let init = dir.join("init.pnb");
+    let base = TrainConfig {
+        epochs: 1,
+        iters: 20,
+        unroll: 1,
+        ..tiny(Scene::Cradle, &data)
+    };
+    train(base.clone(), &init, false, false).unwrap();
+    let out = dir.join("tuned.pnb");
+    let beta = 0.75;
+    let cfg = TrainConfig {
+        init: Some(init.clone()),
+        average: beta,
+        seed: 4,
+        ..base
+    };
+    train(cfg, &out, false, false).unwrap();
+    let ckpt = dir.join("tuned.pnb.ckpt");
+    let (w0, w1, avg) = (
+        weights(&init),
+        weights(&ckpt.join("last-e1.pnb")),
+        weights(&ckpt.join("avg-e1.pnb")),
+    );
+    assert_ne!(w0, w1, "the epoch trained");
+    let want: Vec<f32> = w0
+        .iter()
+        .zip(&w1)
+        .map(|(&a, &w)| (beta * a as f64 + (1.0 - beta) * w as f64) as f32)
+        .collect();
+    assert_eq!(avg, want);
+}

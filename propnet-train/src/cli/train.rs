@@ -86,7 +86,8 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Validate, select and export an average of the weights over epochs,
-    /// `avg = β avg + (1 - β) w` after each epoch, with this β (0: the raw weights).
+    /// `avg = β avg + (1 - β) w` after each epoch, with this β (0: the raw weights); with
+    /// --init it starts at the initial weights.
     #[arg(long, default_value_t = 0.0)]
     pub average: f64,
     /// Continue from OUT.ckpt/ (its saved config is used, except --epochs and --average); an

@@ -207,7 +207,8 @@ pub struct TrainConfig {
     /// The decay β of an average of the weights over epochs (after each
     /// epoch `avg = β avg + (1 - β) w`); the average is what is validated, selected and
     /// exported, and training goes on from the raw weights. 0: no average (the raw weights
-    /// are validated).
+    /// are validated). It starts at the first epoch's weights, or at `init`'s when
+    /// fine-tuning.
     #[serde(default)]
     pub average: f64,
 }
@@ -582,6 +583,12 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let rels = data.relations(cfg.rope_graph)?;
     let device = Device::flex().autodiff();
+    // A fine-tuning's weight average starts at the initial weights, so the average moves away
+    // from the model it refines by `1 - β` per epoch instead of jumping to the first epoch's.
+    let init_average = match (&init, cfg.average > 0.0 && !resume) {
+        (Some((_, w)), true) => Some(w.clone()),
+        _ => None,
+    };
     let fresh = || match init {
         Some((_, w)) => w,
         None => crate::synth::random_weights(&spec, cfg.seed),
@@ -593,7 +600,7 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
             let b = AlignedBlob::read(&dir.join(f))?;
             Some(propnet_core::blob::parse(b.bytes())?.weights.to_vec())
         }
-        _ => None,
+        _ => init_average,
     };
 
     let unroll = cfg.unroll.max(1);

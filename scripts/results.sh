@@ -48,6 +48,10 @@ accuracy() {
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train.safetensors" --from 66 --json
     rec accuracy-cradle-propnet-extra500 --note "original simulator; the test split of the cradle runs: never trained or selected on" -- \
         propnet eval --model models/cradle-propnet.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
+    rec accuracy-cradle-mcu-extra500 --note "original simulator; the test split of the cradle runs: never trained or selected on" -- \
+        propnet eval --model models/cradle-mcu.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
+    rec accuracy-cradle-mcu-long215-extra500 --note "original simulator; the test split of the cradle runs, never trained or selected on: runs/cradle-mcu's epoch-215 weight average (its best validation, 0.7735 mean, 0.1887 median on cradle_train 100-199); not shipped: its rollouts diverge from most of the cradle planner's states in the firmware loop" -- \
+        propnet eval --model runs/cradle-mcu/cradle-mcu.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-cradle-authors-extra500 --note "original simulator; the test split of the cradle runs" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-rope-authors-valid600 --note "original simulator; the rope-long run's validation split (rope_train 600-699)" -- \
@@ -62,6 +66,8 @@ accuracy() {
         propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 760 --json
     rec accuracy-rope-authors-train700 --note "original simulator; the rope test split (rope_train 700-799): never trained or selected on by the rope runs to come (the shipped rope models saw 0-759)" -- \
         propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 700 --json
+    rec accuracy-rope-long188-train700 --note "original simulator; the rope-long run's epoch-188 weight average (runs/rope-u5/init.pnb, the best validation mean of the rope runs: 51.44, median 13.27 on rope_train 600-699) on the rope runs' test split, never trained or selected on; not shipped" -- \
+        propnet eval --model runs/rope-u5/init.pnb --data "$D/rope_train.safetensors" --from 700 --json
     for m in models/rope-propnet.pnb target/authors/rope.pnb; do
         local l; l=$(basename "$m" .pnb); [ "$l" = rope ] && l=authors || l=propnet
         rec accuracy-rope-$l-selstart200 --note "our generator from the held-out starts; used to select" -- \

@@ -69,9 +69,13 @@ mod tests {
         assert_eq!(m4_cycles(Work::default()), 0);
         assert_eq!(m4_cycles(w(1000, 0, 0, 0)), A_MILLI);
         assert_eq!(m4_cycles(w(0, 1000, 0, 0)), B_MILLI);
-        let f = m4_cycles(w(1000, 100, 0, 0));
+        // A backward pass costs κ times its forward pass; the sum of the thousandths is
+        // rounded down once.
+        let milli = 1000 * A_MILLI + 100 * B_MILLI; // the forward pass, in thousandths
+        assert_eq!(m4_cycles(w(1000, 100, 0, 0)), milli / 1000);
         let fb = m4_cycles(w(1000, 100, 1000, 100));
-        assert_eq!(fb, f + f * KAPPA_MILLI / 1000);
+        assert_eq!(fb, (milli + milli * KAPPA_MILLI / 1000) / 1000);
+        assert!(fb > 3 * (milli / 1000), "κ > 2");
         assert_eq!(
             m4_cycles(w(u64::MAX, u64::MAX, u64::MAX, u64::MAX)),
             u64::MAX

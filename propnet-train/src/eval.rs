@@ -4,7 +4,7 @@
 //! and the roller's error one and ten steps ahead ([`eval_box`]).
 
 use crate::error::{HostError, Result};
-use crate::run::{self, median, position_mse, Drive};
+use crate::run::{self, is_divergence, median, position_mse, Drive, DIVERGED_MSE};
 use crate::scene::{self, Scene, CRADLE_N, CRADLE_R, ROPE_N, ROPE_R};
 use crate::tensors::TensorFile;
 use propnet_core::{Model, ModelKind};
@@ -15,7 +15,8 @@ use std::path::Path;
 pub struct EvalReport {
     /// The scene the model's layout belongs to.
     pub scene: Scene,
-    /// MSE of each rollout evaluated, in dataset order.
+    /// MSE of each rollout evaluated, in dataset order; a diverged rollout (its state became
+    /// non-finite, and the core stopped it) is [`DIVERGED_MSE`].
     pub mse: Vec<f64>,
 }
 
@@ -30,14 +31,20 @@ impl EvalReport {
         median(&self.mse)
     }
 
-    /// JSON summary: `scene`, `rollouts`, `mse_mean`, `mse_median`, and `mse`, each
-    /// rollout's MSE in dataset order.
+    /// Rollouts that diverged.
+    pub fn diverged(&self) -> usize {
+        self.mse.iter().filter(|&&m| m >= DIVERGED_MSE).count()
+    }
+
+    /// JSON summary: `scene`, `rollouts`, `mse_mean`, `mse_median`, `diverged`, and `mse`,
+    /// each rollout's MSE in dataset order.
     pub fn json(&self) -> serde_json::Value {
         serde_json::json!({
             "scene": self.scene.name(),
             "rollouts": self.mse.len(),
             "mse_mean": self.mean(),
             "mse_median": self.median(),
+            "diverged": self.diverged(),
             "mse": self.mse,
         })
     }
@@ -181,16 +188,21 @@ pub fn eval_file(
                 let mut g = scene::cradle_graph()?;
                 run::with_engine::<CRADLE_N, CRADLE_R, { run::CRADLE_F }, _>(model.clone(), |e| {
                     run::rollout(e, &mut g, &truth[..n * s], &drive, t_len)
-                })?
+                })
             }
             _ => {
                 let mut g = scene::rope_graph(n - 2, graph)?;
                 run::with_engine::<ROPE_N, ROPE_R, { run::ROPE_F }, _>(model.clone(), |e| {
                     run::rollout(e, &mut g, &truth[..n * s], &drive, t_len)
-                })?
+                })
             }
         };
-        Ok(position_mse(&traj, truth, s, 2))
+        // A rollout that diverged is the worst result, not a failed evaluation.
+        match traj {
+            Ok(traj) => Ok(position_mse(&traj, truth, s, 2)),
+            Err(e) if is_divergence(&e) => Ok(DIVERGED_MSE),
+            Err(e) => Err(e),
+        }
     };
     for r in crate::dataset::parallel_map(count, &bar, run_one) {
         mse.push(r?);
@@ -394,5 +406,27 @@ mod tests {
         assert!(err.contains("chain") && err.contains("full"), "{err}");
         assert!(run(&full, c).is_err());
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A diverged rollout is counted, as the worst MSE, and only the core's non-finite
+    /// refusals are divergences (any other error still fails the evaluation).
+    #[test]
+    fn diverged_rollouts_are_counted_not_fatal() {
+        let r = EvalReport {
+            scene: Scene::Cradle,
+            mse: vec![2.0, DIVERGED_MSE, 1.0],
+        };
+        assert_eq!(r.diverged(), 1);
+        assert_eq!(r.median(), 2.0);
+        assert_eq!(r.json()["diverged"], 1);
+        let core = |e| HostError::Core(e);
+        assert!(is_divergence(&core(propnet_core::Error::OutputNotFinite {
+            index: 1
+        })));
+        assert!(is_divergence(&core(propnet_core::Error::InputNotFinite {
+            index: 0
+        })));
+        assert!(!is_divergence(&core(propnet_core::Error::CallWrongKind)));
+        assert!(!is_divergence(&HostError::Input("x".into())));
     }
 }

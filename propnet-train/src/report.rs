@@ -480,19 +480,32 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             let mse = numbers(&n.record.output["mse"]);
             let med = median(&mse);
             let tail = mse.iter().filter(|&&x| x > 10.0 * med).count();
-            let max = mse.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let mean = mse.iter().sum::<f64>() / mse.len().max(1) as f64;
+            // Diverged rollouts (`DIVERGED_MSE`) are counted apart: the mean and the max are
+            // of the others.
+            let finite: Vec<f64> = mse
+                .iter()
+                .copied()
+                .filter(|&x| x < crate::run::DIVERGED_MSE)
+                .collect();
+            let diverged = mse.len() - finite.len();
+            let max = finite.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let mean = finite.iter().sum::<f64>() / finite.len().max(1) as f64;
+            let (mean, max) = match diverged {
+                0 => (num(mean), num(max)),
+                k => (
+                    format!("{} ({k} diverged, not in it)", num(mean)),
+                    format!("{} (and {k} diverged)", num(max)),
+                ),
+            };
             let _ = writeln!(
                 s,
-                "| {} on {} | {} | {} | {} | {}/{} | {} | {} |",
+                "| {} on {} | {} | {mean} | {} | {}/{} | {max} | {} |",
                 model_label(&n.record),
                 set_label(&n.record),
                 mse.len(),
-                num(mean),
                 num(med),
                 tail,
                 mse.len(),
-                num(max),
                 n.record.note.as_deref().unwrap_or("")
             );
             let mut sorted = mse.clone();
@@ -1027,10 +1040,29 @@ fn mean_median(records: &[Named], name: &str) -> String {
     };
     let o = &n.record.output;
     let get = |a: &str, b: &str| o.get(a).or_else(|| o.get(b)).and_then(Value::as_f64);
+    // Diverged rollouts (`eval`'s `diverged`, each counted as `DIVERGED_MSE`) are named
+    // apart: the mean given is of the others.
+    let mses: Vec<f64> = o
+        .get("mse")
+        .and_then(Value::as_array)
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default();
+    let diverged = o.get("diverged").and_then(Value::as_u64).unwrap_or(0);
+    let finite: Vec<f64> = mses
+        .iter()
+        .copied()
+        .filter(|&m| m < crate::run::DIVERGED_MSE)
+        .collect();
     match (
         get("mse_mean", "rollout_mse_mean"),
         get("mse_median", "rollout_mse_median"),
     ) {
+        (Some(_), Some(b)) if diverged > 0 && !finite.is_empty() => format!(
+            "{} ({}), {diverged} of {} diverged (not in the mean)",
+            num(finite.iter().sum::<f64>() / finite.len() as f64),
+            num(b),
+            mses.len()
+        ),
         (Some(a), Some(b)) => format!("{} ({})", num(a), num(b)),
         _ => "—".into(),
     }
@@ -1392,6 +1424,28 @@ mod tests {
             note: None,
             output,
         }
+    }
+
+    /// A record with diverged rollouts names them, and its mean is of the others.
+    #[test]
+    fn diverged_rollouts_are_named_apart_from_the_mean() {
+        let d = crate::run::DIVERGED_MSE;
+        let out = |diverged: u64, mse: Vec<f64>| {
+            let records = vec![Named {
+                name: "acc".into(),
+                record: rec(
+                    "propnet eval --json",
+                    serde_json::json!({"mse_mean": 1.0, "mse_median": 2.0,
+                                        "diverged": diverged, "mse": mse}),
+                ),
+            }];
+            mean_median(&records, "acc")
+        };
+        assert_eq!(
+            out(1, vec![1.0, d, 3.0]),
+            "2.000 (2.000), 1 of 3 diverged (not in the mean)"
+        );
+        assert_eq!(out(0, vec![1.0, 3.0]), "1.000 (2.000)");
     }
 
     /// The accuracy table computes median and tail from the per-rollout MSEs, and every

@@ -36,6 +36,21 @@ pub fn boxed_workspace<const N: usize, const R: usize, const F: usize>() -> Box<
     }
 }
 
+/// The MSE a diverged rollout (one whose state the core refused as non-finite) counts as:
+/// worse than any finite one, and a number JSON can hold (it has no infinity).
+pub const DIVERGED_MSE: f64 = 1e30;
+
+/// Whether `e` is a rollout's divergence: the core refused a non-finite state or output.
+pub fn is_divergence(e: &crate::error::HostError) -> bool {
+    matches!(
+        e,
+        crate::error::HostError::Core(
+            propnet_core::Error::OutputNotFinite { .. }
+                | propnet_core::Error::InputNotFinite { .. }
+        )
+    )
+}
+
 /// Position MSE of a rollout `pred` against `truth`, both `(T, n, state)` with positions in
 /// the first `pos` state columns: mean over every step, object and coordinate.
 pub fn position_mse(pred: &[f32], truth: &[f32], state: usize, pos: usize) -> f64 {

@@ -51,8 +51,15 @@ pub fn run(args: Args) -> Result<(), HostError> {
         return Ok(());
     }
     let r = eval::eval(&m, &data, from, limit, rope_graph, !json)?;
+    let diverged = match r.diverged() {
+        0 => String::new(),
+        k => format!(
+            " ({k} diverged, each counted as MSE {:e})",
+            propnet_train::run::DIVERGED_MSE
+        ),
+    };
     let line = format!(
-        "eval {}: {} rollouts from {from}, MSE mean {:.4} median {:.4}\n",
+        "eval {}: {} rollouts from {from}, MSE mean {:.4} median {:.4}{diverged}\n",
         r.scene.name(),
         r.mse.len(),
         r.mean(),

@@ -755,12 +755,12 @@ impl epochs::Trainee for Dynamics<'_> {
             self.valid_data.t,
             cfg.rope_graph,
         )?;
-        // A diverged rollout counts as 1e30 (JSON cannot hold infinity).
-        let val = (mses.iter().sum::<f64>() / mses.len().max(1) as f64).min(1e30);
-        let val = if val.is_nan() { 1e30 } else { val };
+        // A diverged rollout counts as `DIVERGED_MSE` (JSON cannot hold infinity).
+        let val = (mses.iter().sum::<f64>() / mses.len().max(1) as f64).min(run::DIVERGED_MSE);
+        let val = if val.is_nan() { run::DIVERGED_MSE } else { val };
         // The typical rollout, printed beside the mean that selects (heavy tails: a few
         // diverging rollouts make the mean, the median says how accurate the rest are).
-        let med = run::median(&mses).min(1e30);
+        let med = run::median(&mses).min(run::DIVERGED_MSE);
         let eval_net = Net::from_weights(spec, raw, self.plain);
         let mut vloss = 0.0;
         let n = self.valid_one_step.len();

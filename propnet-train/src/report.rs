@@ -1442,10 +1442,10 @@ mod tests {
             mean_median(&records, "acc")
         };
         assert_eq!(
-            out(1, vec![1.0, d, 3.0]),
-            "2.000 (2.000), 1 of 3 diverged (not in the mean)"
+            out(1, vec![1.5, d, 3.5]),
+            "2.500 (2), 1 of 3 diverged (not in the mean)"
         );
-        assert_eq!(out(0, vec![1.0, 3.0]), "1.000 (2.000)");
+        assert_eq!(out(0, vec![1.5, 3.5]), "1 (2)");
     }
 
     /// The accuracy table computes median and tail from the per-rollout MSEs, and every

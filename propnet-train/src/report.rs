@@ -480,14 +480,8 @@ pub fn render(records: &[Named], manifest: &Manifest, root: &Path) -> Rendered {
             let mse = numbers(&n.record.output["mse"]);
             let med = median(&mse);
             let tail = mse.iter().filter(|&&x| x > 10.0 * med).count();
-            // Diverged rollouts (`DIVERGED_MSE`) are counted apart: the mean and the max are
-            // of the others.
-            let finite: Vec<f64> = mse
-                .iter()
-                .copied()
-                .filter(|&x| x < crate::run::DIVERGED_MSE)
-                .collect();
-            let diverged = mse.len() - finite.len();
+            // Diverged rollouts are counted apart: the mean and the max are of the others.
+            let (finite, diverged) = split_diverged(&mse);
             let max = finite.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let mean = finite.iter().sum::<f64>() / finite.len().max(1) as f64;
             let (mean, max) = match diverged {
@@ -1033,6 +1027,18 @@ fn accuracy(records: &[Named], n: &Named) -> String {
     }
 }
 
+/// The rollouts of `mse` that did not diverge (`eval` counts a diverged one as
+/// [`crate::run::DIVERGED_MSE`]), and how many did.
+fn split_diverged(mse: &[f64]) -> (Vec<f64>, usize) {
+    let finite: Vec<f64> = mse
+        .iter()
+        .copied()
+        .filter(|&m| m < crate::run::DIVERGED_MSE)
+        .collect();
+    let diverged = mse.len() - finite.len();
+    (finite, diverged)
+}
+
 /// "mean (median)" of a rollout-accuracy record (`eval` or `check-reference`), or "—".
 fn mean_median(records: &[Named], name: &str) -> String {
     let Some(n) = records.iter().find(|n| n.name == name) else {
@@ -1040,19 +1046,13 @@ fn mean_median(records: &[Named], name: &str) -> String {
     };
     let o = &n.record.output;
     let get = |a: &str, b: &str| o.get(a).or_else(|| o.get(b)).and_then(Value::as_f64);
-    // Diverged rollouts (`eval`'s `diverged`, each counted as `DIVERGED_MSE`) are named
-    // apart: the mean given is of the others.
+    // Diverged rollouts are named apart: the mean given is of the others.
     let mses: Vec<f64> = o
         .get("mse")
         .and_then(Value::as_array)
         .map(|a| a.iter().filter_map(Value::as_f64).collect())
         .unwrap_or_default();
-    let diverged = o.get("diverged").and_then(Value::as_u64).unwrap_or(0);
-    let finite: Vec<f64> = mses
-        .iter()
-        .copied()
-        .filter(|&m| m < crate::run::DIVERGED_MSE)
-        .collect();
+    let (finite, diverged) = split_diverged(&mses);
     match (
         get("mse_mean", "rollout_mse_mean"),
         get("mse_median", "rollout_mse_median"),

@@ -318,6 +318,30 @@ pub fn spec_for(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
     Ok(spec.with_relations(relations_of(cfg, scene)))
 }
 
+/// The weight average a run starts from, when `cfg` averages: a resumed run's saved one; a
+/// fine-tuning's starts at the initial weights `init`, so the average moves away from the
+/// model it refines by `1 - β` per epoch instead of jumping to the first epoch's; otherwise
+/// none yet (the first epoch's weights start it).
+pub(crate) fn start_average(
+    dir: &Path,
+    cfg: &TrainConfig,
+    state: &TrainState,
+    resume: bool,
+    init: Option<Vec<f32>>,
+) -> Result<Option<Vec<f32>>> {
+    if cfg.average <= 0.0 {
+        return Ok(None);
+    }
+    match &state.average_file {
+        Some(f) => {
+            let b = AlignedBlob::read(&dir.join(checked_name(f)?))?;
+            Ok(Some(propnet_core::blob::parse(b.bytes())?.weights.to_vec()))
+        }
+        None if !resume => Ok(init),
+        None => Ok(None),
+    }
+}
+
 /// The relation layout of the graphs `cfg` trains on (recorded in the blob).
 fn relations_of(cfg: &TrainConfig, scene: Scene) -> Relations {
     match scene {
@@ -583,25 +607,17 @@ pub fn train(cfg: TrainConfig, out: &Path, resume: bool, progress: bool) -> Resu
     let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let rels = data.relations(cfg.rope_graph)?;
     let device = Device::flex().autodiff();
-    // A fine-tuning's weight average starts at the initial weights, so the average moves away
-    // from the model it refines by `1 - β` per epoch instead of jumping to the first epoch's.
-    let init_average = match (&init, cfg.average > 0.0 && !resume) {
-        (Some((_, w)), true) => Some(w.clone()),
-        _ => None,
-    };
+    // A copy of the initial weights only where they start an average.
+    let init_weights = init
+        .as_ref()
+        .filter(|_| cfg.average > 0.0 && !resume)
+        .map(|(_, w)| w.clone());
     let fresh = || match init {
         Some((_, w)) => w,
         None => crate::synth::random_weights(&spec, cfg.seed),
     };
     let (net, state, optim) = start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
-    let average = match (&state.average_file, cfg.average > 0.0) {
-        (Some(f), true) => {
-            let f = checked_name(f)?;
-            let b = AlignedBlob::read(&dir.join(f))?;
-            Some(propnet_core::blob::parse(b.bytes())?.weights.to_vec())
-        }
-        _ => init_average,
-    };
+    let average = start_average(&dir, &cfg, &state, resume, init_weights)?;
 
     let unroll = cfg.unroll.max(1);
     if unroll >= data.t {

@@ -484,6 +484,11 @@ pub fn train_partial(
     };
     let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let device = Device::flex().autodiff();
+    // A copy of the initial weights only where they start an average.
+    let init_weights = init
+        .as_ref()
+        .filter(|_| cfg.average > 0.0 && !resume)
+        .map(|(_, w)| w.clone());
     let fresh = || match init {
         Some((_, w)) => w,
         None => crate::synth::random_weights(&spec, cfg.seed),
@@ -508,14 +513,7 @@ pub fn train_partial(
         valid_batches: &valid_batches,
         plain: &plain,
     };
-    // The average, when a resumed run has one and the config averages.
-    let average = match (&state.average_file, cfg.average > 0.0) {
-        (Some(f), true) => {
-            let b = AlignedBlob::read(&dir.join(super::checked_name(f)?))?;
-            Some(propnet_core::blob::parse(b.bytes())?.weights.to_vec())
-        }
-        _ => None,
-    };
+    let average = super::start_average(&dir, &cfg, &state, resume, init_weights)?;
     let run = super::epochs::Run {
         cfg: &cfg,
         dir: &dir,

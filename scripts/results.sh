@@ -25,6 +25,7 @@ data() {
             --stat "$A/${s}_stat.safetensors" --out target/authors/$s.pnb
     done
     "$P" generate --scene cradle --rollouts 200 --seed 2028 --out target/data/cradle_valid2028.safetensors
+    "$P" generate --scene cradle --rollouts 1000 --seed 5101 --out target/data/cradle_valid5101.safetensors
     "$P" generate --scene rope --rollouts 200 --seed 7100 --start-from "$D/rope_train.safetensors" \
         --start-skip 760 --out target/data/rope_selstart200.safetensors
 }
@@ -42,6 +43,8 @@ accuracy() {
         rec accuracy-cradle-$m-gen2028 --note "$gen" -- propnet eval --model models/cradle-$m.pnb \
             --data target/data/cradle_valid2028.safetensors --limit 100 --json
     done
+    rec accuracy-cradle-mcu-gen5101 --note "our generator, seed 5101, 1000 rollouts: how often the model's rollout diverges (the core refuses a non-finite output)" -- \
+        propnet eval --model models/cradle-mcu.pnb --data target/data/cradle_valid5101.safetensors --json
     rec accuracy-cradle-authors-gen2028 --note "$gen" -- propnet eval --model target/authors/cradle.pnb \
         --data target/data/cradle_valid2028.safetensors --limit 100 --json
     rec accuracy-cradle-authors-train66 --note "original simulator; never trained or selected on" -- \
@@ -50,8 +53,6 @@ accuracy() {
         propnet eval --model models/cradle-propnet.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-cradle-mcu-extra500 --note "original simulator; the test split of the cradle runs: never trained or selected on" -- \
         propnet eval --model models/cradle-mcu.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
-    rec accuracy-cradle-mcu-long215-extra500 --note "original simulator; the test split of the cradle runs, never trained or selected on: runs/cradle-mcu's epoch-215 weight average (its best validation, 0.7735 mean, 0.1887 median on cradle_train 100-199); not shipped: its rollouts diverge from most of the cradle planner's states in the firmware loop" -- \
-        propnet eval --model runs/cradle-mcu/cradle-mcu.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-cradle-authors-extra500 --note "original simulator; the test split of the cradle runs" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
     rec accuracy-rope-authors-valid600 --note "original simulator; the rope-long run's validation split (rope_train 600-699)" -- \
@@ -131,6 +132,9 @@ curves() {
     rec curve-cradle-long --note "the run that made models/cradle-propnet.pnb; validation = cradle_train 100-199, held out from training; the authors at the 440 M samples of their schedule" -- propnet curve --run runs/history/cradle-long \
         --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 10 \
         --png docs/figures/curve-cradle-propnet.png --speed-png docs/figures/speed-cradle-propnet.png --json
+    rec curve-cradle-mcu --note "the run that made models/cradle-mcu.pnb (runs/history/cradle-mcu); validation = cradle_train 100-199, held out from training (a diverged rollout counts as MSE 1e30); the authors' published-size checkpoint at the 440 M samples of their schedule" -- \
+        propnet curve --run runs/history/cradle-mcu --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 20 \
+        --png docs/figures/curve-cradle-mcu.png --speed-png docs/figures/speed-cradle-mcu.png --json
     rec curve-rope-long --note "the one-step rope run (runs/history/rope-long), whose epoch-188 average starts runs/rope-u5; validation = rope_train 600-699, held out from training; the authors at the 150 M samples of their schedule" -- \
         propnet curve --run runs/history/rope-long --reference "authors=150e6=results/accuracy-rope-authors-valid600.json" \
         --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
@@ -158,6 +162,8 @@ mainjob() {
 control() {
     rec control-cradle "${LOAD[@]}" -- propnet control --task cradle --model PropNet=models/cradle-propnet.pnb \
         --model IN=models/cradle-in.pnb --model authors=target/authors/cradle.pnb --json
+    rec control-cradle-mcu "${LOAD[@]}" --note "the paper's cradle protocol with the microcontroller model on the host (same planner and targets as control-cradle)" -- \
+        propnet control --task cradle --model MCU=models/cradle-mcu.pnb --json
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json

@@ -4,12 +4,12 @@
 //!
 //! The cost model charges each forward pass `A` cycles per multiply-add and `B` per layer
 //! output (bias, activation, store and the row's gather and scatter), and each backward pass
-//! `KAPPA` times what its forward pass costs ([`Work`] counts both). The three constants are
-//! fitted to the cycles that `propnet-firmware-sim/src/cycles.rs` estimates from the
-//! firmware's execution under QEMU for the shipped microcontroller models (`results/
-//! firmware-cycles.json`: a `cradle-mcu` and a `rope-mcu` step give `A` and `B`, their MPC
-//! ticks `KAPPA`); `tests/tests/clock.rs` repeats the fit from that record and requires the
-//! constants below and each of the four predictions to match it.
+//! `A_BACK` per multiply-add and `B_BACK` per layer output ([`Work`] counts both). The four
+//! constants are fitted to the cycles that `propnet-firmware-sim/src/cycles.rs` estimates
+//! from the firmware's execution under QEMU for the shipped microcontroller models
+//! (`results/firmware-cycles.json`: a `cradle-mcu` and a `rope-mcu` step give `A` and `B`,
+//! what their MPC ticks leave gives `A_BACK` and `B_BACK`); `tests/tests/clock.rs` repeats
+//! the fit from that record and requires the constants below to match it.
 
 use propnet_core::Work;
 
@@ -28,23 +28,30 @@ pub const TICK_CYCLES: u64 = M4_HZ / TICK_HZ;
 pub const CRADLE_PLAN_CYCLES: u64 = 10 * M4_HZ;
 
 /// Cycles per multiply-add of a forward pass, in thousandths.
-pub const A_MILLI: u64 = 2_674;
+pub const A_MILLI: u64 = 3_026;
 
 /// Cycles per layer output of a forward pass, in thousandths.
-pub const B_MILLI: u64 = 61_453;
+pub const B_MILLI: u64 = 47_957;
 
-/// A backward pass's cost per unit of its forward pass's, in thousandths.
-pub const KAPPA_MILLI: u64 = 2_245;
+/// Cycles per multiply-add of a backward pass, in thousandths.
+pub const A_BACK_MILLI: u64 = 5_985;
+
+/// Cycles per layer output of a backward pass, in thousandths.
+pub const B_BACK_MILLI: u64 = 146_101;
 
 /// The estimated Cortex-M4F cycles of `work` (integer arithmetic: the same number on every
 /// host and target).
 pub fn m4_cycles(work: Work) -> u64 {
-    let pass = |macs: u64, outputs: u64| {
-        u128::from(A_MILLI) * u128::from(macs) + u128::from(B_MILLI) * u128::from(outputs)
+    let pass = |(a, b): (u64, u64), macs: u64, outputs: u64| {
+        u128::from(a) * u128::from(macs) + u128::from(b) * u128::from(outputs)
     };
-    let forward = pass(work.forward_macs, work.forward_outputs);
-    let backward = pass(work.backward_macs, work.backward_outputs);
-    let milli = forward + backward * u128::from(KAPPA_MILLI) / 1000;
+    let forward = pass((A_MILLI, B_MILLI), work.forward_macs, work.forward_outputs);
+    let backward = pass(
+        (A_BACK_MILLI, B_BACK_MILLI),
+        work.backward_macs,
+        work.backward_outputs,
+    );
+    let milli = forward + backward;
     u64::try_from(milli / 1000).unwrap_or(u64::MAX)
 }
 
@@ -69,13 +76,18 @@ mod tests {
         assert_eq!(m4_cycles(Work::default()), 0);
         assert_eq!(m4_cycles(w(1000, 0, 0, 0)), A_MILLI);
         assert_eq!(m4_cycles(w(0, 1000, 0, 0)), B_MILLI);
-        // A backward pass costs κ times its forward pass; the sum of the thousandths is
-        // rounded down once.
+        assert_eq!(m4_cycles(w(0, 0, 1000, 0)), A_BACK_MILLI);
+        assert_eq!(m4_cycles(w(0, 0, 0, 1000)), B_BACK_MILLI);
+        // The sum of the thousandths is rounded down once.
         let milli = 1000 * A_MILLI + 100 * B_MILLI; // the forward pass, in thousandths
         assert_eq!(m4_cycles(w(1000, 100, 0, 0)), milli / 1000);
+        let back = 1000 * A_BACK_MILLI + 100 * B_BACK_MILLI;
         let fb = m4_cycles(w(1000, 100, 1000, 100));
-        assert_eq!(fb, (milli + milli * KAPPA_MILLI / 1000) / 1000);
-        assert!(fb > 3 * (milli / 1000), "κ > 2");
+        assert_eq!(fb, (milli + back) / 1000);
+        assert!(
+            fb > 2 * (milli / 1000),
+            "a backward pass costs more than its forward"
+        );
         assert_eq!(
             m4_cycles(w(u64::MAX, u64::MAX, u64::MAX, u64::MAX)),
             u64::MAX

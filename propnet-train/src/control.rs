@@ -81,11 +81,14 @@ pub struct CradleOutcome {
     pub model_cost: f32,
     /// Right ball's peak height in the ground-truth simulator from the found angle.
     pub achieved: f64,
+    /// Planning rollouts (scan angles, Adam iterations, the final evaluation) that diverged
+    /// (the planner skips or backs off from them).
+    pub diverged: usize,
 }
 
 use propnet_core::control::CheckpointedRollout;
 pub use propnet_tasks::cradle::true_peak;
-use propnet_tasks::cradle::AnglePlanner;
+use propnet_tasks::cradle::{is_divergence, AnglePlanner};
 
 /// The cradle planner's rollout: every state of the horizon kept (the host configuration).
 type CradleRollout = CheckpointedRollout<CRADLE_N, CRADLE_R, CRADLE_HORIZON, 1>;
@@ -119,12 +122,20 @@ pub fn run_cradle(
             start,
             task.lr,
         )?;
-        p.scan(&scan_angles(task.scan))?;
+        let mut diverged = p.scan(&scan_angles(task.scan))?;
+        // A diverged rollout is counted and planning goes on (the planner backs off).
+        let mut tolerate = |r: std::result::Result<f32, propnet_core::Error>| match r {
+            Err(e) if is_divergence(&e) => {
+                diverged += 1;
+                Ok(())
+            }
+            r => r.map(|_| ()),
+        };
         for _ in 0..task.iters {
-            p.iterate()?;
+            tolerate(p.iterate())?;
             iters += 1;
         }
-        p.evaluate()?;
+        tolerate(p.evaluate())?;
         let (angle, cost) = p.best();
         let found_deg = (angle as f64).to_degrees();
         out.push(CradleOutcome {
@@ -133,6 +144,7 @@ pub fn run_cradle(
             found_deg,
             model_cost: cost,
             achieved: true_peak(found_deg, CRADLE_HORIZON),
+            diverged,
         });
         progress.inc(1);
     }
@@ -326,6 +338,7 @@ pub fn cradle_report(
         },
     );
     let mut found_first = Vec::new();
+    let mut notes = String::new();
     for ((label, _), r) in blobs.iter().zip(results) {
         let (out, per_iter) = r?;
         if let Some(o) = out.first() {
@@ -348,6 +361,12 @@ pub fn cradle_report(
             "| {label} | {mse:.2} | {med:.2} | {h_rmse:.2} | {:.1} |\n",
             per_iter * 1e3
         ));
+        let diverged: usize = out.iter().map(|o| o.diverged).sum();
+        if diverged > 0 {
+            notes.push_str(&format!(
+                "{label}: {diverged} planning rollouts diverged (skipped or backed off from)\n"
+            ));
+        }
         js.insert(
             label.clone(),
             serde_json::json!({
@@ -357,8 +376,13 @@ pub fn cradle_report(
                 "ms_per_iteration": per_iter * 1e3,
                 "found_deg": out.iter().map(|o| o.found_deg).collect::<Vec<_>>(),
                 "true_deg": out.iter().map(|o| o.true_deg).collect::<Vec<_>>(),
+                "diverged_rollouts": diverged,
             }),
         );
+    }
+    if !notes.is_empty() {
+        s.push('\n');
+        s.push_str(&notes);
     }
     s.push_str("\nThe paper: PropNet 3.08, IN 296.66 (deg^2).\n");
     if let Some(path) = gif {

@@ -6,7 +6,7 @@
 
 use propnet_core::control::{Planner, TargetHeight};
 use propnet_core::{Engine, Work, Workspace};
-use propnet_tasks::clock::{m4_cycles, A_MILLI, B_MILLI, KAPPA_MILLI};
+use propnet_tasks::clock::{m4_cycles, A_BACK_MILLI, A_MILLI, B_BACK_MILLI, B_MILLI};
 use propnet_train::blobio::AlignedBlob;
 use serde_json::Value;
 use std::path::Path;
@@ -88,20 +88,20 @@ fn the_m4_clock_is_fitted_to_the_recorded_firmware_cycles() {
     let det = m0 * o1 - m1 * o0;
     let a = (y[0] * o1 - y[1] * o0) / det;
     let b = (m0 * y[1] - m1 * y[0]) / det;
-    // KAPPA from the two ticks: least squares on what their forward work leaves.
+    // A_BACK and B_BACK from what the two ticks leave after their forward work: a 2 x 2
+    // solve on their backward work.
     let cost = |(m, o): (f64, f64)| a * m + b * o;
-    let (mut num, mut den) = (0.0, 0.0);
-    for (i, yi) in y.iter().enumerate().skip(2) {
-        let back = cost(bk(&w[i].2));
-        num += (yi - cost(f(&w[i].2))) * back;
-        den += back * back;
-    }
-    let kappa = num / den;
-    println!("fit: A {a:.4} B {b:.3} KAPPA {kappa:.4}");
+    let (r2, r3) = (y[2] - cost(f(&w[2].2)), y[3] - cost(f(&w[3].2)));
+    let ((m2, o2), (m3, o3)) = (bk(&w[2].2), bk(&w[3].2));
+    let det = m2 * o3 - m3 * o2;
+    let ab = (r2 * o3 - r3 * o2) / det;
+    let bb = (m2 * r3 - m3 * r2) / det;
+    println!("fit: A {a:.4} B {b:.3} A_BACK {ab:.4} B_BACK {bb:.3}");
     for (name, fitted, constant) in [
         ("A_MILLI", a, A_MILLI),
         ("B_MILLI", b, B_MILLI),
-        ("KAPPA_MILLI", kappa, KAPPA_MILLI),
+        ("A_BACK_MILLI", ab, A_BACK_MILLI),
+        ("B_BACK_MILLI", bb, B_BACK_MILLI),
     ] {
         let c = constant as f64 / 1000.0;
         assert!(

@@ -12,9 +12,9 @@ use super::{
 };
 use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
-    fill_rows, gather_add, linear_forward, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
-    mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project, relu_backward,
-    relu_inplace, scatter_add, Layers, Linear,
+    fill_rows, gather_add, linear_forward, matmul_acc, matmul_from, matmul_t_acc, mlp_act_floats,
+    mlp_backward, mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project,
+    relation_pass, relu_backward, relu_inplace, residual_act, scatter_add, Layers, Linear, Start,
 };
 use crate::part::{copy, Part};
 
@@ -197,15 +197,31 @@ pub(crate) fn forward(
             rb
         }; // (mb, wcr)
         let cb = crel.part_mut(k0 * wr..k1 * wr);
-        fill_rows(cb, rp0.b, mb);
-        matmul_acc(cb, cr, wcr, rp0.rows(0, wcr), mb, wcr, wr);
+        matmul_from(
+            cb,
+            Start::Bias(rp0.b),
+            cr,
+            wcr,
+            rp0.rows(0, wcr),
+            mb,
+            wcr,
+            wr,
+        );
     }
 
     // oc = W_c · c_o + b  (the step-invariant part of the object propagator)       (n, wo)
     let op0 = op.first_layer();
     let wo = op0.n_out;
-    fill_rows(oc, op0.b, n);
-    matmul_acc(oc, c_o, wco, op0.rows(0, wco), n, wco, wo);
+    matmul_from(
+        oc,
+        Start::Bias(op0.b),
+        c_o,
+        wco,
+        op0.rows(0, wco),
+        n,
+        wco,
+        wo,
+    );
 
     let e = op.last_layer().n_out;
     let ee = rp.last_layer().n_out;
@@ -219,7 +235,12 @@ pub(crate) fn forward(
             project(p2, h, e, rp0.rows(wcr + e, wcr + 2 * e), n, e, wr); // (n, wr)
         }
         agg.part_mut(..n * ee).fill(0.0);
-        for (k0, k1) in blocks(r) {
+        if rp.len() == 1 {
+            // A one-layer propagator: every relation in one pass, no scratch.
+            let q = (step > 0).then_some((&*p1, &*p2));
+            relation_pass(agg, crel.part(..r * wr), q, g.recv, g.send, wr, rp0.relu);
+        }
+        for (k0, k1) in blocks(r).filter(|_| rp.len() > 1) {
             let mb = k1 - k0;
             let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
             copy(ra.part_mut(..mb * wr), crel.part(k0 * wr..k1 * wr)); // (mb, wr)
@@ -230,8 +251,8 @@ pub(crate) fn forward(
             relation_tail_scatter(ra, rb, rp0, rp.part(1..), mb, recv, agg);
         }
         // h = act(f_O(c_o, agg) + h)                            (n, e)
-        copy(a.part_mut(..n * wo), oc.part(..n * wo));
-        matmul_acc(a, agg, ee, op0.rows(wco, wco + ee), n, ee, wo);
+        let oc = Start::Rows(oc.part(..n * wo));
+        matmul_from(a, oc, agg, ee, op0.rows(wco, wco + ee), n, ee, wo);
         let yv: &[f32] = if op.len() == 1 {
             a
         } else {
@@ -244,12 +265,7 @@ pub(crate) fn forward(
                 b
             }
         };
-        for (hv, yv) in h.part_mut(..n * e).iter_mut().zip(yv.part(..n * e)) {
-            *hv += *yv;
-        }
-        if op_last_relu {
-            relu_inplace(h.part_mut(..n * e));
-        }
+        residual_act(h.part_mut(..n * e), yv.part(..n * e), op_last_relu);
     }
     // out = f_O^out(h)                                             (n, out)
     if pr.len() == 1 {
@@ -353,8 +369,8 @@ fn obj_prop_save(
 ) -> usize {
     let op0 = op.first_layer();
     let wo = op0.n_out;
-    copy(acts.part_mut(..n * wo), oc.part(..n * wo)); // (n, wo)
-    matmul_acc(acts, agg, ee, op0.rows(wco, wco + ee), n, ee, wo);
+    let oc = Start::Rows(oc.part(..n * wo));
+    matmul_from(acts, oc, agg, ee, op0.rows(wco, wco + ee), n, ee, wo); // (n, wo)
     mlp_finish_save(acts, op, n, true);
     mlp_act_floats(op, n) - n * op.last_layer().n_out
 }
@@ -401,11 +417,29 @@ pub(crate) fn backward(
         let mb = blk.1 - blk.0;
         let off = relation_mlp_save(racts, re, (pe1, pe2), None, g, d, blk); // c_r (mb, wcr)
         let cb = crel.part_mut(blk.0 * wr..blk.1 * wr); // (mb, wr)
-        fill_rows(cb, rp0.b, mb);
-        matmul_acc(cb, racts.part(off..), wcr, rp0.rows(0, wcr), mb, wcr, wr);
+        let cr = racts.part(off..);
+        matmul_from(
+            cb,
+            Start::Bias(rp0.b),
+            cr,
+            wcr,
+            rp0.rows(0, wcr),
+            mb,
+            wcr,
+            wr,
+        );
     }
-    fill_rows(oc, op0.b, n); // (n, wo)
-    matmul_acc(oc, co_acts.part(co..), wco, op0.rows(0, wco), n, wco, wo);
+    let c_o = co_acts.part(co..);
+    matmul_from(
+        oc,
+        Start::Bias(op0.b),
+        c_o,
+        wco,
+        op0.rows(0, wco),
+        n,
+        wco,
+        wo,
+    ); // (n, wo)
     hs.part_mut(..ne).fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
     for step in 0..steps {
         let (done, next) = hs.split_at_mut_checked((step + 1) * ne).unwrap_or_default();

@@ -13,9 +13,9 @@ use super::{
 use crate::blob::ModelKind;
 use crate::graph::MAX_REL_ATTR;
 use crate::nn::{
-    fill_rows, gather_add, matmul_acc, matmul_t_acc, mlp_act_floats, mlp_backward,
+    fill_rows, gather_add, matmul_acc, matmul_from, matmul_t_acc, mlp_act_floats, mlp_backward,
     mlp_finish_backward, mlp_finish_save, mlp_forward, mlp_forward_save, project, relu_inplace,
-    scatter_add, Layers, Linear,
+    scatter_add, Layers, Linear, Start,
 };
 use crate::part::{copy, Part};
 
@@ -161,8 +161,7 @@ pub(crate) fn forward(model: &Model<'_>, g: &GraphIn<'_>, arena: &mut [f32], out
         // h_i = f_O^l(x_i, agg_i, h_i)                             (n, e) or the output
         let o0 = obj.first_layer();
         let wo = o0.n_out;
-        fill_rows(a, o0.b, n);
-        matmul_acc(a, g.x, d, o0.rows(0, d), n, d, wo);
+        matmul_from(a, Start::Bias(o0.b), g.x, d, o0.rows(0, d), n, d, wo);
         matmul_acc(a, agg, ee, o0.rows(d, d + ee), n, ee, wo);
         if use_h {
             matmul_acc(a, h, e, o0.rows(d + ee, d + ee + e), n, e, wo);
@@ -297,8 +296,7 @@ fn obj_save(
 ) -> usize {
     let o0 = obj.first_layer();
     let wo = o0.n_out;
-    fill_rows(acts, o0.b, n); // (n, wo)
-    matmul_acc(acts, x, d, o0.rows(0, d), n, d, wo);
+    matmul_from(acts, Start::Bias(o0.b), x, d, o0.rows(0, d), n, d, wo); // (n, wo)
     matmul_acc(acts, agg, ee, o0.rows(d, d + ee), n, ee, wo);
     if let Some((h, e)) = h {
         matmul_acc(acts, h, e, o0.rows(d + ee, d + ee + e), n, e, wo);

@@ -80,14 +80,58 @@ const fn tile_cols(avx512: bool, avx2: bool) -> usize {
 /// Rows per register tile (after the 6-row tiles of AVX2 and AVX-512).
 const TR: usize = 4;
 
+/// Where the accumulators of a product start.
+#[derive(Debug, Clone, Copy)]
+pub enum Start<'a> {
+    /// At the output's values: `out += x · w`.
+    Out,
+    /// At zero: `out = x · w` (the bits of zeroing `out`, then [`Start::Out`]).
+    Zero,
+    /// At a bias row `(no)`, the same for every row: `out = b + x · w` (the bits of
+    /// [`fill_rows`], then [`Start::Out`]).
+    Bias(&'a [f32]),
+    /// At the rows of another buffer `(n, no)`, packed: `out = src + x · w` (the bits of
+    /// copying `src` to `out`, then [`Start::Out`]).
+    Rows(&'a [f32]),
+}
+
+impl<'a> Start<'a> {
+    /// The start of the output rows in `rows` (floats `rows.start * no..`): a
+    /// [`Start::Rows`] source is offset to them.
+    #[inline(always)]
+    fn at(self, floats: core::ops::Range<usize>) -> Self {
+        match self {
+            Start::Rows(src) => Start::Rows(src.part(floats)),
+            s => s,
+        }
+    }
+}
+
 /// `out(n, no) += x(n, ni) · w(ni, no)`; rows of `x` are `xs` apart, rows of `out` packed.
 ///
 /// Each `out[r][j]` accumulates `x[r][k] * w[k][j]` for `k = 0..ni` in order. With the
 /// `std` feature on x86-64 the CPU's widest vectors are chosen at run time (AVX-512, AVX2,
 /// else SSE2: see the crate's "Kernels" section); every choice gives the same bits.
-#[multiversion(targets("x86_64+avx512f+avx2+fma", "x86_64+avx2+fma"))]
+#[inline]
 pub fn matmul_acc(
     out: &mut [f32],
+    x: &[f32],
+    xs: usize,
+    w: &[f32],
+    n: usize,
+    ni: usize,
+    no: usize,
+) {
+    matmul_from(out, Start::Out, x, xs, w, n, ni, no);
+}
+
+/// `out(n, no) = start + x(n, ni) · w(ni, no)`: [`matmul_acc`] with its accumulators
+/// started in registers at `start`, so that a bias or a zero start costs no pass over `out`.
+#[multiversion(targets("x86_64+avx512f+avx2+fma", "x86_64+avx2+fma"))]
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_from(
+    out: &mut [f32],
+    start: Start<'_>,
     x: &[f32],
     xs: usize,
     w: &[f32],
@@ -99,14 +143,16 @@ pub fn matmul_acc(
         target_cfg_f!(target_feature = "avx512f"),
         target_cfg_f!(target_feature = "avx2"),
     );
-    matmul_acc_tiled::<TC>(out, x, xs, w, n, ni, no);
+    matmul_acc_tiled::<TC>(out, start, x, xs, w, n, ni, no);
 }
 
 /// [`matmul_acc`] with register tiles of [`TR`] rows by `TC` columns, compiled with the
 /// target features of its caller.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn matmul_acc_tiled<const TC: usize>(
     out: &mut [f32],
+    start: Start<'_>,
     x: &[f32],
     xs: usize,
     w: &[f32],
@@ -117,7 +163,17 @@ pub(crate) fn matmul_acc_tiled<const TC: usize>(
     debug_assert!(out.len() >= n * no);
     debug_assert!(w.len() >= ni * no);
     debug_assert!(n == 0 || x.len() >= (n - 1) * xs + ni);
-    if ni == 0 || no == 0 {
+    if no == 0 {
+        return;
+    }
+    if ni == 0 {
+        // No products: the output is its start.
+        match start {
+            Start::Out => {}
+            Start::Zero => out.part_mut(..n * no).fill(0.0),
+            Start::Bias(b) => fill_rows(out, b, n),
+            Start::Rows(src) => copy(out.part_mut(..n * no), src.part(..n * no)),
+        }
         return;
     }
     let Some(w) = w.get(..ni * no) else {
@@ -132,7 +188,8 @@ pub(crate) fn matmul_acc_tiled<const TC: usize>(
         let [x0, x1, x2, x3, x4, x5]: [&[f32]; 6] = core::array::from_fn(|rr| row(r + rr));
         let cols = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5);
         let cols = cols.map(|(((((a, b), c), d), e), f)| [*a, *b, *c, *d, *e, *f]);
-        tile_rows::<6, TC, _>(out.part_mut(r * no..(r + 6) * no), cols, w, ni, no);
+        let rows = r * no..(r + 6) * no;
+        tile_rows::<6, TC, _>(out.part_mut(rows.clone()), start.at(rows), cols, w, ni, no);
         r += 6;
     }
     // 4-row tiles; on Arm (32 FPU registers, a 6 x 4 tile spills) a 2-row tile before the
@@ -141,18 +198,21 @@ pub(crate) fn matmul_acc_tiled<const TC: usize>(
         let [x0, x1, x2, x3]: [&[f32]; TR] = core::array::from_fn(|rr| row(r + rr));
         let cols = x0.iter().zip(x1).zip(x2).zip(x3);
         let cols = cols.map(|(((a, b), c), d)| [*a, *b, *c, *d]);
-        tile_rows::<TR, TC, _>(out.part_mut(r * no..(r + TR) * no), cols, w, ni, no);
+        let rows = r * no..(r + TR) * no;
+        tile_rows::<TR, TC, _>(out.part_mut(rows.clone()), start.at(rows), cols, w, ni, no);
         r += TR;
     }
     #[cfg(target_arch = "arm")]
     while r + 2 <= n {
         let cols = row(r).iter().zip(row(r + 1)).map(|(a, b)| [*a, *b]);
-        tile_rows::<2, TC, _>(out.part_mut(r * no..(r + 2) * no), cols, w, ni, no);
+        let rows = r * no..(r + 2) * no;
+        tile_rows::<2, TC, _>(out.part_mut(rows.clone()), start.at(rows), cols, w, ni, no);
         r += 2;
     }
     while r < n {
         let cols = row(r).iter().map(|a| [*a]);
-        tile_rows::<1, TC, _>(out.part_mut(r * no..(r + 1) * no), cols, w, ni, no);
+        let rows = r * no..(r + 1) * no;
+        tile_rows::<1, TC, _>(out.part_mut(rows.clone()), start.at(rows), cols, w, ni, no);
         r += 1;
     }
 }
@@ -162,6 +222,7 @@ pub(crate) fn matmul_acc_tiled<const TC: usize>(
 #[inline(always)]
 fn tile_rows<const RR: usize, const TC: usize, I: Iterator<Item = [f32; RR]> + Clone>(
     out: &mut [f32],
+    start: Start<'_>,
     cols: I,
     w: &[f32],
     ni: usize,
@@ -172,19 +233,19 @@ fn tile_rows<const RR: usize, const TC: usize, I: Iterator<Item = [f32; RR]> + C
     }
     let mut c = 0;
     while c + TC <= no {
-        tile::<RR, TC, I>(out, cols.clone(), w, c, no);
+        tile::<RR, TC, I>(out, start, cols.clone(), w, c, no);
         c += TC;
     }
     while TC > 8 && c + 8 <= no {
-        tile::<RR, 8, I>(out, cols.clone(), w, c, no);
+        tile::<RR, 8, I>(out, start, cols.clone(), w, c, no);
         c += 8;
     }
     if c + 4 <= no {
-        tile::<RR, 4, I>(out, cols.clone(), w, c, no);
+        tile::<RR, 4, I>(out, start, cols.clone(), w, c, no);
         c += 4;
     }
     while c < no {
-        tile::<RR, 1, I>(out, cols.clone(), w, c, no);
+        tile::<RR, 1, I>(out, start, cols.clone(), w, c, no);
         c += 1;
     }
 }
@@ -193,6 +254,7 @@ fn tile_rows<const RR: usize, const TC: usize, I: Iterator<Item = [f32; RR]> + C
 #[inline(always)]
 fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
     out: &mut [f32],
+    start: Start<'_>,
     cols: I,
     w: &[f32],
     c: usize,
@@ -204,9 +266,26 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
     // `out` is `RR` rows of `no >= c + CC` floats (`tile_rows` checked its length), so each
     // row's chunk exists.
     let mut acc = [[0f32; CC]; RR];
-    for (a, row) in acc.iter_mut().zip(out.chunks_exact(no)) {
-        if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {
-            *a = *o;
+    match start {
+        Start::Out => {
+            for (a, row) in acc.iter_mut().zip(out.chunks_exact(no)) {
+                if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {
+                    *a = *o;
+                }
+            }
+        }
+        Start::Zero => {}
+        Start::Bias(b) => {
+            if let Some(bc) = b.get(c..).and_then(|v| v.first_chunk::<CC>()) {
+                acc = [*bc; RR];
+            }
+        }
+        Start::Rows(src) => {
+            for (a, row) in acc.iter_mut().zip(src.chunks_exact(no)) {
+                if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {
+                    *a = *o;
+                }
+            }
         }
     }
     for (xk, wrow) in cols.zip(w.chunks_exact(no)) {
@@ -369,12 +448,26 @@ pub fn relu_inplace(x: &mut [f32]) {
     }
 }
 
+/// `h = act(h + y)` elementwise, `act` the ReLU if `relu`: a residual update and its
+/// activation in one pass, the bits of `h += y` then [`relu_inplace`].
+pub fn residual_act(h: &mut [f32], y: &[f32], relu: bool) {
+    if relu {
+        for (hv, &yv) in h.iter_mut().zip(y) {
+            let v = *hv + yv;
+            *hv = if v < 0.0 { 0.0 } else { v };
+        }
+    } else {
+        for (hv, &yv) in h.iter_mut().zip(y) {
+            *hv += yv;
+        }
+    }
+}
+
 /// `out(n, o) = act(x(n, i) · W + b)` for one layer; rows of `x` are `xs` apart.
 pub fn linear_forward(out: &mut [f32], x: &[f32], xs: usize, l: &Linear<'_>, n: usize) {
     let o = l.n_out;
     let out = out.part_mut(..n * o);
-    fill_rows(out, l.b, n);
-    matmul_acc(out, x, xs, l.w, n, l.n_in, o);
+    matmul_from(out, Start::Bias(l.b), x, xs, l.w, n, l.n_in, o);
     if l.relu {
         relu_inplace(out);
     }
@@ -382,8 +475,7 @@ pub fn linear_forward(out: &mut [f32], x: &[f32], xs: usize, l: &Linear<'_>, n: 
 
 /// `out(n, no) = x(n, ni) · w(ni, no)`, no bias: a per-object projection of one input segment.
 pub fn project(out: &mut [f32], x: &[f32], xs: usize, w: &[f32], n: usize, ni: usize, no: usize) {
-    out.part_mut(..n * no).fill(0.0);
-    matmul_acc(out, x, xs, w, n, ni, no);
+    matmul_from(out, Start::Zero, x, xs, w, n, ni, no);
 }
 
 /// Fills `n` rows of width `b.len()` with `b`.
@@ -406,6 +498,66 @@ pub fn gather_add(out: &mut [f32], src: &[f32], idx: &[u16], o: usize) {
         let s = src.part(i as usize * o..i as usize * o + o);
         for (a, b) in row.iter_mut().zip(s) {
             *a += *b;
+        }
+    }
+}
+
+/// `agg(recv[k], o) += act(base(k, o) + p1(recv[k], o) + p2(send[k], o))` for every
+/// relation `k` in order (without `p`: `act(base(k, o))`), `act` the ReLU if `relu`: a
+/// one-layer relation MLP whose pre-activations are the step-invariant `base` plus two
+/// per-object projections, in one pass. The same sums, in the same order, as copying
+/// `base`, [`gather_add`] of `p1` then `p2`, [`relu_inplace`] and [`scatter_add`].
+pub fn relation_pass(
+    agg: &mut [f32],
+    base: &[f32],
+    p: Option<(&[f32], &[f32])>,
+    recv: &[u16],
+    send: &[u16],
+    o: usize,
+    relu: bool,
+) {
+    match (p, relu) {
+        (Some(p), true) => relation_pass_with::<true, true>(agg, base, p, recv, send, o),
+        (Some(p), false) => relation_pass_with::<true, false>(agg, base, p, recv, send, o),
+        (None, true) => relation_pass_with::<false, true>(agg, base, (&[], &[]), recv, send, o),
+        (None, false) => relation_pass_with::<false, false>(agg, base, (&[], &[]), recv, send, o),
+    }
+}
+
+/// [`relation_pass`] with the projections (`P`) and the ReLU (`RELU`) fixed at compile time.
+#[inline(always)]
+fn relation_pass_with<const P: bool, const RELU: bool>(
+    agg: &mut [f32],
+    base: &[f32],
+    (p1, p2): (&[f32], &[f32]),
+    recv: &[u16],
+    send: &[u16],
+    o: usize,
+) {
+    if o == 0 {
+        return;
+    }
+    for ((b, &r), &s) in base.chunks_exact(o).zip(recv).zip(send) {
+        let (r, s) = (r as usize * o, s as usize * o);
+        let dst = agg.part_mut(r..r + o);
+        if P {
+            let (a, c) = (p1.part(r..r + o), p2.part(s..s + o));
+            for (((d, &b), &a), &c) in dst.iter_mut().zip(b).zip(a).zip(c) {
+                let mut v = b + a;
+                v += c;
+                if RELU && v < 0.0 {
+                    v = 0.0;
+                }
+                *d += v;
+            }
+        } else {
+            for (d, &b) in dst.iter_mut().zip(b) {
+                let mut v = b;
+                if RELU && v < 0.0 {
+                    v = 0.0;
+                }
+                *d += v;
+            }
         }
     }
 }
@@ -579,6 +731,71 @@ mod tests {
         }
     }
 
+    /// The fused relation pass gives the bits of copy, two gathers, ReLU and scatter, with
+    /// and without the projections and the ReLU, on relations that share receivers.
+    #[test]
+    fn relation_pass_matches_its_composite() {
+        let (n, o) = (5usize, 6usize);
+        let mut rnd = uniform(7);
+        let mut base = [0f32; 13 * 6];
+        let mut p1 = [0f32; 5 * 6];
+        let mut p2 = [0f32; 5 * 6];
+        let mut agg0 = [0f32; 5 * 6];
+        base.iter_mut()
+            .chain(p1.iter_mut())
+            .chain(p2.iter_mut())
+            .chain(agg0.iter_mut())
+            .for_each(|v| *v = 100.0 * rnd());
+        let recv: [u16; 13] = core::array::from_fn(|k| ((k * 3) % n) as u16);
+        let send: [u16; 13] = core::array::from_fn(|k| ((k * 7 + 1) % n) as u16);
+        for with_p in [false, true] {
+            for relu in [false, true] {
+                let mut want = agg0;
+                let mut ra = base;
+                if with_p {
+                    gather_add(&mut ra, &p1, &recv, o);
+                    gather_add(&mut ra, &p2, &send, o);
+                }
+                if relu {
+                    relu_inplace(&mut ra);
+                }
+                scatter_add(&mut want, &ra, &recv, o);
+                let mut got = agg0;
+                let p = with_p.then_some((&p1[..], &p2[..]));
+                relation_pass(&mut got, &base, p, &recv, &send, o, relu);
+                assert_eq!(
+                    got.map(f32::to_bits),
+                    want.map(f32::to_bits),
+                    "{with_p} {relu}"
+                );
+                assert_ne!(got, agg0);
+            }
+        }
+    }
+
+    /// The fused residual update gives the bits of `h += y` then the ReLU.
+    #[test]
+    fn residual_act_matches_its_composite() {
+        let mut rnd = uniform(11);
+        let mut h0 = [0f32; 40];
+        let mut y = [0f32; 40];
+        h0.iter_mut().chain(y.iter_mut()).for_each(|v| *v = rnd());
+        h0[3] = -0.0;
+        y[3] = -0.0;
+        for relu in [false, true] {
+            let mut want = h0;
+            for (a, b) in want.iter_mut().zip(&y) {
+                *a += *b;
+            }
+            if relu {
+                relu_inplace(&mut want);
+            }
+            let mut got = h0;
+            residual_act(&mut got, &y, relu);
+            assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "{relu}");
+        }
+    }
+
     /// `linear_backward` against central finite differences of `sum(c * linear(x))`.
     #[test]
     fn linear_backward_matches_finite_differences() {
@@ -660,6 +877,7 @@ mod tests {
             (10, 4, 16),
             (9, 8, 70),
             (5, 6, 100),
+            (3, 0, 5),
         ] {
             let mut x = [0f32; 128];
             let mut w = [0f32; 1024];
@@ -683,17 +901,43 @@ mod tests {
                 fill_rows(o, l.b, n);
             }
             let [t4, t8, t16, t32] = &mut tiled;
-            matmul_acc_tiled::<4>(t4, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<8>(t8, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<16>(t16, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<32>(t32, &x, ni, l.w, n, ni, no);
-            let got = [("dispatched", &out), ("4 columns", &tiled[0])];
+            matmul_acc_tiled::<4>(t4, Start::Out, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<8>(t8, Start::Out, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<16>(t16, Start::Out, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<32>(t32, Start::Out, &x, ni, l.w, n, ni, no);
+            // Accumulators started at the bias, or at zero, over an output of other values.
+            let mut biased = [[7f32; 1024]; 4];
+            let mut zeroed = [[7f32; 1024]; 4];
+            let [b4, b8, b16, b32] = &mut biased;
+            let [z4, z8, z16, z32] = &mut zeroed;
+            let bias = Start::Bias(l.b);
+            matmul_acc_tiled::<4>(b4, bias, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<8>(b8, bias, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<16>(b16, bias, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<32>(b32, bias, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<4>(z4, Start::Zero, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<8>(z8, Start::Zero, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<16>(z16, Start::Zero, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<32>(z32, Start::Zero, &x, ni, l.w, n, ni, no);
+            let mut rowed = [[7f32; 1024]; 4];
+            let src: [f32; 1024] = core::array::from_fn(|i| b[i % no]);
+            let [r4, r8, r16, r32] = &mut rowed;
+            let rows = Start::Rows(&src[..n * no]);
+            matmul_acc_tiled::<4>(r4, rows, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<8>(r8, rows, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<16>(r16, rows, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<32>(r32, rows, &x, ni, l.w, n, ni, no);
+            let want_zero = naive(&x, &w, &[0f32; 128], n, ni, no);
+            let got = [("dispatched", &out, &want), ("4 columns", &tiled[0], &want)];
             let got = got.into_iter().chain([
-                ("8 columns", &tiled[1]),
-                ("16 columns", &tiled[2]),
-                ("32 columns", &tiled[3]),
+                ("8 columns", &tiled[1], &want),
+                ("16 columns", &tiled[2], &want),
+                ("32 columns", &tiled[3], &want),
             ]);
-            for (name, o) in got {
+            let started = biased.iter().map(|o| ("bias start", o, &want));
+            let started = started.chain(zeroed.iter().map(|o| ("zero start", o, &want_zero)));
+            let started = started.chain(rowed.iter().map(|o| ("rows start", o, &want)));
+            for (name, o, want) in got.chain(started) {
                 for i in 0..n * no {
                     assert_eq!(
                         o[i].to_bits(),
@@ -701,6 +945,10 @@ mod tests {
                         "{name}, shape {n}x{ni}x{no} at {i}"
                     );
                 }
+            }
+            // Nothing past the `n` rows is written.
+            for o in biased.iter().chain(&zeroed).chain(&rowed) {
+                assert!(o[n * no..].iter().all(|&v| v == 7.0), "shape {n}x{ni}x{no}");
             }
         }
     }

@@ -9,7 +9,8 @@
 pub mod linear;
 
 pub use linear::{
-    fill_rows, gather_add, linear_backward, linear_forward, matmul_acc, matmul_t_acc,
+    fill_rows, gather_add, linear_backward, linear_forward, matmul_acc, matmul_from, matmul_t_acc,
     mlp_act_floats, mlp_backward, mlp_finish_backward, mlp_finish_save, mlp_forward,
-    mlp_forward_save, project, relu_backward, relu_inplace, scatter_add, Layers, Linear,
+    mlp_forward_save, project, relation_pass, relu_backward, relu_inplace, residual_act,
+    scatter_add, Layers, Linear, Start,
 };

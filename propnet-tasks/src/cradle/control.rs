@@ -135,7 +135,35 @@ impl<'b, 'w, const F_: usize, const C: usize, const S: usize> AnglePlanner<'b, '
 
     /// One Adam step on the angle (kept within [0, π/2]); returns the model cost at the
     /// angle it started from.
+    ///
+    /// A model rollout that diverges there (a non-finite state, output or gradient:
+    /// [`is_divergence`]) gives no step: the angle backs off halfway to the best one seen
+    /// (by half the learning rate towards 45° while none is known), so that the next
+    /// call tries another angle, and the error is returned.
     pub fn iterate(&mut self) -> Result<f32, Error> {
+        let r = self.try_iterate();
+        if let Err(e) = &r {
+            if is_divergence(e) {
+                self.back_off();
+            }
+        }
+        r
+    }
+
+    /// Moves the angle away from one whose rollout diverged.
+    fn back_off(&mut self) {
+        let (best_c, best_th) = self.best;
+        self.theta = if best_c.is_finite() && best_th != self.theta {
+            0.5 * (self.theta + best_th)
+        } else if self.theta < core::f32::consts::FRAC_PI_4 {
+            self.theta + 0.5 * self.adam.lr
+        } else {
+            self.theta - 0.5 * self.adam.lr
+        }
+        .clamp(0.0, core::f32::consts::FRAC_PI_2);
+    }
+
+    fn try_iterate(&mut self) -> Result<f32, Error> {
         let (g, dpos) = start_graph(self.theta as f64)?;
         let c = self
             .planner
@@ -158,18 +186,30 @@ impl<'b, 'w, const F_: usize, const C: usize, const S: usize> AnglePlanner<'b, '
         Ok(c)
     }
 
-    /// Rolls the model out from each of `angles` (radians; forward only) and moves the
-    /// current angle to the one of lowest model cost, counted in the best kept: a coarse
+    /// Rolls the model out from each of `angles` (radians; forward only; an angle whose
+    /// rollout diverges is skipped) and moves the current angle to the one of lowest model
+    /// cost, counted in the best kept: a coarse
     /// scan before the Adam steps, so that they start in the basin of the target's swing
     /// (the cost, a maximum over the horizon, is piecewise and its gradient can point away).
-    pub fn scan(&mut self, angles: &[f32]) -> Result<(), Error> {
+    /// Returns how many angles were skipped.
+    pub fn scan(&mut self, angles: &[f32]) -> Result<usize, Error> {
         let mut best = (f32::INFINITY, self.theta);
+        let mut skipped = 0;
         for &a in angles {
             let a = a.clamp(0.0, core::f32::consts::FRAC_PI_2);
             let (g, _) = start_graph(a as f64)?;
-            let c = self
+            let c = match self
                 .planner
-                .cost(&mut self.engine, &mut (), &g, &mut self.obj)?;
+                .cost(&mut self.engine, &mut (), &g, &mut self.obj)
+            {
+                Ok(c) => c,
+                // An angle whose rollout diverges is not a candidate.
+                Err(e) if is_divergence(&e) => {
+                    skipped += 1;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             if c < best.0 {
                 best = (c, a);
             }
@@ -180,7 +220,7 @@ impl<'b, 'w, const F_: usize, const C: usize, const S: usize> AnglePlanner<'b, '
         if best.0.is_finite() {
             self.theta = best.1;
         }
-        Ok(())
+        Ok(skipped)
     }
 
     /// The model cost at the current angle (a rollout), counted in the best kept.
@@ -204,6 +244,15 @@ impl<'b, 'w, const F_: usize, const C: usize, const S: usize> AnglePlanner<'b, '
     pub fn best(&self) -> (f32, f32) {
         (self.best.1, self.best.0)
     }
+}
+
+/// Whether `e` is a model rollout's divergence: the core refused a non-finite state, model
+/// output or gradient.
+pub fn is_divergence(e: &Error) -> bool {
+    matches!(
+        e,
+        Error::OutputNotFinite { .. } | Error::InputNotFinite { .. }
+    )
 }
 
 /// The cradle controller's command: the angle (degrees) at which the holder keeps the left
@@ -263,15 +312,22 @@ impl<const F_: usize, const C: usize, const S: usize> Policy for CradlePolicy<'_
             return Ok(self.safe());
         }
         if self.planned < self.release_after {
-            self.planner.iterate()?;
+            // A failed step (a diverged rollout, backed off from) spends its tick too.
             self.planned += 1;
+            self.planner.iterate()?;
             return Ok(CradleCommand {
                 hold_deg: self.planner.angle().to_degrees(),
                 release: false,
             });
         }
-        // The budget is spent: go to the best angle seen and release there.
-        self.planner.evaluate()?;
+        // The budget is spent: go to the best angle seen and release there (the current
+        // angle counts unless its rollout diverges; with no usable rollout at all, it keeps
+        // holding).
+        if let Err(e) = self.planner.evaluate() {
+            if !is_divergence(&e) || !self.planner.best().1.is_finite() {
+                return Err(e);
+            }
+        }
         Ok(CradleCommand {
             hold_deg: self.planner.best().0.to_degrees(),
             release: true,

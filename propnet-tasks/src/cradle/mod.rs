@@ -13,8 +13,8 @@ pub mod control;
 pub mod sim;
 
 pub use control::{
-    AnglePlanner, CostSettings, CradleCommand, CradlePolicy, HeightReading, McuAnglePlanner,
-    McuCradlePolicy, McuMemory, Memory,
+    is_divergence, AnglePlanner, CostSettings, CradleCommand, CradlePolicy, HeightReading,
+    McuAnglePlanner, McuCradlePolicy, McuMemory, Memory,
 };
 #[cfg(feature = "std")]
 pub use sim::{true_peak, Cradle};

@@ -148,6 +148,8 @@ firmware() {
     rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
     rec firmware-cycles --note "Cortex-M4 TRM cycles per executed instruction (propnet-firmware-sim/src/cycles.rs: P = 2, SDIV 7, loads/stores pipelined), no flash wait states (ART hits, data in SRAM or the ART data cache), 168 MHz" -- \
         cargo run --release -q -p propnet-tests --example firmware_cycles
+    rec cycles-cradle-mcu-l2 --note "the L = 2 shape of the cradle's microcontroller model (runs/cradle-mcu-l2, in training: the cycles depend on the shape, not the weights); the method of firmware-cycles" -- \
+        cargo run --release -q -p propnet-tests --example firmware_cycles -- runs/cradle-mcu-l2/cradle-mcu-l2.pnb
     rec firmware-loop-rope --note "the rope-mcu controller inside the QEMU firmware beside the host's copy, typical faults; instructions under QEMU -icount" -- \
         propnet-firmware-sim --task rope --mcu --qemu --episodes 1 --json
     rec firmware-loop-cradle --note "the cradle-mcu angle planner inside the QEMU firmware beside the host's copy, typical faults, 50 planning ticks; instructions under QEMU -icount" -- \

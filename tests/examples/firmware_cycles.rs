@@ -8,6 +8,9 @@
 //! instruction class and of the functions of most cycles (a flat profile), against the real-time budgets at 168 MHz (a cradle step at dt = 1 ms:
 //! 168,000 cycles; a rope tick at 50 Hz: 3,360,000).
 //!
+//! `firmware_cycles [BLOB...]` measures the given blobs instead (each a cradle model if its
+//! file name starts with `cradle`, else a rope model; keyed by file name).
+//!
 //! `cargo run --release -p propnet-tests --example firmware_cycles` (needs `qemu-system-arm`,
 //! `arm-none-eabi-objdump`, `rustup target add thumbv7em-none-eabihf` and `cargo install
 //! flip-link`).
@@ -54,8 +57,32 @@ fn main() {
     let elf = fw.join("target/thumbv7em-none-eabihf/release/propnet-firmware");
     let log = std::env::temp_dir().join(format!("propnet-cycles-{}.log", std::process::id()));
     let mut json = serde_json::Map::new();
-    for (file, task, tick, (step_budget, tick_budget)) in CONFIGS {
-        let blob = root.join("models").join(file);
+    // The firmware builds in its own directory: the given paths are made absolute.
+    let given: Vec<std::path::PathBuf> = std::env::args()
+        .skip(1)
+        .map(|a| std::path::absolute(&a).unwrap_or_else(|_| a.into()))
+        .collect();
+    let runs: Vec<(String, std::path::PathBuf, usize)> = if given.is_empty() {
+        CONFIGS
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (c.0.to_string(), root.join("models").join(c.0), i))
+            .collect()
+    } else {
+        given
+            .into_iter()
+            .map(|p| {
+                let name = p
+                    .file_name()
+                    .map_or(String::new(), |n| n.to_string_lossy().into());
+                let i = usize::from(!name.starts_with("cradle"));
+                (name, p, i)
+            })
+            .collect()
+    };
+    for (file, blob, config) in runs {
+        let (_, task, tick, (step_budget, tick_budget)) = CONFIGS[config];
+        let file = file.as_str();
         let built = Command::new("cargo")
             .args(["build", "--release", "-q"])
             .current_dir(&fw)

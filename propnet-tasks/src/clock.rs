@@ -28,16 +28,16 @@ pub const TICK_CYCLES: u64 = M4_HZ / TICK_HZ;
 pub const CRADLE_PLAN_CYCLES: u64 = 10 * M4_HZ;
 
 /// Cycles per multiply-add of a forward pass, in thousandths.
-pub const A_MILLI: u64 = 3_026;
+pub const A_MILLI: u64 = 2_900;
 
 /// Cycles per layer output of a forward pass, in thousandths.
-pub const B_MILLI: u64 = 47_957;
+pub const B_MILLI: u64 = 46_636;
 
 /// Cycles per multiply-add of a backward pass, in thousandths.
-pub const A_BACK_MILLI: u64 = 5_985;
+pub const A_BACK_MILLI: u64 = 5_938;
 
 /// Cycles per layer output of a backward pass, in thousandths.
-pub const B_BACK_MILLI: u64 = 146_101;
+pub const B_BACK_MILLI: u64 = 145_081;
 
 /// The estimated Cortex-M4F cycles of `work` (integer arithmetic: the same number on every
 /// host and target).

@@ -231,32 +231,33 @@ fn tile_rows<const RR: usize, const TC: usize, I: Iterator<Item = [f32; RR]> + C
     if out.len() != RR * no || w.len() != ni * no {
         return;
     }
+    // Each input column with its weight row, paired once for every column tile.
+    let ks = cols.zip(w.chunks_exact(no));
     let mut c = 0;
     while c + TC <= no {
-        tile::<RR, TC, I>(out, start, cols.clone(), w, c, no);
+        tile::<RR, TC, _>(out, start, ks.clone(), c, no);
         c += TC;
     }
     while TC > 8 && c + 8 <= no {
-        tile::<RR, 8, I>(out, start, cols.clone(), w, c, no);
+        tile::<RR, 8, _>(out, start, ks.clone(), c, no);
         c += 8;
     }
     if c + 4 <= no {
-        tile::<RR, 4, I>(out, start, cols.clone(), w, c, no);
+        tile::<RR, 4, _>(out, start, ks.clone(), c, no);
         c += 4;
     }
     while c < no {
-        tile::<RR, 1, I>(out, start, cols.clone(), w, c, no);
+        tile::<RR, 1, _>(out, start, ks.clone(), c, no);
         c += 1;
     }
 }
 
 /// `out[rr][c..c + CC] += sum_k x[rr][k] * w[k][c..c + CC]`, accumulated in registers.
 #[inline(always)]
-fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
+fn tile<'w, const RR: usize, const CC: usize, K: Iterator<Item = ([f32; RR], &'w [f32])>>(
     out: &mut [f32],
     start: Start<'_>,
-    cols: I,
-    w: &[f32],
+    ks: K,
     c: usize,
     no: usize,
 ) {
@@ -265,12 +266,19 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
     }
     // `out` is `RR` rows of `no >= c + CC` floats (`tile_rows` checked its length), so each
     // row's chunk exists.
+    // Row `rr` of the tile in a buffer of `RR` rows of `no` floats (`tile_rows` checked
+    // `out`; a `Start::Rows` source was cut to the same rows), by index: no division by `no`.
+    let row = |src: &[f32], rr: usize| {
+        src.get(rr * no + c..)
+            .and_then(|o| o.first_chunk::<CC>())
+            .copied()
+    };
     let mut acc = [[0f32; CC]; RR];
     match start {
         Start::Out => {
-            for (a, row) in acc.iter_mut().zip(out.chunks_exact(no)) {
-                if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {
-                    *a = *o;
+            for (rr, a) in acc.iter_mut().enumerate() {
+                if let Some(o) = row(out, rr) {
+                    *a = o;
                 }
             }
         }
@@ -281,14 +289,14 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
             }
         }
         Start::Rows(src) => {
-            for (a, row) in acc.iter_mut().zip(src.chunks_exact(no)) {
-                if let Some(o) = row.get(c..).and_then(|o| o.first_chunk::<CC>()) {
-                    *a = *o;
+            for (rr, a) in acc.iter_mut().enumerate() {
+                if let Some(o) = row(src, rr) {
+                    *a = o;
                 }
             }
         }
     }
-    for (xk, wrow) in cols.zip(w.chunks_exact(no)) {
+    for (xk, wrow) in ks {
         let Some(wk) = wrow.get(c..).and_then(|v| v.first_chunk::<CC>()) else {
             break;
         };
@@ -299,8 +307,11 @@ fn tile<const RR: usize, const CC: usize, I: Iterator<Item = [f32; RR]>>(
             }
         }
     }
-    for (a, row) in acc.iter().zip(out.chunks_exact_mut(no)) {
-        if let Some(o) = row.get_mut(c..).and_then(|o| o.first_chunk_mut::<CC>()) {
+    for (rr, a) in acc.iter().enumerate() {
+        if let Some(o) = out
+            .get_mut(rr * no + c..)
+            .and_then(|o| o.first_chunk_mut::<CC>())
+        {
             *o = *a;
         }
     }

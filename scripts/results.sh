@@ -43,6 +43,12 @@ accuracy() {
         rec accuracy-cradle-$m-gen2028 --note "$gen" -- propnet eval --model models/cradle-$m.pnb \
             --data target/data/cradle_valid2028.safetensors --limit 100 --json
     done
+    rec accuracy-cradle-mcu-l2-gen2028 --note "$gen" -- propnet eval --model models/cradle-mcu-l2.pnb \
+        --data target/data/cradle_valid2028.safetensors --limit 100 --json
+    rec accuracy-cradle-mcu-l2-extra500 --note "original simulator; the test split of the cradle runs: never trained or selected on" -- \
+        propnet eval --model models/cradle-mcu-l2.pnb --data "$D/cradle_train_extra.safetensors" --from 500 --json
+    rec accuracy-cradle-mcu-l2-gen5101 --note "our generator, seed 5101, 1000 rollouts: how often the model's rollout diverges (the core refuses a non-finite output)" -- \
+        propnet eval --model models/cradle-mcu-l2.pnb --data target/data/cradle_valid5101.safetensors --json
     rec accuracy-cradle-mcu-gen5101 --note "our generator, seed 5101, 1000 rollouts: how often the model's rollout diverges (the core refuses a non-finite output)" -- \
         propnet eval --model models/cradle-mcu.pnb --data target/data/cradle_valid5101.safetensors --json
     rec accuracy-cradle-authors-gen2028 --note "$gen" -- propnet eval --model target/authors/cradle.pnb \
@@ -82,6 +88,7 @@ authors10() {
             rec authors10-$s-$m -- propnet check-reference --model models/$s-$m.pnb --scene $s --valid-dir "$A" --json
         done
     done
+    rec authors10-cradle-mcu-l2 -- propnet check-reference --model models/cradle-mcu-l2.pnb --scene cradle --valid-dir "$A" --json
 }
 
 box() {
@@ -97,7 +104,7 @@ box() {
 }
 
 sizes() {
-    for m in cradle-propnet cradle-in cradle-mcu; do
+    for m in cradle-propnet cradle-in cradle-mcu cradle-mcu-l2; do
         rec size-$m -- propnet info --model models/$m.pnb --objects 10 --relations 18 --json
     done
     for m in rope-propnet rope-in; do
@@ -135,6 +142,9 @@ curves() {
     rec curve-cradle-mcu --note "the run that made models/cradle-mcu.pnb (runs/history/cradle-mcu); validation = cradle_train 100-199, held out from training (a diverged rollout counts as MSE 1e30); the authors' published-size checkpoint at the 440 M samples of their schedule" -- \
         propnet curve --run runs/history/cradle-mcu --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 20 \
         --png docs/figures/curve-cradle-mcu.png --speed-png docs/figures/speed-cradle-mcu.png --json
+    rec curve-cradle-mcu-l2 --note "the run that made models/cradle-mcu-l2.pnb (runs/history/cradle-mcu-l2); validation = cradle_train 100-199, held out from training (a diverged rollout counts as MSE 1e30); the authors' published-size checkpoint at the 440 M samples of their schedule" -- \
+        propnet curve --run runs/history/cradle-mcu-l2 --reference "authors=440e6=results/accuracy-cradle-authors-valid100.json" --every 20 \
+        --png docs/figures/curve-cradle-mcu-l2.png --speed-png docs/figures/speed-cradle-mcu-l2.png --json
     rec curve-rope-long --note "the one-step rope run (runs/history/rope-long), whose epoch-188 average starts runs/rope-u5; validation = rope_train 600-699, held out from training; the authors at the 150 M samples of their schedule" -- \
         propnet curve --run runs/history/rope-long --reference "authors=150e6=results/accuracy-rope-authors-valid600.json" \
         --every 10 --png docs/figures/curve-rope-propnet.png --speed-png docs/figures/speed-rope-propnet.png --json
@@ -148,10 +158,12 @@ firmware() {
     rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
     rec firmware-cycles --note "Cortex-M4 TRM cycles per executed instruction (propnet-firmware-sim/src/cycles.rs: P = 2, SDIV 7, loads/stores pipelined), no flash wait states (ART hits, data in SRAM or the ART data cache), 168 MHz" -- \
         cargo run --release -q -p propnet-tests --example firmware_cycles
-    rec cycles-cradle-mcu-l2 --note "the L = 2 shape of the cradle's microcontroller model (runs/cradle-mcu-l2, in training: the cycles depend on the shape, not the weights); the method of firmware-cycles" -- \
-        cargo run --release -q -p propnet-tests --example firmware_cycles -- runs/cradle-mcu-l2/cradle-mcu-l2.pnb
     rec firmware-loop-rope --note "the rope-mcu controller inside the QEMU firmware beside the host's copy, typical faults; instructions under QEMU -icount" -- \
         propnet-firmware-sim --task rope --mcu --qemu --episodes 1 --json
+    rec firmware-bench-cradle-mcu --note "the fault bench (host, the M4 clock), typical faults, 5 episodes: the L = 3 microcontroller model in the cradle's planning loop" -- \
+        propnet-firmware-sim --task cradle --mcu --episodes 5 --json
+    rec firmware-bench-cradle-mcu-l2 --note "the fault bench (host, the M4 clock), typical faults, 5 episodes: the real-time L = 2 microcontroller model in the cradle's planning loop" -- \
+        propnet-firmware-sim --task cradle --mcu --model models/cradle-mcu-l2.pnb --episodes 5 --json
     rec firmware-loop-cradle --note "the cradle-mcu angle planner inside the QEMU firmware beside the host's copy, typical faults, 50 planning ticks; instructions under QEMU -icount" -- \
         propnet-firmware-sim --task cradle --mcu --qemu --episodes 1 --json
 }
@@ -166,6 +178,8 @@ control() {
         --model IN=models/cradle-in.pnb --model authors=target/authors/cradle.pnb --json
     rec control-cradle-mcu "${LOAD[@]}" --note "the paper's cradle protocol with the microcontroller model on the host (same planner and targets as control-cradle)" -- \
         propnet control --task cradle --model MCU=models/cradle-mcu.pnb --json
+    rec control-cradle-mcu-l2 "${LOAD[@]}" --note "the paper's cradle protocol with the real-time microcontroller model on the host (same planner and targets as control-cradle)" -- \
+        propnet control --task cradle --model MCU-L2=models/cradle-mcu-l2.pnb --json
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json

@@ -12,9 +12,10 @@ use std::path::Path;
 use std::process::Command;
 
 /// (blob under models/, firmware task, Adam iterations of the MPC tick, graph capacity).
-const CONFIGS: [(&str, &str, usize, (usize, usize)); 3] = [
+const CONFIGS: [(&str, &str, usize, (usize, usize)); 4] = [
     ("cradle-propnet.pnb", "cradle", 1, (10, 18)),
     ("cradle-mcu.pnb", "cradle", 1, (10, 18)),
+    ("cradle-mcu-l2.pnb", "cradle", 1, (10, 18)),
     ("rope-mcu.pnb", "rope", 1, (17, 84)),
 ];
 

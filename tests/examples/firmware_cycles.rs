@@ -23,9 +23,15 @@ use std::process::Command;
 /// and of a tick in cycles where there is one: the cradle steps at dt = 1 ms, the rope is
 /// controlled at 50 Hz).
 #[allow(clippy::type_complexity)]
-const CONFIGS: [(&str, &str, &str, (Option<u64>, Option<u64>)); 2] = [
+const CONFIGS: [(&str, &str, &str, (Option<u64>, Option<u64>)); 3] = [
     (
         "cradle-mcu.pnb",
+        "cradle",
+        "propnet_firmware::cradle_mpc_tick",
+        (Some(168_000), None),
+    ),
+    (
+        "cradle-mcu-l2.pnb",
         "cradle",
         "propnet_firmware::cradle_mpc_tick",
         (Some(168_000), None),
@@ -75,7 +81,7 @@ fn main() {
                 let name = p
                     .file_name()
                     .map_or(String::new(), |n| n.to_string_lossy().into());
-                let i = usize::from(!name.starts_with("cradle"));
+                let i = if name.starts_with("cradle") { 0 } else { 2 };
                 (name, p, i)
             })
             .collect()

@@ -188,10 +188,9 @@ impl<'b, 'w, const F_: usize, const C: usize, const S: usize> AnglePlanner<'b, '
 
     /// Rolls the model out from each of `angles` (radians; forward only; an angle whose
     /// rollout diverges is skipped) and moves the current angle to the one of lowest model
-    /// cost, counted in the best kept: a coarse
-    /// scan before the Adam steps, so that they start in the basin of the target's swing
-    /// (the cost, a maximum over the horizon, is piecewise and its gradient can point away).
-    /// Returns how many angles were skipped.
+    /// cost, counted in the best kept: a coarse scan before the Adam steps, so that they
+    /// start in the basin of the target's swing (the cost, a maximum over the horizon, is
+    /// piecewise and its gradient can point away). Returns how many angles were skipped.
     pub fn scan(&mut self, angles: &[f32]) -> Result<usize, Error> {
         let mut best = (f32::INFINITY, self.theta);
         let mut skipped = 0;

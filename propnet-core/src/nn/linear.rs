@@ -96,8 +96,8 @@ pub enum Start<'a> {
 }
 
 impl<'a> Start<'a> {
-    /// The start of the output rows in `rows` (floats `rows.start * no..`): a
-    /// [`Start::Rows`] source is offset to them.
+    /// This start for the block of output floats `floats`: a [`Start::Rows`] source is cut
+    /// to the same floats.
     #[inline(always)]
     fn at(self, floats: core::ops::Range<usize>) -> Self {
         match self {
@@ -264,10 +264,9 @@ fn tile<'w, const RR: usize, const CC: usize, K: Iterator<Item = ([f32; RR], &'w
     if c + CC > no {
         return;
     }
-    // `out` is `RR` rows of `no >= c + CC` floats (`tile_rows` checked its length), so each
-    // row's chunk exists.
-    // Row `rr` of the tile in a buffer of `RR` rows of `no` floats (`tile_rows` checked
-    // `out`; a `Start::Rows` source was cut to the same rows), by index: no division by `no`.
+    // `out` is `RR` rows of `no >= c + CC` floats (`tile_rows` checked its length; a
+    // `Start::Rows` source was cut to the same rows), so each row's chunk exists; row `rr`
+    // is read by index, with no division by `no`.
     let row = |src: &[f32], rr: usize| {
         src.get(rr * no + c..)
             .and_then(|o| o.first_chunk::<CC>())

@@ -117,12 +117,6 @@ pub(crate) fn widths_sum(mlp: &[Linear<'_>]) -> usize {
     mlp.iter().map(|l| l.n_out).sum()
 }
 
-/// `out(n, l.n_out) = l.b + x(n, k) · W[..k]`: the bias and the rows of a first layer
-/// `l` that multiply the leading `k` inputs (a step-invariant segment, `x` packed).
-fn leading_rows(out: &mut [f32], l: &Linear<'_>, x: &[f32], k: usize, n: usize) {
-    matmul_from(out, Start::Bias(l.b), x, k, l.rows(0, k), n, k, l.n_out);
-}
-
 /// Graph inputs of one module call.
 pub(crate) struct GraphIn<'g> {
     /// Objects.
@@ -203,13 +197,31 @@ pub(crate) fn forward(
             rb
         }; // (mb, wcr)
         let cb = crel.part_mut(k0 * wr..k1 * wr);
-        leading_rows(cb, rp0, cr, wcr, mb); // (mb, wr)
+        matmul_from(
+            cb,
+            Start::Bias(rp0.b),
+            cr,
+            wcr,
+            rp0.rows(0, wcr),
+            mb,
+            wcr,
+            wr,
+        );
     }
 
     // oc = W_c · c_o + b  (the step-invariant part of the object propagator)       (n, wo)
     let op0 = op.first_layer();
     let wo = op0.n_out;
-    leading_rows(oc, op0, c_o, wco, n); // (n, wo)
+    matmul_from(
+        oc,
+        Start::Bias(op0.b),
+        c_o,
+        wco,
+        op0.rows(0, wco),
+        n,
+        wco,
+        wo,
+    );
 
     let e = op.last_layer().n_out;
     let ee = rp.last_layer().n_out;
@@ -227,17 +239,16 @@ pub(crate) fn forward(
             // A one-layer propagator: every relation in one pass, no scratch.
             let q = (step > 0).then_some((&*p1, &*p2));
             relation_pass(agg, crel.part(..r * wr), q, g.recv, g.send, wr, rp0.relu);
-        } else {
-            for (k0, k1) in blocks(r) {
-                let mb = k1 - k0;
-                let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
-                copy(ra.part_mut(..mb * wr), crel.part(k0 * wr..k1 * wr)); // (mb, wr)
-                if step > 0 {
-                    gather_add(ra, p1, recv, wr);
-                    gather_add(ra, p2, send, wr);
-                }
-                relation_tail_scatter(ra, rb, rp0, rp.part(1..), mb, recv, agg);
+        }
+        for (k0, k1) in blocks(r).filter(|_| rp.len() > 1) {
+            let mb = k1 - k0;
+            let (recv, send) = (g.recv.part(k0..k1), g.send.part(k0..k1));
+            copy(ra.part_mut(..mb * wr), crel.part(k0 * wr..k1 * wr)); // (mb, wr)
+            if step > 0 {
+                gather_add(ra, p1, recv, wr);
+                gather_add(ra, p2, send, wr);
             }
+            relation_tail_scatter(ra, rb, rp0, rp.part(1..), mb, recv, agg);
         }
         // h = act(f_O(c_o, agg) + h)                            (n, e)
         let oc = Start::Rows(oc.part(..n * wo));
@@ -406,9 +417,29 @@ pub(crate) fn backward(
         let mb = blk.1 - blk.0;
         let off = relation_mlp_save(racts, re, (pe1, pe2), None, g, d, blk); // c_r (mb, wcr)
         let cb = crel.part_mut(blk.0 * wr..blk.1 * wr); // (mb, wr)
-        leading_rows(cb, rp0, racts.part(off..), wcr, mb);
+        let cr = racts.part(off..);
+        matmul_from(
+            cb,
+            Start::Bias(rp0.b),
+            cr,
+            wcr,
+            rp0.rows(0, wcr),
+            mb,
+            wcr,
+            wr,
+        );
     }
-    leading_rows(oc, op0, co_acts.part(co..), wco, n); // (n, wo)
+    let c_o = co_acts.part(co..);
+    matmul_from(
+        oc,
+        Start::Bias(op0.b),
+        c_o,
+        wco,
+        op0.rows(0, wco),
+        n,
+        wco,
+        wo,
+    ); // (n, wo)
     hs.part_mut(..ne).fill(0.0); // h^0 = 0                                 (steps + 1, n, e)
     for step in 0..steps {
         let (done, next) = hs.split_at_mut_checked((step + 1) * ne).unwrap_or_default();

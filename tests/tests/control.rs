@@ -507,3 +507,55 @@ fn latent_shooting_lowers_the_cost_within_bounds() {
     assert!(!fresh.ready());
     assert!(fresh.optimize(&mut e, &goal, &cfg).is_err());
 }
+
+/// The last line of a report (its JSON), without the controllers' times per tick.
+fn rope_numbers(report: &str) -> serde_json::Value {
+    let mut v: serde_json::Value =
+        serde_json::from_str(report.lines().last().expect("a JSON line")).expect("JSON");
+    if let Some(o) = v.as_object_mut() {
+        for c in o.values_mut() {
+            if let Some(c) = c.as_object_mut() {
+                c.remove("ms_per_tick");
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn a_rope_control_run_resumes_from_its_episode_cache_with_the_same_table() {
+    use propnet_train::control::{rope_report, RopeTask};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    // The microcontroller configuration: the fastest MPC of a shipped model.
+    let models = vec![("MCU".to_string(), root.join("models/rope-mcu.pnb"))];
+    let task = RopeTask {
+        episodes: 2,
+        mpc: propnet_tasks::rope::MpcSettings::mcu(),
+        graph: Some(propnet_train::scene::RopeGraph::Chain),
+        conditions: vec!["normal".into(), "adapt".into()],
+        ..RopeTask::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("episodes.jsonl");
+    let fresh = rope_report(&task, &models, true, None, None).unwrap();
+    let first = rope_report(&task, &models, true, None, Some(&cache)).unwrap();
+    assert_eq!(rope_numbers(&first), rope_numbers(&fresh));
+    // PD and the MPC, 2 conditions of 2 episodes each.
+    let lines = std::fs::read_to_string(&cache).unwrap();
+    assert_eq!(lines.lines().count(), 8);
+    // Everything cached: the same table, times included.
+    let again = rope_report(&task, &models, true, None, Some(&cache)).unwrap();
+    assert_eq!(again, first);
+    // Killed after three episodes, in the middle of the fourth's line: the rest runs again.
+    let mut cut: String = lines.lines().take(3).map(|l| format!("{l}\n")).collect();
+    cut.push_str(&lines.lines().nth(3).unwrap()[..20]);
+    std::fs::write(&cache, cut).unwrap();
+    let resumed = rope_report(&task, &models, true, None, Some(&cache)).unwrap();
+    assert_eq!(rope_numbers(&resumed), rope_numbers(&fresh));
+    assert_eq!(std::fs::read_to_string(&cache).unwrap().lines().count(), 8);
+    // Another task (seed) shares no episode with these.
+    let other = RopeTask { seed: 7, ..task };
+    let o = rope_report(&other, &models, true, None, Some(&cache)).unwrap();
+    assert_ne!(rope_numbers(&o), rope_numbers(&fresh));
+    assert_eq!(std::fs::read_to_string(&cache).unwrap().lines().count(), 16);
+}

@@ -73,6 +73,12 @@ pub struct Args {
     /// Animation to write.
     #[arg(long, default_value = "target/control.gif")]
     pub gif: PathBuf,
+    /// Rope: keep each finished episode in this file (JSON lines) and do not run the
+    /// episodes it already holds, so that a killed run resumes where it stopped and prints
+    /// the same table (an episode's key: the controller's blob or policy SHA-256 or PD's
+    /// gains, the task's settings, the condition, the episode).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
     /// Print one JSON object of the table's numbers as the last line.
     #[arg(long)]
     pub json: bool,
@@ -121,6 +127,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         lr,
         seed,
         gif,
+        cache,
         json,
     } = args;
     let models = parse_models(&models, task)?;
@@ -192,7 +199,13 @@ pub fn run(args: Args) -> Result<(), HostError> {
             };
             out!(
                 "{}",
-                propnet_train::control::rope_report(&t, &models, json, Some(&gif))?
+                propnet_train::control::rope_report(
+                    &t,
+                    &models,
+                    json,
+                    Some(&gif),
+                    cache.as_deref()
+                )?
             );
         }
         TaskArg::Box => {

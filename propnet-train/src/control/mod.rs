@@ -19,6 +19,10 @@
 //! latent to the goal's; the metric is the Chamfer distance between the final visible boxes
 //! and the goal's.
 
+mod cache;
+
+pub use cache::{Entry, EpisodeCache};
+
 use crate::error::{HostError, Result};
 use crate::run::boxed_workspace;
 use crate::scene::{CRADLE_N, CRADLE_R};
@@ -650,14 +654,31 @@ pub fn tune_pd(
     Ok((best.1, best.2))
 }
 
-/// The final goal MSE of each of a condition's episodes under one controller, and the mean
-/// controller time per tick (seconds).
+/// What a rope controller's results depend on, for [`EpisodeCache`] keys: PD's gains, or
+/// the SHA-256 of the policy or of the blob.
+fn rope_controller_id(ctl: Option<&Learned>, pd: (f32, f32)) -> Result<String> {
+    Ok(match ctl {
+        None => format!("PD kp {} kd {}", pd.0, pd.1),
+        Some(Learned::Drl(policy)) => {
+            let json = serde_json::to_vec(policy).map_err(|e| HostError::Input(e.to_string()))?;
+            format!("DRL {}", crate::report::sha256_hex(&json))
+        }
+        Some(Learned::Mpc(blob)) => format!("MPC {}", crate::report::sha256_hex(blob.bytes())),
+    })
+}
+
+/// The final goal MSE of each of a condition's episodes under one controller (`id`, from
+/// [`rope_controller_id`]), and the mean controller time per tick (seconds). Episodes
+/// in `cache` are read from it, the others run and added to it.
+#[allow(clippy::too_many_arguments)]
 fn rope_condition(
     ctl: Option<&Learned>,
+    id: &str,
     pd: (f32, f32),
     task: &RopeTask,
     cond: &(&'static str, f32, usize, Vec<usize>),
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
+    cache: &EpisodeCache,
     bar: &indicatif::ProgressBar,
 ) -> Result<(Vec<f64>, f64)> {
     use propnet_tasks::rope::AUTHORS_EPISODE;
@@ -666,8 +687,23 @@ fn rope_condition(
     let mut time = 0.0;
     let mut frames = frames;
     for (e, &m) in cond.3.iter().enumerate() {
+        let key = format!(
+            "rope | {id} | {:?} seed {} | {:?} | graph {:?} | {} radius x{} adapt {} | episode {e} | {m} masses",
+            task.protocol, task.seed, task.mpc, task.graph, cond.0, cond.1, cond.2
+        );
+        let mut want = frames.take();
+        if let Some(hit) = cache.get(&key) {
+            if let (Some(f), Some(hf)) = (want.as_mut(), &hit.frames) {
+                f.clone_from(hf);
+            }
+            time += hit.seconds_per_step;
+            mses.push(hit.mse);
+            bar.inc(1);
+            continue;
+        }
         let ep = episode_of(task.protocol, m, task.seed, e as u64);
         let t0 = Instant::now();
+        let fr = want.as_deref_mut();
         let mse = match ctl {
             None => {
                 let goal = [m - 2, m - 1].map(|k| [ep.goal[k][0] as f32, ep.goal[k][1] as f32]);
@@ -676,7 +712,7 @@ fn rope_condition(
                     kd: pd.1,
                     goal,
                 };
-                run_episode(&ep, &mut c, frames.take())?
+                run_episode(&ep, &mut c, fr)?
             }
             Some(Learned::Drl(policy)) => {
                 let mut c = crate::ppo::DrlRope {
@@ -685,7 +721,7 @@ fn rope_condition(
                     cyl_radius: ep.init.cyl_radius.map(|r| r as f32 * cond.1),
                     steps: ep.steps,
                 };
-                run_episode(&ep, &mut c, frames.take())?
+                run_episode(&ep, &mut c, fr)?
             }
             Some(Learned::Mpc(blob)) => {
                 let settings = MpcSettings {
@@ -696,19 +732,19 @@ fn rope_condition(
                 };
                 match settings.horizon {
                     HORIZON => {
-                        rope_mpc_episode::<HORIZON>(blob.model()?, &ep, settings, frames.take())?
+                        rope_mpc_episode::<HORIZON>(blob.model()?, &ep, settings, fr)?
                     }
                     MCU_HORIZON => rope_mpc_episode::<MCU_HORIZON>(
                         blob.model()?,
                         &ep,
                         settings,
-                        frames.take(),
+                        fr,
                     )?,
                     AUTHORS_EPISODE => rope_mpc_episode::<AUTHORS_EPISODE>(
                         blob.model()?,
                         &ep,
                         settings,
-                        frames.take(),
+                        fr,
                     )?,
                     h => {
                         return Err(crate::HostError::Input(format!(
@@ -718,7 +754,14 @@ fn rope_condition(
                 }
             }
         };
-        time += t0.elapsed().as_secs_f64() / ep.steps.max(1) as f64;
+        let seconds_per_step = t0.elapsed().as_secs_f64() / ep.steps.max(1) as f64;
+        cache.put(&Entry {
+            key,
+            mse,
+            seconds_per_step,
+            frames: want.map(|f| f.clone()),
+        })?;
+        time += seconds_per_step;
         mses.push(mse);
         bar.inc(1);
     }
@@ -744,13 +787,19 @@ fn rope_mpc_episode<const H: usize>(
 
 /// Runs the rope task: PD and each `(label, blob)` under the four conditions; returns the
 /// printed table (with `json`, a last line of JSON) and writes a GIF of PropNet's first
-/// Normal episode.
+/// Normal episode. With `cache`, the episodes it holds are not run again and each episode
+/// run is added to it as it ends, so that a killed run resumes (the same table).
 pub fn rope_report(
     task: &RopeTask,
     models: &[(String, std::path::PathBuf)],
     json: bool,
     gif: Option<&std::path::Path>,
+    cache: Option<&std::path::Path>,
 ) -> Result<String> {
+    let cache = match cache {
+        Some(p) => EpisodeCache::open(p)?,
+        None => EpisodeCache::none(),
+    };
     let pd = tune_pd(task.protocol, task.seed + 1, task.episodes)?;
     let policy_task = match task.protocol {
         propnet_tasks::rope::Protocol::Ours => crate::ppo::Task::Rope,
@@ -768,11 +817,21 @@ pub fn rope_report(
     }
     let per_ctl: u64 = conds.iter().map(|c| c.3.len() as u64).sum();
     let results = on_threads(&ctls, per_ctl, |(_, ctl), bar| {
+        let id = rope_controller_id(ctl.as_ref(), pd)?;
         let mut frames = Vec::new();
         let mut rows = Vec::new();
         for (ci, c) in conds.iter().enumerate() {
             let f = (ci == 0).then_some(&mut frames);
-            rows.push(rope_condition(ctl.as_ref(), pd, task, c, f, bar)?);
+            rows.push(rope_condition(
+                ctl.as_ref(),
+                &id,
+                pd,
+                task,
+                c,
+                f,
+                &cache,
+                bar,
+            )?);
         }
         Ok((rows, frames))
     });

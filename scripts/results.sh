@@ -28,6 +28,12 @@ data() {
     "$P" generate --scene cradle --rollouts 1000 --seed 5101 --out target/data/cradle_valid5101.safetensors
     "$P" generate --scene rope --rollouts 200 --seed 7100 --start-from "$D/rope_train.safetensors" \
         --start-skip 760 --out target/data/rope_selstart200.safetensors
+    # The rope runs' selection set (from the starts of rope_train 600-699) and the rope
+    # models' test set (from the starts of rope_train 760-799), 400 rollouts each.
+    "$P" generate --scene rope --rollouts 400 --seed 7602 --start-from "$D/rope_train.safetensors" \
+        --start-skip 600 --start-limit 100 --out target/data/rope_val7602.safetensors
+    "$P" generate --scene rope --rollouts 400 --seed 7601 --start-from "$D/rope_train.safetensors" \
+        --start-skip 760 --start-limit 40 --out target/data/rope_test7601.safetensors
 }
 
 parity() {
@@ -65,19 +71,33 @@ accuracy() {
         propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 600 --limit 100 --json
     rec accuracy-cradle-authors-valid100 --note "original simulator; the cradle-long run's validation split (cradle_train 100-199)" -- \
         propnet eval --model target/authors/cradle.pnb --data "$D/cradle_train.safetensors" --from 100 --limit 100 --json
-    for m in propnet in mcu; do
+    for m in in mcu; do
         rec accuracy-rope-$m-train760 --note "original simulator; held out from training, used to select" -- \
             propnet eval --model models/rope-$m.pnb --data "$D/rope_train.safetensors" --from 760 --json
+    done
+    rec accuracy-rope-propnet-train760 --note "original simulator; never trained or selected on" -- \
+        propnet eval --model models/rope-propnet.pnb --data "$D/rope_train.safetensors" --from 760 --json
+    rec accuracy-rope-propnet-train700 --note "original simulator; the rope test split: never trained or selected on" -- \
+        propnet eval --model models/rope-propnet.pnb --data "$D/rope_train.safetensors" --from 700 --json
+    local test="our rope generator (seed 7601) from the first states of rope_train 760-799, 400 rollouts: the rope models' held-out test set"
+    local val="our rope generator (seed 7602) from the first states of rope_train 600-699, 400 rollouts: the rope runs' selection set"
+    for m in models/rope-propnet.pnb models/rope-in.pnb target/authors/rope.pnb; do
+        local l; l=$(basename "$m" .pnb); l=${l#rope-}; [ "$l" = rope ] && l=authors
+        rec accuracy-rope-$l-test7601 --note "$test" -- \
+            propnet eval --model "$m" --data target/data/rope_test7601.safetensors --json
+    done
+    for m in models/rope-propnet.pnb target/authors/rope.pnb; do
+        local l; l=$(basename "$m" .pnb); [ "$l" = rope ] && l=authors || l=propnet
+        rec accuracy-rope-$l-val7602 --note "$val" -- \
+            propnet eval --model "$m" --data target/data/rope_val7602.safetensors --json
     done
     rec accuracy-rope-authors-train760 --note "original simulator" -- \
         propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 760 --json
     rec accuracy-rope-authors-train700 --note "original simulator; the rope test split (rope_train 700-799): never trained or selected on by the rope runs to come (the shipped rope models saw 0-759)" -- \
         propnet eval --model target/authors/rope.pnb --data "$D/rope_train.safetensors" --from 700 --json
-    rec accuracy-rope-long188-train700 --note "original simulator; the rope-long run's epoch-188 weight average (runs/rope-u5/init.pnb, the best validation mean of the rope runs: 51.44, median 13.27 on rope_train 600-699) on the rope runs' test split, never trained or selected on; not shipped" -- \
-        propnet eval --model runs/rope-u5/init.pnb --data "$D/rope_train.safetensors" --from 700 --json
     for m in models/rope-propnet.pnb target/authors/rope.pnb; do
         local l; l=$(basename "$m" .pnb); [ "$l" = rope ] && l=authors || l=propnet
-        rec accuracy-rope-$l-selstart200 --note "our generator from the held-out starts; used to select" -- \
+        rec accuracy-rope-$l-selstart200 --note "our generator from the first states of rope_train 760-799 (seed 7100): never trained or selected on" -- \
             propnet eval --model "$m" --data target/data/rope_selstart200.safetensors --json
     done
 }
@@ -180,19 +200,16 @@ control() {
         propnet control --task cradle --model MCU=models/cradle-mcu.pnb --json
     rec control-cradle-mcu-l2 "${LOAD[@]}" --note "the paper's cradle protocol with the real-time microcontroller model on the host (same planner and targets as control-cradle)" -- \
         propnet control --task cradle --model MCU-L2=models/cradle-mcu-l2.pnb --json
-    rec control-rope "${LOAD[@]}" -- propnet control --task rope --json
+    rec control-rope "${LOAD[@]}" -- propnet control --task rope --cache runs/control-rope/episodes.jsonl --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
-    rec control-rope-authors-normal --note "the authors' released MPC's rope protocol (100-step episodes, goals from 100 steps of their random forces, the plan to the episode's end, Adam lr 3, 100 iterations at the first tick and 10 later), the Normal condition only, 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
-        propnet control --task rope --protocol authors --conditions normal --episodes 2 --model PropNet=models/rope-propnet.pnb \
+    # About 15 minutes per episode and published-size model on one core: the episodes are
+    # kept in runs/control-rope-authors/ as they end (--cache), so the run resumes.
+    rec control-rope-authors --note "the authors' released MPC's rope protocol (100-step episodes, goals from 100 steps of their random forces, the plan to the episode's end, Adam lr 3, 100 iterations at the first tick and 10 later), 10 episodes per condition; episodes kept in runs/control-rope-authors/episodes.jsonl as they ended" -- \
+        propnet control --task rope --protocol authors --episodes 10 --model PropNet=models/rope-propnet.pnb \
         --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json \
-        --gif target/control-rope-authors.gif --json
-    rec control-rope-authors-bias --note "the authors' rope protocol, the Bias condition only (every cylinder radius the model is given 15 % too large), 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
-        propnet control --task rope --protocol authors --conditions bias --episodes 2 --model PropNet=models/rope-propnet.pnb \
-        --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json --json
-    rec control-rope-authors-adapt --note "the authors' rope protocol, the Adapt condition only (radii 15 % too large, estimated online), our PropNet and PD, 2 episodes: a first measurement; the 2 cores shared with a training run" -- \
-        propnet control --task rope --protocol authors --conditions adapt --episodes 2 --model PropNet=models/rope-propnet.pnb --json
-    rec control-rope-authors-baselines --note "the authors' rope protocol, PD and the model-free policy only, 10 episodes per condition (the MPC rows: control-rope-authors-normal)" -- \
+        --cache runs/control-rope-authors/episodes.jsonl --gif target/control-rope-authors.gif --json
+    rec control-rope-authors-baselines --note "the authors' rope protocol, PD and the model-free policy only, 10 episodes per condition (the MPC rows: control-rope-authors)" -- \
         propnet control --task rope --protocol authors --episodes 10 --model DRL=runs/history/rope-authors-ppo/best.json \
         --gif target/control-rope-authors-baselines.gif --json
     rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 20 --model PropNet=models/box-propnet.pnb \

@@ -195,7 +195,8 @@ fn git_commit(repo: &Path) -> String {
     }
 }
 
-/// The CPU model (from `/proc/cpuinfo`), its vector extensions and the core count.
+/// The CPU model (from `/proc/cpuinfo`), its vector extensions and the core count, with
+/// the cores the process may run on where fewer (a command pinned with `taskset`).
 pub fn machine() -> String {
     let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     let field = |k: &str| {
@@ -212,8 +213,18 @@ pub fn machine() -> String {
         (false, true) => ", AVX2",
         _ => "",
     };
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    format!("{cpu}{simd}, {cores} cores")
+    let usable = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let cores = info
+        .lines()
+        .filter(|l| l.starts_with("processor"))
+        .count()
+        .max(usable);
+    let plural = |n: usize| if n == 1 { "core" } else { "cores" };
+    if usable < cores {
+        format!("{cpu}{simd}, {cores} {}, pinned to {usable}", plural(cores))
+    } else {
+        format!("{cpu}{simd}, {cores} {}", plural(cores))
+    }
 }
 
 /// The current UTC time as `YYYY-MM-DD HH:MM`.
@@ -1072,7 +1083,7 @@ fn mean_median(records: &[Named], name: &str) -> String {
 /// paper, from the records named in it.
 pub fn headline(records: &[Named]) -> String {
     // (row, [our PropNet, our IN, the authors' checkpoint] record names, the paper's figure)
-    let rows: [(&str, [&str; 3], &str); 5] = [
+    let rows: [(&str, [&str; 3], &str); 6] = [
         (
             "cradle: 1000-step position MSE on 100 rollouts no model saw (our generator, seed 2028)",
             [
@@ -1097,11 +1108,20 @@ pub fn headline(records: &[Named]) -> String {
             "—",
         ),
         (
-            "rope: 100-step position MSE on the 40 held-out rollouts of `rope_train` (original scene)",
+            "rope: 100-step position MSE on 400 rollouts no model saw (our generator, from the starts of `rope_train` 760–799)",
             [
-                "accuracy-rope-propnet-train760",
-                "accuracy-rope-in-train760",
-                "accuracy-rope-authors-train760",
+                "accuracy-rope-propnet-test7601",
+                "accuracy-rope-in-test7601",
+                "accuracy-rope-authors-test7601",
+            ],
+            "—",
+        ),
+        (
+            "rope: 100-step position MSE on `rope_train` 700–799 (original scene; held out from our PropNet, not from IN)",
+            [
+                "accuracy-rope-propnet-train700",
+                "",
+                "accuracy-rope-authors-train700",
             ],
             "—",
         ),
@@ -1133,8 +1153,8 @@ pub fn headline(records: &[Named]) -> String {
             "3.08 / 296.66",
         ),
         (
-            "rope control (authors' protocol): goal MSE, Normal, 2 episodes",
-            "control-rope-authors-normal",
+            "rope control (authors' protocol): goal MSE, Normal, 10 episodes",
+            "control-rope-authors",
             "normal",
             "PropNet best",
         ),

@@ -88,8 +88,8 @@ pub const Z: usize = 100;
 pub const H: usize = 5;
 /// Steps of an episode; the goal is the pile after as many steps.
 pub const EPISODE: usize = 40;
-/// Steps of an episode of the authors' protocol ([`Protocol::Authors`]): 100 pushes after the
-/// still first step.
+/// Steps of an episode of the authors' protocol (`Protocol::Authors`, with `std`): 100
+/// pushes after the still first step.
 pub const AUTHORS_EPISODE: usize = 101;
 /// Time step (s).
 pub const DT: f32 = 0.02;

@@ -423,9 +423,20 @@ fn t_rows<'a, const RR: usize, J: Iterator<Item = [&'a [f32]; RR]>>(
 #[inline]
 pub fn relu_backward(dy: &mut [f32], y: &[f32]) {
     for (g, v) in dy.iter_mut().zip(y) {
-        if *v <= 0.0 {
-            *g = 0.0;
-        }
+        zero_if(g, *v <= 0.0);
+    }
+}
+
+/// `*v = 0.0` if `zero`. On x86-64 every element is stored, chosen by a select, which
+/// vectorises; a conditional store is a branch that mispredicts on half of the signs (the
+/// published rope step is 1.4× faster so). Elsewhere (the Cortex-M4, no vector unit) the
+/// conditional store, the code whose cycles the firmware figures count. The same bits.
+#[inline(always)]
+fn zero_if(v: &mut f32, zero: bool) {
+    if cfg!(target_arch = "x86_64") {
+        *v = if zero { 0.0 } else { *v };
+    } else if zero {
+        *v = 0.0;
     }
 }
 
@@ -452,9 +463,8 @@ pub fn linear_backward(
 #[inline]
 pub fn relu_inplace(x: &mut [f32]) {
     for v in x {
-        if *v < 0.0 {
-            *v = 0.0;
-        }
+        let neg = *v < 0.0;
+        zero_if(v, neg);
     }
 }
 

@@ -183,8 +183,14 @@ pub(crate) fn matmul_acc_tiled<const TC: usize>(
     let mut r = 0;
     // With AVX2 or AVX-512 (`TC >= 16`), 6-row tiles first: 12 vector accumulators, 2
     // weight vectors and a broadcast fill 15 of the 16 AVX registers, and each weight load
-    // and loop step serves 6 rows instead of 4.
-    while TC >= 16 && r + 6 <= n {
+    // and loop step serves 6 rows instead of 4. One fewer where that leaves 4-row tiles
+    // instead of 2 or 3 single rows (a 32-relation block: 4 x 6 + 2 x 4, not 5 x 6 + 2 x 1).
+    let six = if TC >= 16 && n >= 6 && matches!(n % 6, 2 | 3) {
+        6 * (n / 6 - 1)
+    } else {
+        n
+    };
+    while TC >= 16 && r + 6 <= six {
         let [x0, x1, x2, x3, x4, x5]: [&[f32]; 6] = core::array::from_fn(|rr| row(r + rr));
         let cols = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5);
         let cols = cols.map(|(((((a, b), c), d), e), f)| [*a, *b, *c, *d, *e, *f]);
@@ -897,6 +903,8 @@ mod tests {
             (10, 4, 16),
             (9, 8, 70),
             (5, 6, 100),
+            (8, 5, 20),
+            (14, 3, 17),
             (3, 0, 5),
         ] {
             let mut x = [0f32; 128];

@@ -203,8 +203,8 @@ control() {
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --cache runs/control-rope/episodes.jsonl --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
-    # About 15 minutes per episode and published-size model on one core: the episodes are
-    # kept in runs/control-rope-authors/ as they end (--cache), so the run resumes.
+    # 100 ticks of 8-13 s per episode and published-size model (three sharing 2 cores): the
+    # episodes are kept in runs/control-rope-authors/ as they end (--cache), so it resumes.
     rec control-rope-authors --note "the authors' released MPC's rope protocol (100-step episodes, goals from 100 steps of their random forces, the plan to the episode's end, Adam lr 3, 100 iterations at the first tick and 10 later), 10 episodes per condition; episodes kept in runs/control-rope-authors/episodes.jsonl as they ended" -- \
         propnet control --task rope --protocol authors --episodes 10 --model PropNet=models/rope-propnet.pnb \
         --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json \

@@ -412,6 +412,11 @@ fn t_rows<'a, const RR: usize, J: Iterator<Item = [&'a [f32]; RR]>>(
                 }
             }
         }
+        // On x86-64 the partial sums pass through `black_box` (no effect on any value): seeing
+        // the lane reduction below, the vectoriser would otherwise keep the accumulators as
+        // vectors across rows, with a shuffle per product, at 2.5x the time.
+        #[cfg(target_arch = "x86_64")]
+        let acc = core::hint::black_box(acc);
         for rr in 0..RR {
             let a = &acc[rr];
             let mut sum = ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
@@ -434,9 +439,10 @@ pub fn relu_backward(dy: &mut [f32], y: &[f32]) {
 }
 
 /// `*v = 0.0` if `zero`. On x86-64 every element is stored, chosen by a select, which
-/// vectorises; a conditional store is a branch that mispredicts on half of the signs (the
-/// published rope step is 1.4× faster so). Elsewhere (the Cortex-M4, no vector unit) the
-/// conditional store, the code whose cycles the firmware figures count. The same bits.
+/// vectorises; a conditional store is a branch that mispredicts on half of the signs (so
+/// rollouts of the published rope PropNet run 1.4× faster). Elsewhere (the Cortex-M4, no
+/// vector unit) the conditional store, the code whose cycles the firmware figures count.
+/// The same bits.
 #[inline(always)]
 fn zero_if(v: &mut f32, zero: bool) {
     if cfg!(target_arch = "x86_64") {

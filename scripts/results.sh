@@ -200,7 +200,7 @@ control() {
         propnet control --task cradle --model MCU=models/cradle-mcu.pnb --json
     rec control-cradle-mcu-l2 "${LOAD[@]}" --note "the paper's cradle protocol with the real-time microcontroller model on the host (same planner and targets as control-cradle)" -- \
         propnet control --task cradle --model MCU-L2=models/cradle-mcu-l2.pnb --json
-    rec control-rope "${LOAD[@]}" -- propnet control --task rope --cache runs/control-rope/episodes.jsonl --json
+    rec control-rope "${LOAD[@]}" -- propnet control --task rope --episodes 20 --cache runs/control-rope/episodes.jsonl --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
     # 100 ticks of 8-13 s per episode and published-size model (three sharing 2 cores): the

@@ -1159,7 +1159,7 @@ pub fn headline(records: &[Named]) -> String {
             "PropNet best",
         ),
         (
-            "rope control (our protocol): goal MSE, Normal, 5 episodes",
+            "rope control (our protocol): goal MSE, Normal, 20 episodes",
             "control-rope",
             "normal",
             "PropNet best",

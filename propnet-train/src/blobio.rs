@@ -98,10 +98,7 @@ pub fn average(blobs: &[AlignedBlob]) -> Result<AlignedBlob> {
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |source| HostError::Io {
-        path: path.display().to_string(),
-        source,
-    };
+    let io = HostError::io_at(path);
     let dir = parent_dir(path);
     std::fs::create_dir_all(dir).map_err(io)?;
     // A temporary file with a unique name in the same directory (two writers, or a write

@@ -53,5 +53,16 @@ impl From<propnet_core::Error> for HostError {
     }
 }
 
+impl HostError {
+    /// A closure that makes an I/O error at `path` a [`HostError::Io`]:
+    /// `.map_err(HostError::io_at(path))`.
+    pub fn io_at(path: &std::path::Path) -> impl Fn(std::io::Error) -> HostError + Copy + '_ {
+        move |source| HostError::Io {
+            path: path.display().to_string(),
+            source,
+        }
+    }
+}
+
 /// Result alias of the crate.
 pub type Result<T> = std::result::Result<T, HostError>;

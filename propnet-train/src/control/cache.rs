@@ -35,13 +35,6 @@ pub struct EpisodeCache {
     done: HashMap<String, Entry>,
 }
 
-fn io(path: &Path) -> impl Fn(std::io::Error) -> HostError + '_ {
-    move |source| HostError::Io {
-        path: path.display().to_string(),
-        source,
-    }
-}
-
 impl EpisodeCache {
     /// A cache that keeps nothing.
     pub fn none() -> Self {
@@ -55,12 +48,12 @@ impl EpisodeCache {
     /// kill left unfinished. A complete line that is not an entry is an error.
     pub fn open(path: &Path) -> Result<Self> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(io(dir))?;
+            std::fs::create_dir_all(dir).map_err(HostError::io_at(dir))?;
         }
         let text = match std::fs::read(path) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-            Err(e) => return Err(io(path)(e)),
+            Err(e) => return Err(HostError::io_at(path)(e)),
         };
         // Only the lines that end in a newline were finished.
         let complete = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
@@ -77,9 +70,10 @@ impl EpisodeCache {
             .create(true)
             .append(true)
             .open(path)
-            .map_err(io(path))?;
+            .map_err(HostError::io_at(path))?;
         if complete < text.len() {
-            file.set_len(complete as u64).map_err(io(path))?;
+            file.set_len(complete as u64)
+                .map_err(HostError::io_at(path))?;
         }
         Ok(Self {
             file: Some((path.to_path_buf(), Mutex::new(file))),
@@ -113,8 +107,8 @@ impl EpisodeCache {
         let mut f = file
             .lock()
             .map_err(|_| HostError::Input(format!("{}: a writer panicked", path.display())))?;
-        f.write_all(&line).map_err(io(path))?;
-        f.sync_data().map_err(io(path))
+        f.write_all(&line).map_err(HostError::io_at(path))?;
+        f.sync_data().map_err(HostError::io_at(path))
     }
 }
 

@@ -223,18 +223,10 @@ fn values(t: Tensor<1>) -> Vec<f32> {
     t.into_data().iter::<f32>().collect()
 }
 
-/// An I/O error in the run directory `dir`, as a [`HostError::Io`].
-fn io_err(dir: &Path) -> impl Fn(std::io::Error) -> HostError + '_ {
-    move |source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    }
-}
-
 /// Trains per `cfg` in `dir` (created), or with `resume` continues the run there (its
 /// saved config wins, except for `iterations`). Returns the progress.
 pub fn train(cfg: PpoConfig, dir: &Path, resume: bool, progress: bool) -> Result<PpoState> {
-    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    std::fs::create_dir_all(dir).map_err(HostError::io_at(dir))?;
     let state_path = dir.join("state.json");
     if resume && !state_path.exists() {
         return Err(HostError::Input(format!(
@@ -400,7 +392,10 @@ fn save(
     state.policy_file = Some(pf.clone());
     state.optim_file = Some(of.clone());
     write_json(&dir.join("state.json"), state)?;
-    for e in std::fs::read_dir(dir).map_err(io_err(dir))?.flatten() {
+    for e in std::fs::read_dir(dir)
+        .map_err(HostError::io_at(dir))?
+        .flatten()
+    {
         let name = e.file_name().to_string_lossy().to_string();
         let stale = (name.starts_with("policy-i") && name != pf)
             || (name.starts_with("optim-i") && name != of)

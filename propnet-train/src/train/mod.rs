@@ -931,10 +931,7 @@ pub(crate) fn save_optim(
     name: &str,
     written: impl FnOnce(),
 ) -> Result<()> {
-    let io = |source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    };
+    let io = HostError::io_at(dir);
     let tmp = tempfile::Builder::new()
         .prefix(".optim-")
         .suffix(".tmp")

@@ -349,22 +349,51 @@ pub fn generate_rope(
 /// Steps of a box rollout, as `box_train`.
 pub const BOX_STEPS: usize = 100;
 
+/// Salt of the push streams of grouped box rollouts.
+const GROUP_PUSH_SALT: u64 = 0x9B0C_5EED;
+
+/// Half range of the per-step pusher velocity around a grouped rollout's own mean.
+const GROUP_SPREAD: f32 = 350.0;
+
 /// One box rollout: states `(T, boxes, 6)`, actions `(T, 1, 2)` = pusher `[x, xdot]`,
-/// visibility `(T, boxes)`, in the `box_train` layout.
+/// visibility `(T, boxes)`, in the `box_train` layout. With `group` ≤ 1, the pile and the
+/// velocities (U over the scene's range, per step) of rollout `i` come from one stream, as
+/// `box_train`'s; with `group` > 1, rollouts `i` of one group (`i / group`) share their pile
+/// and each pushes it its own way: velocities U(c - 350, c + 350) per step, clamped to the
+/// scene's range, about a mean c drawn per rollout from the range's first 93 % (from
+/// pushing little to pushing at full speed), so that the piles a planner compares, one
+/// start pushed differently, are in the data.
 pub fn box_rollout(
     params: BoxParams,
     seed: u64,
     i: usize,
     steps: usize,
+    group: usize,
 ) -> (Vec<f32>, Vec<f32>, Vec<u8>) {
-    let mut rng = Rng::for_rollout(seed, i as u64);
+    let grouped = group > 1;
+    let mut rng = Rng::for_rollout(seed, (if grouped { i / group } else { i }) as u64);
     let mut scene = BoxScene::random(params, &mut rng);
+    let (lo, hi) = (params.xdot[0], params.xdot[1]);
+    let mut push = if grouped {
+        Rng::for_rollout(seed ^ GROUP_PUSH_SALT, i as u64)
+    } else {
+        rng
+    };
+    // Drawn only for a grouped rollout: an ungrouped one's stream is `box_train`'s.
+    let mean = if grouped {
+        lo + 0.93 * (hi - lo) * push.uniform_f32(0.0, 1.0)
+    } else {
+        0.0
+    };
     let (mut st, mut ac, mut vis) = (Vec::new(), Vec::new(), Vec::new());
     for t in 0..steps {
         let xdot = if t == 0 {
             0.0
+        } else if grouped {
+            push.uniform_f32(mean - GROUP_SPREAD, mean + GROUP_SPREAD)
+                .clamp(lo, hi)
         } else {
-            scene.random_xdot(&mut rng)
+            scene.random_xdot(&mut push)
         };
         let s = scene.step(xdot);
         for row in &s {
@@ -376,11 +405,19 @@ pub fn box_rollout(
     (st, ac, vis)
 }
 
-/// Generates `rollouts` box-pushing rollouts in the `box_train` layout.
-pub fn generate_box(rollouts: usize, seed: u64, progress: bool) -> Result<Vec<OutTensor>> {
+/// Generates `rollouts` box-pushing rollouts in the `box_train` layout, in groups of
+/// `group` sharing a pile ([`box_rollout`]).
+pub fn generate_box(
+    rollouts: usize,
+    seed: u64,
+    group: usize,
+    progress: bool,
+) -> Result<Vec<OutTensor>> {
     let params = BoxParams::default();
     let bar = crate::progress::bar(rollouts as u64, "box rollouts", progress);
-    let res = parallel_map(rollouts, &bar, |i| box_rollout(params, seed, i, BOX_STEPS));
+    let res = parallel_map(rollouts, &bar, |i| {
+        box_rollout(params, seed, i, BOX_STEPS, group)
+    });
     bar.finish_and_clear();
     let nb = params.boxes;
     let (mut s, mut a, mut v) = (Vec::new(), Vec::new(), Vec::new());
@@ -398,7 +435,8 @@ pub fn generate_box(rollouts: usize, seed: u64, progress: bool) -> Result<Vec<Ou
 
 /// Generates a dataset of `scene`; `rope_starts` (rope only) is a dataset whose first
 /// states (of its rollouts `start_skip..start_skip + start_limit`, to the end without a
-/// limit) the rollouts start from ([`generate_rope`]).
+/// limit) the rollouts start from ([`generate_rope`]); `box_group` (box only) the rollouts
+/// per shared pile ([`box_rollout`]; 1: `box_train`'s way).
 #[allow(clippy::too_many_arguments)]
 pub fn generate(
     scene: Scene,
@@ -408,12 +446,16 @@ pub fn generate(
     rope_starts: Option<&Path>,
     start_skip: usize,
     start_limit: Option<usize>,
+    box_group: usize,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
     if rope_starts.is_some() && scene != Scene::Rope {
         return Err(HostError::Input(
             "--start-from is for the rope scene only".into(),
         ));
+    }
+    if box_group > 1 && scene != Scene::Box {
+        return Err(HostError::Input("--group is for the box scene only".into()));
     }
     match scene {
         Scene::Cradle => generate_cradle(rollouts, seed, progress),
@@ -424,7 +466,7 @@ pub fn generate(
             };
             generate_rope(rollouts, seed, rope_length, starts.as_ref(), progress)
         }
-        Scene::Box => generate_box(rollouts, seed, progress),
+        Scene::Box => generate_box(rollouts, seed, box_group, progress),
     }
 }
 
@@ -1034,7 +1076,7 @@ mod tests {
         let short = dir.join("short.safetensors");
         write_safetensors(&short, &generate_rope(1, 1, 10, None, false).unwrap()).unwrap();
         assert!(RopeStarts::load(&short, 15, 0, None).is_err());
-        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), 0, None, false).is_err());
+        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), 0, None, 1, false).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 

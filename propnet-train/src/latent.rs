@@ -3,19 +3,23 @@
 //! brings the pile near the goal if, among the piles a plan can reach, the latent distance to
 //! the goal's latent orders them as the Chamfer distance to the goal's visible boxes does.
 //!
-//! For each episode (`propnet_tasks::boxes::episode`), the candidates are the episode's pile
-//! pushed for the whole episode at `speeds` constant velocities evenly spaced over the
-//! scene's range (the goal's own speed is not among them: it would rank first for any
-//! model). Per episode: the Spearman rank correlation between the candidates' latent
-//! distances and their Chamfer distances, and whether the latent's nearest candidate is the
-//! Chamfer-nearest.
+//! For each episode (`propnet_tasks::boxes::episode_of`), the candidates are the episode's
+//! pile pushed for the whole episode `speeds` ways: under our protocol at constant
+//! velocities evenly spaced over the scene's range (the goal's own speed is not among them:
+//! it would rank first for any model); under the authors' protocol, whose goals are pushed
+//! at velocities redrawn every step, at velocities redrawn every step about means evenly
+//! spaced over the range (U(c - 350, c + 350) clamped to it), as a planner's candidate plans
+//! differ. Per episode: the Spearman rank correlation between the candidates' latent
+//! distances and their Chamfer distances, whether the latent's nearest candidate is the
+//! Chamfer-nearest, and the Chamfer distances of the two (what planning on the latent
+//! distance would give, and the best it could).
 
 use crate::error::{HostError, Result};
 use crate::run::{boxed_workspace, BOX_F};
 use crate::scene::{BOX_N, BOX_R};
 use propnet_core::{Engine, Model, ModelKind};
-use propnet_tasks::boxes::{self, chamfer, pile, visible_states, EPISODE};
-use propnet_tasks::BoxParams;
+use propnet_tasks::boxes::{self, chamfer, pile, visible_states, Protocol};
+use propnet_tasks::{BoxParams, Rng};
 
 /// The correlation of one model over the episodes.
 #[derive(Clone, Debug)]
@@ -24,6 +28,10 @@ pub struct LatentRanking {
     pub spearman: Vec<f64>,
     /// Per episode, whether the latent's nearest candidate is the Chamfer-nearest.
     pub nearest_agrees: Vec<bool>,
+    /// Per episode, the Chamfer distance to the goal of the latent's nearest candidate.
+    pub picked: Vec<f64>,
+    /// Per episode, the smallest Chamfer distance to the goal of the candidates.
+    pub best: Vec<f64>,
 }
 
 impl LatentRanking {
@@ -44,13 +52,26 @@ impl LatentRanking {
     }
 }
 
-/// The visible boxes after pushing episode `index` of `seed` for the whole episode at `xdot`
-/// (the first step still, as the goal is made).
-fn pushed(seed: u64, index: u64, xdot: f32) -> Vec<[f32; 6]> {
+/// Half range of a candidate's per-step velocities about its mean (the authors' protocol).
+const CANDIDATE_SPREAD: f32 = 350.0;
+
+/// The visible boxes after pushing episode `index` of `seed` for the whole episode (the
+/// first step still, as the goal is made) at `xdot`: constant under our protocol; under the
+/// authors', redrawn every step from U(xdot - 350, xdot + 350) clamped to the scene's
+/// range, from a stream of the episode and candidate `k`.
+fn pushed(protocol: Protocol, seed: u64, index: u64, k: usize, xdot: f32) -> Vec<[f32; 6]> {
     let (mut s, _) = pile(seed, index);
+    let [lo, hi] = BoxParams::default().xdot;
+    let mut rng = Rng::for_rollout(seed ^ 0xCA9D_1DA7, index * 1000 + k as u64);
     let mut st = s.step(0.0);
-    for _ in 1..EPISODE {
-        st = s.step(xdot);
+    for _ in 1..protocol.steps() {
+        let v = match protocol {
+            Protocol::Ours => xdot,
+            Protocol::Authors => rng
+                .uniform_f32(xdot - CANDIDATE_SPREAD, xdot + CANDIDATE_SPREAD)
+                .clamp(lo, hi),
+        };
+        st = s.step(v);
     }
     let vis = s.visible(&st);
     visible_states(&st, &vis)
@@ -96,9 +117,10 @@ pub fn spearman(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// The ranking of `model` (a partial-observation latent model) over `episodes` episodes of
-/// `seed` with `speeds` candidate velocities each.
+/// `seed` under `protocol` with `speeds` candidate velocities each.
 pub fn latent_ranking(
     model: &Model<'_>,
+    protocol: Protocol,
     seed: u64,
     episodes: usize,
     speeds: usize,
@@ -121,15 +143,17 @@ pub fn latent_ranking(
     let mut out = LatentRanking {
         spearman: Vec::new(),
         nearest_agrees: Vec::new(),
+        picked: Vec::new(),
+        best: Vec::new(),
     };
     for e in 0..episodes as u64 {
-        let ep = boxes::episode(seed, e);
+        let ep = boxes::episode_of(protocol, seed, e);
         let goal = ep.goal_visible();
         let zg = latent(&goal)?;
         let (mut dl, mut dc) = (Vec::new(), Vec::new());
         for k in 0..speeds {
             let xdot = range[0] + (range[1] - range[0]) * k as f32 / (speeds - 1) as f32;
-            let vis = pushed(seed, e, xdot);
+            let vis = pushed(protocol, seed, e, k, xdot);
             let z = latent(&vis)?;
             let d = z
                 .iter()
@@ -146,6 +170,8 @@ pub fn latent_ranking(
         };
         out.spearman.push(spearman(&dl, &dc));
         out.nearest_agrees.push(argmin(&dl) == argmin(&dc));
+        out.picked.push(dc[argmin(&dl)]);
+        out.best.push(dc[argmin(&dc)]);
     }
     Ok(out)
 }

@@ -62,6 +62,7 @@ fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
         init: None,
         forward_weight: 1.0,
         metric_weight: 0.0,
+        pair_group: 1,
         rope_graph: RopeGraph::Full,
         average: 0.0,
     }
@@ -99,7 +100,7 @@ fn tiny_box_latent_training_learns_and_resumes() {
     let (dir, data) = scratch(
         "propnet-smoke-box",
         "box.safetensors",
-        generate_box(4, 11, false).unwrap(),
+        generate_box(4, 11, 1, false).unwrap(),
     );
     let out = dir.join("tiny-box.pnb");
     let cfg = TrainConfig {
@@ -124,6 +125,99 @@ fn tiny_box_latent_training_learns_and_resumes() {
     assert_eq!(model.spec().history, 5);
     let st2 = train(TrainConfig { epochs: 4, ..cfg }, &out, true, false).unwrap();
     assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
+}
+
+/// The roller fine-tuning (`--unroll k` on a box model with `--init`): its open-loop loss
+/// falls, the encoder is the init's to the bit (the same latents), and the roller is not.
+#[test]
+fn box_roller_fine_tuning_trains_only_the_roller() {
+    use propnet_core::Engine;
+    use propnet_train::dataset::generate_box;
+    use propnet_train::run::{boxed_workspace, BOX_F};
+    use propnet_train::scene::{BOX_N, BOX_R};
+    let (dir, data) = scratch(
+        "propnet-smoke-roller",
+        "box.safetensors",
+        generate_box(6, 13, 1, false).unwrap(),
+    );
+    let base = dir.join("base.pnb");
+    let cfg = TrainConfig {
+        valid_frac: 0.2,
+        valid_rollouts: 1,
+        epochs: 1,
+        iters: 20,
+        batch: 4,
+        focus: 0.0,
+        unroll: 1,
+        ..tiny(Scene::Box, &data)
+    };
+    train(cfg.clone(), &base, false, false).unwrap();
+    let tuned = dir.join("tuned.pnb");
+    let st = train(
+        TrainConfig {
+            epochs: 3,
+            iters: 40,
+            batch: 8,
+            unroll: 12,
+            init: Some(base.clone()),
+            ..cfg
+        },
+        &tuned,
+        false,
+        false,
+    )
+    .unwrap();
+    let (first, last) = (st.history[0].1, st.history[2].1);
+    assert!(
+        last < first * 0.9,
+        "open-loop loss did not fall: {first} -> {last}"
+    );
+    let (a, b) = (
+        propnet_train::blobio::AlignedBlob::read(&base).unwrap(),
+        propnet_train::blobio::AlignedBlob::read(&tuned).unwrap(),
+    );
+    let (ma, mb) = (a.model().unwrap(), b.model().unwrap());
+    let pile = [
+        [400.0, 25.0, 0.0, 0.0, 0.0, 0.0],
+        [430.0, 25.0, 0.1, 1.0, 0.0, 0.0],
+    ];
+    let g = propnet_tasks::boxes::graph(&pile).unwrap();
+    let (mut wa, mut wb) = (
+        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
+        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
+    );
+    let (mut ea, mut eb) = (
+        Engine::new(ma, &mut wa).unwrap(),
+        Engine::new(mb, &mut wb).unwrap(),
+    );
+    let za = ea.encode(&g).unwrap().latent.to_vec();
+    let zb = eb.encode(&g).unwrap().latent.to_vec();
+    assert_eq!(za, zb, "the encoder changed");
+    let hist: Vec<f32> = (0..5).flat_map(|_| za.iter().copied()).collect();
+    let acts: Vec<f32> = (0..5)
+        .flat_map(|k| [480.0 - 5.0 * k as f32, -250.0])
+        .collect();
+    let ra = ea.roll(&hist, &acts).unwrap().to_vec();
+    let rb = eb.roll(&hist, &acts).unwrap().to_vec();
+    assert_ne!(ra, rb, "the roller did not change");
+}
+
+/// Grouped box rollouts share their pile and push it each its own way.
+#[test]
+fn grouped_box_rollouts_share_the_pile_and_not_the_pushes() {
+    use propnet_tasks::BoxParams;
+    use propnet_train::dataset::box_rollout;
+    let p = BoxParams::default();
+    let (s0, a0, _) = box_rollout(p, 21, 4, 30, 4);
+    let (s1, a1, _) = box_rollout(p, 21, 5, 30, 4);
+    let (s2, _, _) = box_rollout(p, 21, 8, 30, 4);
+    let first = 6 * p.boxes;
+    assert_eq!(s0[..first], s1[..first], "one group, one pile");
+    assert_ne!(s0[..first], s2[..first], "another group, another pile");
+    assert_ne!(a0, a1, "the pushes differ");
+    // Ungrouped rollouts are the stream of `box_train`'s generator: pile and pushes.
+    assert_eq!(box_rollout(p, 21, 4, 30, 1), box_rollout(p, 21, 4, 30, 0));
+    assert_ne!(box_rollout(p, 21, 4, 30, 1).0, s0);
 }
 
 /// `--resume` continues a run exactly: two epochs, then two more resumed from the

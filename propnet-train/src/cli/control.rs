@@ -61,6 +61,10 @@ pub struct Args {
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
+    /// Box: constant pusher velocities over the scene's range whose predicted cost the
+    /// latent MPC compares with its first guess's before its first Adam iterations (0: none).
+    #[arg(long, default_value_t = 0)]
+    pub box_search: usize,
     /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 20 per tick).
     #[arg(long)]
     pub iters: Option<usize>,
@@ -95,6 +99,16 @@ pub enum ProtocolArg {
     Authors,
 }
 
+impl ProtocolArg {
+    /// The box episodes' protocol.
+    pub fn boxes(self) -> propnet_tasks::boxes::Protocol {
+        match self {
+            ProtocolArg::Ours => propnet_tasks::boxes::Protocol::Ours,
+            ProtocolArg::Authors => propnet_tasks::boxes::Protocol::Authors,
+        }
+    }
+}
+
 /// How the cradle's cost reads the right ball's highest height.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum ReadingArg {
@@ -123,6 +137,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         graph: GraphArg { rope_graph },
         horizon,
         lr_box,
+        box_search,
         iters,
         lr,
         seed,
@@ -219,12 +234,10 @@ pub fn run(args: Args) -> Result<(), HostError> {
                         ProtocolArg::Ours => d.mpc.guess,
                         ProtocolArg::Authors => -600.0,
                     },
+                    search: box_search,
                 },
                 seed,
-                protocol: match protocol {
-                    ProtocolArg::Ours => propnet_tasks::boxes::Protocol::Ours,
-                    ProtocolArg::Authors => propnet_tasks::boxes::Protocol::Authors,
-                },
+                protocol: protocol.boxes(),
             };
             out!(
                 "{}",

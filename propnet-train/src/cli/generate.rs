@@ -31,6 +31,11 @@ pub struct Args {
     /// validation split's starts out).
     #[arg(long, requires = "start_from")]
     pub start_limit: Option<usize>,
+    /// Box: rollouts per pile. Each group of this many consecutive rollouts shares one
+    /// pile, pushed by each its own way (per-step velocities about a mean drawn per
+    /// rollout); 1: every rollout its own pile and velocities U(-600, 100), as `box_train`.
+    #[arg(long, default_value_t = 1)]
+    pub group: usize,
     /// Output file.
     #[arg(long)]
     pub out: PathBuf,
@@ -46,6 +51,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         start_from,
         start_skip,
         start_limit,
+        group,
         out,
     } = args;
     let t = dataset::generate(
@@ -56,6 +62,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         start_from.as_deref(),
         start_skip,
         start_limit,
+        group,
         true,
     )?;
     dataset::write_safetensors(&out, &t)?;

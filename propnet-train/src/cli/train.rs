@@ -61,7 +61,8 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "l1")]
     pub loss: propnet_train::train::Loss,
     /// Steps of the multi-step loss (the model rolled out on its own predictions from
-    /// each sampled state; 1 = one-step loss).
+    /// each sampled state; 1 = one-step loss). Box: with --init, fine-tunes only the roller
+    /// on this many open-loop predictions from the init encoder's latents.
     #[arg(long, default_value_t = 1)]
     pub unroll: usize,
     /// Start from this blob (fine-tuning): its weights and normalisation.
@@ -74,6 +75,10 @@ pub struct Args {
     /// Chamfer distance of their visible boxes (0: none).
     #[arg(long, default_value_t = 0.0)]
     pub metric_weight: f32,
+    /// Box: the training rollouts come in groups of this many sharing a pile (`propnet
+    /// generate --group`): the metric loss compares one pile pushed two ways at one step.
+    #[arg(long, default_value_t = 1)]
+    pub pair_group: usize,
     #[command(flatten)]
     pub graph: GraphArg,
     /// Held-out fraction when there is no --valid.
@@ -120,6 +125,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         init,
         forward_weight,
         metric_weight,
+        pair_group,
         graph: GraphArg { rope_graph },
         valid_frac,
         valid_rollouts,
@@ -161,12 +167,18 @@ pub fn run(args: Args) -> Result<(), HostError> {
         init,
         forward_weight,
         metric_weight,
+        pair_group,
         rope_graph: rope_graph.unwrap_or_default(),
         average,
     };
+    let criterion = match (cfg.scene, cfg.unroll) {
+        (Scene::Box, 2..) => "the roller's open-loop error / latent spread",
+        (Scene::Box, _) => "L_encode + λ L_forward / spread",
+        _ => "rollout MSE",
+    };
     let st = propnet_train::train::train(cfg, &out, resume, true)?;
     outln!(
-        "trained {} epochs; best validation criterion (rollout MSE; box: L_encode + λ L_forward / spread) {:.4}; wrote {}",
+        "trained {} epochs; best validation criterion ({criterion}) {:.4}; wrote {}",
         st.epoch,
         st.best.unwrap_or(f64::NAN),
         out.display()

@@ -185,7 +185,8 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Steps of the multi-step loss: from each sampled state the model is rolled out this
     /// many steps on its own predictions (recorded attributes and actions), and the loss is
-    /// the mean over the steps. 1: the one-step loss.
+    /// the mean over the steps. 1: the one-step loss. Box: more than 1 fine-tunes only the
+    /// roller of `init` on this many open-loop predictions (`partial`'s `RollerTune`).
     #[serde(default = "one")]
     pub unroll: usize,
     /// Start from this blob's weights and normalisation (fine-tuning) instead of random
@@ -200,6 +201,12 @@ pub struct TrainConfig {
     /// over its batch mean), so that planning on the latent distance plans on the piles.
     #[serde(default)]
     pub metric_weight: f32,
+    /// Box only: the training rollouts come in groups of this many sharing a pile
+    /// (`propnet generate --group`); the metric loss's windows are then drawn in pairs from
+    /// two rollouts of one group at the same step (one pile pushed two ways, as the planner
+    /// compares piles). 1: pairs from one rollout at two steps.
+    #[serde(default = "one")]
+    pub pair_group: usize,
     /// Rope only: which relations the graph holds (configs written before this field: the
     /// authors' full graph).
     #[serde(default)]
@@ -1036,6 +1043,7 @@ mod tests {
             init: None,
             forward_weight: 1.0,
             metric_weight: 0.0,
+            pair_group: 1,
             rope_graph: RopeGraph::Full,
             average: 0.0,
         }

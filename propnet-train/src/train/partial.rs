@@ -493,13 +493,28 @@ pub fn train_partial(
         Some((_, w)) => w,
         None => crate::synth::random_weights(&spec, cfg.seed),
     };
+    if cfg.unroll > 1 && cfg.init.is_none() {
+        return Err(HostError::Input(
+            "box --unroll: the roller is fine-tuned on the latents of an --init model's encoder"
+                .into(),
+        ));
+    }
     let (net, state, optim) = super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
     let lambda = cfg.forward_weight;
     // Fixed validation samples (the selection criterion's).
     let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
     let metric = cfg.metric_weight > 0.0;
     let valid_batches: Vec<Vec<(usize, usize)>> = (0..16)
-        .map(|_| draw_samples(&valid_data, &valid_idx, cfg.batch.max(8), metric, &mut vrng))
+        .map(|_| {
+            draw_samples(
+                &valid_data,
+                &valid_idx,
+                cfg.batch.max(8),
+                metric,
+                1,
+                &mut vrng,
+            )
+        })
         .collect();
     let plain = Device::flex();
     let mut trainee = Latent {
@@ -514,6 +529,36 @@ pub fn train_partial(
         plain: &plain,
     };
     let average = super::start_average(&dir, &cfg, &state, resume, init_weights)?;
+    if cfg.unroll > 1 {
+        // The encoder is the init blob's, frozen: every frame is encoded once, as the
+        // core's engine encodes at planning time.
+        let blob = AlignedBlob::read(cfg.init.as_deref().unwrap_or(out))?;
+        let model = blob.model()?;
+        let train = Latents::encode(&model, &data, &train_idx, progress)?;
+        let valid = Latents::encode(&model, &valid_data, &valid_idx, progress)?;
+        let run = super::epochs::Run {
+            cfg: &cfg,
+            dir: &dir,
+            out,
+            spec: &spec,
+            labels: &ROLLER_CURVE,
+            progress,
+        };
+        let mut vrng = Rng::new(cfg.seed ^ 0x5011);
+        let valid_windows = (0..VALID_WINDOWS)
+            .map(|_| valid.window(cfg.unroll, &mut vrng))
+            .collect::<Result<Vec<_>>>()?;
+        let mut trainee = RollerTune {
+            cfg: &cfg,
+            spec: &spec,
+            train,
+            valid,
+            valid_windows,
+            device: &device,
+            plain: &plain,
+        };
+        return super::epochs::run_epochs(run, net, state, optim, average, &mut trainee);
+    }
     let run = super::epochs::Run {
         cfg: &cfg,
         dir: &dir,
@@ -527,19 +572,30 @@ pub fn train_partial(
 
 /// `n` sample windows `(rollout, last step)` from `rollouts`; with `paired`, every second
 /// window is from the rollout of the one before it (so the metric loss sees frames of one
-/// pile at distant steps, as the planner compares them), otherwise each from any rollout.
+/// pile at distant steps), or, with groups of `group` > 1 rollouts sharing a pile, from
+/// another rollout of its group at the same step (one pile pushed two ways, as the planner
+/// compares them); otherwise each from any rollout.
 fn draw_samples(
     data: &BoxRollouts,
     rollouts: &[usize],
     n: usize,
     paired: bool,
+    group: usize,
     rng: &mut Rng,
 ) -> Vec<(usize, usize)> {
     let mut out: Vec<(usize, usize)> = Vec::with_capacity(n);
     for k in 0..n {
-        let r = match out.last() {
-            Some(&(r, _)) if paired && k % 2 == 1 => r,
-            _ => rollouts[rng.next_u64() as usize % rollouts.len()],
+        let prev = out.last().copied().filter(|_| paired && k % 2 == 1);
+        if let (Some((r, t)), true) = (prev, group > 1) {
+            let other = (r % group + 1 + rng.next_u64() as usize % (group - 1)) % group;
+            let r2 = r - r % group + other;
+            out.push((if rollouts.contains(&r2) { r2 } else { r }, t));
+            continue;
+        }
+        // Rollout, then step (the order of the draws is part of a run's sample stream).
+        let r = match prev {
+            Some((r, _)) => r,
+            None => rollouts[rng.next_u64() as usize % rollouts.len()],
         };
         out.push((
             r,
@@ -569,7 +625,14 @@ impl super::epochs::Trainee for Latent<'_> {
 
     fn batch_loss(&mut self, net: &Net, rng: &mut Rng) -> Result<Tensor<1>> {
         let metric = self.cfg.metric_weight > 0.0;
-        let samples = draw_samples(self.data, self.train_idx, self.cfg.batch, metric, rng);
+        let samples = draw_samples(
+            self.data,
+            self.train_idx,
+            self.cfg.batch,
+            metric,
+            self.cfg.pair_group,
+            rng,
+        );
         let fr = make_frames(self.data, &self.spec.norm, &samples, metric, self.device);
         let (le, lf, spread, lm) = losses(net, self.spec, &fr, self.cfg.loss);
         let loss = le + (lf / spread.add_scalar(1e-12)).mul_scalar(self.lambda);
@@ -611,6 +674,249 @@ impl super::epochs::Trainee for Latent<'_> {
                 format!(
                     "valid L_encode {ve:.5}  L_forward {vf:.5} ({rel:.3} of the latents' spread {vs:.5})  L_metric {vm:.5}  best {best:.5}"
                 )
+            }),
+        })
+    }
+}
+
+/// The roller fine-tuning's curves.
+const ROLLER_CURVE: super::CurveLabels = super::CurveLabels {
+    train: "training open-loop L_forward / spread",
+    valid: "validation open-loop L_forward / spread",
+    extra: "validation open-loop L_forward / spread, last prediction",
+};
+
+/// Fixed validation windows of the roller fine-tuning.
+const VALID_WINDOWS: usize = 256;
+
+/// Every frame's latent under a fixed encoder and every step's normalised action, for the
+/// rollouts the roller is fine-tuned or validated on.
+struct Latents {
+    /// Rollouts.
+    b: usize,
+    /// Steps per rollout.
+    t: usize,
+    /// Latent width.
+    z: usize,
+    /// Latents `(b, t, z)`.
+    latent: Vec<f32>,
+    /// Normalised actions `(b, t, 2)`.
+    action: Vec<f32>,
+    /// Mean |z - mean z| over every latent (what the roller's error is relative to).
+    spread: f32,
+}
+
+impl Latents {
+    /// Encodes rollouts `idx` of `data` with `model`'s encoder (the core's engine, as at
+    /// planning time); the actions normalised by the model's statistics.
+    fn encode(
+        model: &propnet_core::Model<'_>,
+        data: &BoxRollouts,
+        idx: &[usize],
+        progress: bool,
+    ) -> Result<Self> {
+        let z = model.spec().latent_width();
+        let norm = &model.spec().norm;
+        let bar = crate::progress::bar(idx.len() as u64, "encoding frames", progress);
+        let per = crate::dataset::parallel_map(idx.len(), &bar, |k| -> Result<Vec<f32>> {
+            let r = idx[k];
+            let mut ws = crate::run::boxed_workspace::<
+                { crate::scene::BOX_N },
+                { crate::scene::BOX_R },
+                { crate::run::BOX_F },
+            >();
+            let mut engine = propnet_core::Engine::new(model.clone(), &mut ws)?;
+            let mut out = Vec::with_capacity(data.t * z);
+            for t in 0..data.t {
+                let vis: Vec<[f32; 6]> = data
+                    .visible_at(r, t)
+                    .iter()
+                    .map(|&i| {
+                        let mut b = [0f32; 6];
+                        b.copy_from_slice(data.state(r, t, i));
+                        b
+                    })
+                    .collect();
+                let g = propnet_tasks::boxes::graph(&vis)?;
+                out.extend_from_slice(engine.encode(&g)?.latent);
+            }
+            Ok(out)
+        });
+        bar.finish_and_clear();
+        let mut latent = Vec::with_capacity(idx.len() * data.t * z);
+        for l in per {
+            latent.extend(l?);
+        }
+        let mut action = Vec::with_capacity(idx.len() * data.t * 2);
+        for &r in idx {
+            for t in 0..data.t {
+                for (v, st) in data.action(r, t).iter().zip(&norm.action) {
+                    action.push((v - st.mean) / st.std);
+                }
+            }
+        }
+        let frames = (latent.len() / z.max(1)).max(1);
+        let mut mean = vec![0f64; z];
+        for row in latent.chunks_exact(z) {
+            for (m, v) in mean.iter_mut().zip(row) {
+                *m += *v as f64 / frames as f64;
+            }
+        }
+        let dev: f64 = latent
+            .chunks_exact(z)
+            .flat_map(|row| row.iter().zip(&mean).map(|(v, m)| (*v as f64 - m).abs()))
+            .sum();
+        Ok(Self {
+            b: idx.len(),
+            t: data.t,
+            z,
+            latent,
+            action,
+            spread: (dev / (frames * z) as f64) as f32,
+        })
+    }
+
+    /// A random window for `k` open-loop predictions: (rollout, last observed step `t0`),
+    /// `t0` in `HISTORY - 1 ..= t - 1 - k`.
+    fn window(&self, k: usize, rng: &mut Rng) -> Result<(usize, usize)> {
+        if self.b == 0 || self.t < HISTORY + k {
+            return Err(HostError::Input(format!(
+                "--unroll {k}: rollouts of {} steps leave no window of {HISTORY} observed frames and {k} predictions",
+                self.t
+            )));
+        }
+        let starts = self.t - HISTORY - k + 1;
+        Ok((
+            rng.next_u64() as usize % self.b,
+            HISTORY - 1 + rng.next_u64() as usize % starts,
+        ))
+    }
+
+    /// Tensors of `windows` for `k` predictions: the observed latents `(n, HISTORY * z)`,
+    /// the actions `(n, (HISTORY + k - 1) * 2)` from the window's first, the targets
+    /// `(n, k * z)`.
+    fn tensors(
+        &self,
+        windows: &[(usize, usize)],
+        k: usize,
+        device: &Device,
+    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
+        let (z, n) = (self.z, windows.len());
+        let na = HISTORY + k - 1;
+        let (mut hist, mut acts, mut target) = (Vec::new(), Vec::new(), Vec::new());
+        for &(r, t0) in windows {
+            let first = t0 + 1 - HISTORY;
+            let row = |t: usize| (r * self.t + t) * z;
+            hist.extend_from_slice(&self.latent[row(first)..row(t0 + 1)]);
+            target.extend_from_slice(&self.latent[row(t0 + 1)..row(t0 + 1 + k)]);
+            let a = (r * self.t + first) * 2;
+            acts.extend_from_slice(&self.action[a..a + na * 2]);
+        }
+        let t2 = |v: Vec<f32>, w: usize| Tensor::<2>::from_data(TensorData::new(v, [n, w]), device);
+        (t2(hist, HISTORY * z), t2(acts, na * 2), t2(target, k * z))
+    }
+}
+
+/// The roller's `k` open-loop predictions from each window (each prediction fed back as the
+/// newest latent, the recorded actions), and their errors: `(mean over the predictions,
+/// the last one's)`, each the mean error (`loss`) divided by `spread`.
+fn open_loop(
+    net: &Net,
+    spec: &ModelSpec,
+    (hist, acts, target): (Tensor<2>, Tensor<2>, Tensor<2>),
+    k: usize,
+    z: usize,
+    spread: f32,
+    loss: Loss,
+) -> (Tensor<1>, Tensor<1>) {
+    let n = hist.dims()[0];
+    let reduce = |d: Tensor<2>| match loss {
+        Loss::L1 => d.abs().mean(),
+        Loss::L2 => d.powi_scalar(2).mean(),
+    };
+    let mut window = hist;
+    let mut total = Tensor::<1>::zeros([1], &window.device());
+    let mut last = total.clone();
+    for j in 0..k {
+        // [z_{t-H+1..=t}, a_{t-H+1..=t}] -> z_{t+1}, as the one-step loss and the planner.
+        let a = acts.clone().slice([0..n, j * 2..(j + HISTORY) * 2]);
+        let pred = mlp_forward(net, spec, ROLLER, Tensor::cat(vec![window.clone(), a], 1));
+        let err = reduce(pred.clone() - target.clone().slice([0..n, j * z..(j + 1) * z]));
+        total = total + err.clone();
+        last = err;
+        window = Tensor::cat(vec![window.slice([0..n, z..HISTORY * z]), pred], 1);
+    }
+    let s = 1.0 / spread.max(1e-12);
+    (total.mul_scalar(s / k as f32), last.mul_scalar(s))
+}
+
+/// The roller fine-tuning (`--unroll k` > 1 with `--init`): the encoder and decoder are the
+/// init blob's (their weights get no gradient), every frame's latent is encoded once, and
+/// the roller is trained on `k` open-loop predictions from `HISTORY` observed latents (the
+/// recorded actions), the loss the mean over the predictions of their error relative to the
+/// latents' spread; the planner rolls it out that way to the episode's end. Validated (and
+/// selected) on fixed windows of the validation rollouts.
+struct RollerTune<'a> {
+    cfg: &'a TrainConfig,
+    spec: &'a ModelSpec,
+    train: Latents,
+    valid: Latents,
+    valid_windows: Vec<(usize, usize)>,
+    device: &'a Device,
+    plain: &'a Device,
+}
+
+impl super::epochs::Trainee for RollerTune<'_> {
+    const UNIT: &'static str = "windows";
+    const CRITERION: &'static str = "validation open-loop error";
+
+    fn batch_loss(&mut self, net: &Net, rng: &mut Rng) -> Result<Tensor<1>> {
+        let k = self.cfg.unroll;
+        let windows = (0..self.cfg.batch)
+            .map(|_| self.train.window(k, rng))
+            .collect::<Result<Vec<_>>>()?;
+        let t = self.train.tensors(&windows, k, self.device);
+        let (mean, _) = open_loop(
+            net,
+            self.spec,
+            t,
+            k,
+            self.train.z,
+            self.train.spread,
+            self.cfg.loss,
+        );
+        Ok(mean)
+    }
+
+    fn validate(
+        &mut self,
+        _raw: &[f32],
+        selected: &AlignedBlob,
+        _rng: &mut Rng,
+    ) -> Result<super::epochs::Validation> {
+        let w = propnet_core::blob::parse(selected.bytes())?.weights;
+        let eval_net = Net::from_weights(self.spec, w, self.plain);
+        let k = self.cfg.unroll;
+        let t = self.valid.tensors(&self.valid_windows, k, self.plain);
+        // The training latents' spread: one scale for both curves.
+        let (mean, last) = open_loop(
+            &eval_net,
+            self.spec,
+            t,
+            k,
+            self.valid.z,
+            self.train.spread,
+            self.cfg.loss,
+        );
+        let mean = mean.into_scalar::<f32>() as f64;
+        let last = last.into_scalar::<f32>() as f64;
+        let val = if mean.is_finite() { mean } else { 1e30 };
+        Ok(super::epochs::Validation {
+            select: val,
+            plateau: val,
+            column: last,
+            describe: Box::new(move |best| {
+                format!("valid open-loop error {mean:.5} of the latents' spread (last prediction {last:.5})  best {best:.5}")
             }),
         })
     }

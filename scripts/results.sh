@@ -121,6 +121,9 @@ box() {
     rec box-latent-chamfer --note "per episode: 12 constant pushes over U(-600, 100), ranked by latent distance and by Chamfer distance to the goal" -- \
         propnet box-latent --model PropNet=models/box-propnet.pnb --model IN=models/box-in.pnb \
         --model authors=target/authors/box.pnb --episodes 20 --speeds 12 --json
+    rec box-latent-chamfer-authors --note "the authors' protocol's episodes; per episode: 12 pushes at velocities redrawn every step about means over U(-600, 100), ranked by latent distance and by Chamfer distance to the goal" -- \
+        propnet box-latent --protocol authors --model PropNet=models/box-propnet.pnb --model IN=models/box-in.pnb \
+        --model authors=target/authors/box.pnb --episodes 20 --speeds 12 --json
 }
 
 sizes() {
@@ -215,7 +218,7 @@ control() {
     rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 20 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-ppo/best.json --json
     rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \
-        propnet control --task box --protocol authors --episodes 10 --model PropNet=models/box-propnet.pnb \
+        propnet control --task box --protocol authors --episodes 30 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json --json
 }
 

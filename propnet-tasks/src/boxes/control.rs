@@ -17,11 +17,6 @@ pub struct MpcSettings {
     pub lr: f32,
     /// The plan's first guess: pusher velocity.
     pub guess: f32,
-    /// Coarse search before the first plan's Adam iterations: the roller's cost of this
-    /// many constant pusher velocities, evenly spaced over the scene's range, is compared
-    /// with the guess's, and Adam starts from the cheapest constant plan (0 or 1: none,
-    /// Adam starts from the guess).
-    pub search: usize,
 }
 
 impl Default for MpcSettings {
@@ -30,7 +25,6 @@ impl Default for MpcSettings {
             iters: 20,
             lr: 30.0,
             guess: -250.0,
-            search: 0,
         }
     }
 }
@@ -47,9 +41,6 @@ pub struct BoxMpc<'b, 'w, const T: usize = EPISODE> {
     planner: &'w mut LatentPlanner<Z, H, T>,
     goal: [f32; Z],
     cfg: LatentPlanConfig,
-    guess: f32,
-    /// Candidates of the coarse search still to run (set to 0 once it has run).
-    search: usize,
     /// Report of the last tick's planning.
     pub last: Option<PlanReport>,
 }
@@ -108,8 +99,6 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
             planner,
             goal,
             cfg,
-            guess: settings.guess,
-            search: settings.search,
             last: None,
         })
     }
@@ -156,39 +145,8 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
             terminal: remaining,
             ..self.cfg.clone()
         };
-        if self.search > 1 {
-            self.coarse_search(&cfg)?;
-        }
         self.last = Some(self.planner.optimize(&mut self.engine, &self.goal, &cfg)?);
         Ok(self.planner.first_action()[1])
-    }
-
-    /// The coarse search (once, at the first plan): the cheapest of the guess and
-    /// `search` constant velocities over `[lo, hi]` by the roller's cost to the goal becomes
-    /// the plan. A candidate whose predicted cost is not finite is passed over.
-    fn coarse_search(&mut self, cfg: &LatentPlanConfig) -> Result<(), Error> {
-        let (lo, hi, n) = (cfg.lo[1], cfg.hi[1], self.search);
-        self.search = 0;
-        let mut best = (f32::INFINITY, self.guess);
-        for k in 0..=n {
-            // Candidate 0 is the guess; then lo, ..., hi.
-            let v = match k {
-                0 => self.guess,
-                _ => lo + (hi - lo) * (k - 1) as f32 / (n - 1) as f32,
-            };
-            for a in self.planner.plan_mut().iter_mut() {
-                a[1] = v;
-            }
-            match self.planner.cost(&mut self.engine, &self.goal, cfg) {
-                Ok(c) if c < best.0 => best = (c, v),
-                Ok(_) | Err(Error::OutputNotFinite { .. }) => {}
-                Err(e) => return Err(e),
-            }
-        }
-        for a in self.planner.plan_mut().iter_mut() {
-            a[1] = best.1;
-        }
-        Ok(())
     }
 }
 

@@ -61,10 +61,6 @@ pub struct Args {
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
-    /// Box: constant pusher velocities over the scene's range whose predicted cost the
-    /// latent MPC compares with its first guess's before its first Adam iterations (0: none).
-    #[arg(long, default_value_t = 0)]
-    pub box_search: usize,
     /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 20 per tick).
     #[arg(long)]
     pub iters: Option<usize>,
@@ -137,7 +133,6 @@ pub fn run(args: Args) -> Result<(), HostError> {
         graph: GraphArg { rope_graph },
         horizon,
         lr_box,
-        box_search,
         iters,
         lr,
         seed,
@@ -234,7 +229,6 @@ pub fn run(args: Args) -> Result<(), HostError> {
                         ProtocolArg::Ours => d.mpc.guess,
                         ProtocolArg::Authors => -600.0,
                     },
-                    search: box_search,
                 },
                 seed,
                 protocol: protocol.boxes(),

@@ -1085,7 +1085,7 @@ pub fn box_report(
     let mut s = String::new();
     s.push_str(&format!(
         "box pushing (partially observed): push the pile to a goal made by {} steps (the first still) {}\n\
-         {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {} Adam iterations per tick (lr {}), plan starting at {}{}, warm start, pusher velocity within [-600, 100], pusher x integrated\n\
+         {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {} Adam iterations per tick (lr {}), plan starting at {}, warm start, pusher velocity within [-600, 100], pusher x integrated\n\
          MPC memory: {} bytes (Workspace<{}, {}, {}> + LatentPlanner<{}, {}, {steps}>)\n\n",
         steps,
         match task.protocol {
@@ -1099,12 +1099,6 @@ pub fn box_report(
         task.mpc.iters,
         task.mpc.lr,
         task.mpc.guess,
-        match task.mpc.search {
-            0 | 1 => String::new(),
-            n => format!(
-                " or, if the roller predicts it cheaper, the cheapest of {n} constant velocities over [-600, 100] (scored once, before the first plan)"
-            ),
-        },
         match task.protocol {
             boxes::Protocol::Ours => BoxMpc::<{ boxes::EPISODE }>::memory_bytes(),
             boxes::Protocol::Authors => BoxMpc::<{ boxes::AUTHORS_EPISODE }>::memory_bytes(),

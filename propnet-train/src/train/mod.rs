@@ -203,8 +203,9 @@ pub struct TrainConfig {
     pub metric_weight: f32,
     /// Box only: the training rollouts come in groups of this many sharing a pile
     /// (`propnet generate --group`); the metric loss's windows are then drawn in pairs from
-    /// two rollouts of one group at the same step (one pile pushed two ways, as the planner
-    /// compares piles). 1: pairs from one rollout at two steps.
+    /// two rollouts of one group at the same step, and it compares only the frames within
+    /// each pair (one pile pushed two ways, as the planner compares piles). 1: pairs from
+    /// one rollout at two steps, and every pair of frames of the batch.
     #[serde(default = "one")]
     pub pair_group: usize,
     /// Rope only: which relations the graph holds (configs written before this field: the

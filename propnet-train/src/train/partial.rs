@@ -87,6 +87,41 @@ impl BoxRollouts {
         })
     }
 
+    /// Loads `FILE`, `FILE:FROM` or `FILE:FROM:COUNT` (rollouts `FROM..FROM + COUNT`, to
+    /// the end without a count), as the dynamics datasets; a range past the end is an error.
+    pub fn load_range(spec: &Path) -> Result<Self> {
+        let text = spec.to_string_lossy();
+        let set: crate::select::EvalSet = text
+            .parse()
+            .map_err(|e: String| HostError::Input(format!("--data {e}")))?;
+        let all = Self::load(&set.path)?;
+        let count = set.count.unwrap_or(all.b.saturating_sub(set.from));
+        all.slice(set.from, count).ok_or_else(|| {
+            HostError::Input(format!(
+                "{text}: {} holds {} rollouts",
+                set.path.display(),
+                all.b
+            ))
+        })
+    }
+
+    /// Rollouts `from..from + count`, or `None` if the range leaves the dataset (or is empty).
+    pub fn slice(&self, from: usize, count: usize) -> Option<Self> {
+        let end = from.checked_add(count)?;
+        if count == 0 || end > self.b {
+            return None;
+        }
+        let (per_s, per_a, per_v) = (self.t * self.n * 6, self.t * 2, self.t * self.n);
+        Some(Self {
+            b: count,
+            t: self.t,
+            n: self.n,
+            states: self.states[from * per_s..end * per_s].to_vec(),
+            actions: self.actions[from * per_a..end * per_a].to_vec(),
+            visible: self.visible[from * per_v..end * per_v].to_vec(),
+        })
+    }
+
     /// Appends `o` (same steps and boxes).
     pub fn extend(&mut self, o: BoxRollouts) -> Result<()> {
         if (o.t, o.n) != (self.t, self.n) {
@@ -235,9 +270,26 @@ struct Frames {
     pairs: Option<(Tensor<1, Int>, Tensor<1, Int>, Tensor<1>)>,
 }
 
-/// Every pair of frames of `samples` whose views are both non-empty, and the Chamfer
-/// distance between their visible boxes (scene units).
-fn frame_pairs(data: &BoxRollouts, samples: &[(usize, usize)]) -> (Vec<i64>, Vec<i64>, Vec<f32>) {
+/// Which frame pairs of a batch the metric loss compares.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Pairs {
+    /// None (no metric loss).
+    Off,
+    /// Every pair.
+    All,
+    /// Pairs within each pair of sample windows (`2k`, `2k + 1`): one pile, as the planner
+    /// compares piles (with grouped rollouts, one pile pushed two ways).
+    SamePile,
+}
+
+/// Every pair of frames of `samples` (with [`Pairs::SamePile`], those within each pair of
+/// windows) whose views are both non-empty, and the Chamfer distance between their visible
+/// boxes (scene units).
+fn frame_pairs(
+    data: &BoxRollouts,
+    samples: &[(usize, usize)],
+    pairs: Pairs,
+) -> (Vec<i64>, Vec<i64>, Vec<f32>) {
     let views: Vec<Vec<[f32; 6]>> = samples
         .iter()
         .flat_map(|&(r, t)| (0..WINDOW).map(move |f| (r, t + 1 - WINDOW + f)))
@@ -255,6 +307,9 @@ fn frame_pairs(data: &BoxRollouts, samples: &[(usize, usize)]) -> (Vec<i64>, Vec
     let (mut ia, mut ib, mut c) = (Vec::new(), Vec::new(), Vec::new());
     for a in 0..views.len() {
         for b in a + 1..views.len() {
+            if pairs == Pairs::SamePile && a / (2 * WINDOW) != b / (2 * WINDOW) {
+                continue;
+            }
             let d = propnet_tasks::boxes::chamfer(&views[a], &views[b]);
             if d.is_finite() {
                 ia.push(a as i64);
@@ -273,7 +328,7 @@ fn make_frames(
     data: &BoxRollouts,
     norm: &Norm,
     samples: &[(usize, usize)],
-    metric: bool,
+    metric: Pairs,
     device: &Device,
 ) -> Frames {
     let (mut x, mut gid, mut recv, mut send) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -337,8 +392,8 @@ fn make_frames(
         n: n_dec,
     };
     let actions = Tensor::from_data(TensorData::new(acts, [samples.len(), WINDOW * 2]), device);
-    let pairs = metric.then(|| {
-        let (ia, ib, c) = frame_pairs(data, samples);
+    let pairs = (metric != Pairs::Off).then(|| {
+        let (ia, ib, c) = frame_pairs(data, samples, metric);
         let nc = c.len();
         (
             ints(ia),
@@ -444,18 +499,18 @@ pub fn train_partial(
     progress: bool,
 ) -> Result<TrainState> {
     let dir = ckpt_dir(out);
-    let mut data = BoxRollouts::load(
+    let mut data = BoxRollouts::load_range(
         cfg.data
             .first()
             .ok_or_else(|| HostError::Input("no --data".into()))?,
     )?;
     for p in &cfg.data[1..] {
-        data.extend(BoxRollouts::load(p)?)?;
+        data.extend(BoxRollouts::load_range(p)?)?;
     }
     let valid_file = cfg
         .valid
         .as_ref()
-        .map(|v| BoxRollouts::load(v))
+        .map(|v| BoxRollouts::load_range(v))
         .transpose()?;
     let (train_idx, valid_idx) = super::split(data.b, valid_file.as_ref().map(|v| v.b), &cfg);
     let valid_data = valid_file.unwrap_or_else(|| data.clone());
@@ -633,7 +688,13 @@ impl super::epochs::Trainee for Latent<'_> {
             self.cfg.pair_group,
             rng,
         );
-        let fr = make_frames(self.data, &self.spec.norm, &samples, metric, self.device);
+        // Grouped rollouts: the metric compares one pile pushed two ways, not other piles.
+        let pairs = match (metric, self.cfg.pair_group > 1) {
+            (false, _) => Pairs::Off,
+            (true, false) => Pairs::All,
+            (true, true) => Pairs::SamePile,
+        };
+        let fr = make_frames(self.data, &self.spec.norm, &samples, pairs, self.device);
         let (le, lf, spread, lm) = losses(net, self.spec, &fr, self.cfg.loss);
         let loss = le + (lf / spread.add_scalar(1e-12)).mul_scalar(self.lambda);
         Ok(if metric {
@@ -655,7 +716,8 @@ impl super::epochs::Trainee for Latent<'_> {
         let k = self.valid_batches.len() as f64;
         let metric = self.cfg.metric_weight > 0.0;
         for vb in self.valid_batches {
-            let fr = make_frames(self.valid_data, &self.spec.norm, vb, metric, self.plain);
+            let pairs = if metric { Pairs::All } else { Pairs::Off };
+            let fr = make_frames(self.valid_data, &self.spec.norm, vb, pairs, self.plain);
             let (le, lf, sp, lm) = losses(&eval_net, self.spec, &fr, self.cfg.loss);
             ve += le.into_scalar::<f32>() as f64 / k;
             vf += lf.into_scalar::<f32>() as f64 / k;

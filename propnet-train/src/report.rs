@@ -1165,13 +1165,13 @@ pub fn headline(records: &[Named]) -> String {
             "PropNet best",
         ),
         (
-            "box control (authors' protocol): Chamfer distance, 10 episodes",
+            "box control (authors' protocol): Chamfer distance, {n} episodes",
             "control-box-authors",
             "chamfer_mean",
             "PropNet best",
         ),
         (
-            "box control (our protocol): Chamfer distance, 20 episodes",
+            "box control (our protocol): Chamfer distance, {n} episodes",
             "control-box",
             "chamfer_mean",
             "PropNet best",
@@ -1190,6 +1190,11 @@ pub fn headline(records: &[Named]) -> String {
                     .map_or("—".into(), num)
             })
             .collect();
+        // `{n}`: the record's episode count.
+        let label = match n.record.output.get("episodes").and_then(Value::as_u64) {
+            Some(e) => label.replace("{n}", &e.to_string()),
+            None => label.replace("{n}", "?"),
+        };
         let _ = writeln!(s, "| {label} | {} | {paper} |", cells.join(" | "));
     }
     s

@@ -220,6 +220,13 @@ control() {
     rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \
         propnet control --task box --protocol authors --episodes 30 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json --json
+    # The validation episodes the box models were chosen on.
+    for v in 4242:30 2021:20; do
+        rec control-box-authors-val${v%:*} --note "validation episodes (seed ${v%:*}) of the authors' box protocol, on which the shipped box models were chosen" -- \
+            propnet control --task box --protocol authors --episodes ${v#*:} --seed ${v%:*} --model PropNet=models/box-propnet.pnb \
+            --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json \
+            --gif target/control-box-val.gif --json
+    done
 }
 
 groups=("$@")

@@ -110,22 +110,7 @@ impl Rollouts {
     /// the dataset, to its end without a count), so that a split of a dataset can be trained
     /// on while the rest stays held out. A range past the dataset's end is an error.
     pub fn load_range(spec: &Path, scene: Scene) -> Result<Self> {
-        let text = spec.to_string_lossy();
-        let set: crate::select::EvalSet = text
-            .parse()
-            .map_err(|e: String| HostError::Input(format!("--data {e}")))?;
-        let all = Self::load(&set.path, scene)?;
-        if set.from == 0 && set.count.is_none() {
-            return Ok(all);
-        }
-        let count = set.count.unwrap_or(all.b.saturating_sub(set.from));
-        all.slice(set.from, count).ok_or_else(|| {
-            HostError::Input(format!(
-                "{text}: {} holds {} rollouts",
-                set.path.display(),
-                all.b
-            ))
-        })
+        load_ranged(spec, |p| Self::load(p, scene), |d| d.b, Self::slice)
     }
 
     /// Rollouts `from..from + count`, or `None` if the range leaves the dataset (or is empty).
@@ -334,4 +319,28 @@ pub fn make_batch(
         batch,
         Tensor::from_data(TensorData::new(y, [rows, 2]), device),
     )
+}
+
+/// Loads `FILE`, `FILE:FROM` or `FILE:FROM:COUNT` (`spec`) with `load`, then keeps the
+/// rollouts `FROM..FROM + COUNT` (to the end without a count) with `slice`; `rollouts` counts
+/// a loaded set's rollouts. A range past the end is an error.
+pub(crate) fn load_ranged<T>(
+    spec: &Path,
+    load: impl FnOnce(&Path) -> Result<T>,
+    rollouts: impl Fn(&T) -> usize,
+    slice: impl Fn(&T, usize, usize) -> Option<T>,
+) -> Result<T> {
+    let text = spec.to_string_lossy();
+    let set: crate::select::EvalSet = text
+        .parse()
+        .map_err(|e: String| HostError::Input(format!("--data {e}")))?;
+    let all = load(&set.path)?;
+    if set.from == 0 && set.count.is_none() {
+        return Ok(all);
+    }
+    let b = rollouts(&all);
+    let count = set.count.unwrap_or(b.saturating_sub(set.from));
+    slice(&all, set.from, count).ok_or_else(|| {
+        HostError::Input(format!("{text}: {} holds {b} rollouts", set.path.display()))
+    })
 }

@@ -90,19 +90,7 @@ impl BoxRollouts {
     /// Loads `FILE`, `FILE:FROM` or `FILE:FROM:COUNT` (rollouts `FROM..FROM + COUNT`, to
     /// the end without a count), as the dynamics datasets; a range past the end is an error.
     pub fn load_range(spec: &Path) -> Result<Self> {
-        let text = spec.to_string_lossy();
-        let set: crate::select::EvalSet = text
-            .parse()
-            .map_err(|e: String| HostError::Input(format!("--data {e}")))?;
-        let all = Self::load(&set.path)?;
-        let count = set.count.unwrap_or(all.b.saturating_sub(set.from));
-        all.slice(set.from, count).ok_or_else(|| {
-            HostError::Input(format!(
-                "{text}: {} holds {} rollouts",
-                set.path.display(),
-                all.b
-            ))
-        })
+        super::data::load_ranged(spec, Self::load, |d| d.b, Self::slice)
     }
 
     /// Rollouts `from..from + count`, or `None` if the range leaves the dataset (or is empty).
@@ -436,6 +424,20 @@ fn metric_loss(latents: Tensor<2>, fr: &Frames) -> Tensor<1> {
     }
 }
 
+/// The mean error of `d` under `loss`.
+fn reduce(d: Tensor<2>, loss: Loss) -> Tensor<1> {
+    match loss {
+        Loss::L1 => d.abs().mean(),
+        Loss::L2 => d.powi_scalar(2).mean(),
+    }
+}
+
+/// The network of a selected blob's weights on `device` (validation).
+fn eval_net(spec: &ModelSpec, selected: &AlignedBlob, device: &Device) -> Result<Net> {
+    let w = propnet_core::blob::parse(selected.bytes())?.weights;
+    Ok(Net::from_weights(spec, w, device))
+}
+
 /// The losses of a batch: `(L_encode, L_forward, latent spread, L_metric)`. `L_forward` is
 /// the roller's mean error on the target latents; the spread is their mean |z - mean z|
 /// (the training objective uses `L_forward / spread`, which shrinking the latents cannot
@@ -479,15 +481,16 @@ fn losses(
         dec_in,
         &fr.dec_batch,
     );
-    let reduce = |d: Tensor<2>| match loss {
-        Loss::L1 => d.abs().mean(),
-        Loss::L2 => d.powi_scalar(2).mean(),
-    };
     let spread = {
         let m = target.clone().mean_dim(0);
         (target.clone() - m).abs().mean()
     };
-    (reduce(dec - dec_x), reduce(pred - target), spread, metric)
+    (
+        reduce(dec - dec_x, loss),
+        reduce(pred - target, loss),
+        spread,
+        metric,
+    )
 }
 
 /// Trains the latent model per `cfg` (scene `box`), writing the best blob (by the validation
@@ -710,8 +713,7 @@ impl super::epochs::Trainee for Latent<'_> {
         selected: &AlignedBlob,
         _rng: &mut Rng,
     ) -> Result<super::epochs::Validation> {
-        let w = propnet_core::blob::parse(selected.bytes())?.weights;
-        let eval_net = Net::from_weights(self.spec, w, self.plain);
+        let eval_net = eval_net(self.spec, selected, self.plain)?;
         let (mut ve, mut vf, mut vs, mut vm) = (0.0, 0.0, 0.0, 0.0);
         let k = self.valid_batches.len() as f64;
         let metric = self.cfg.metric_weight > 0.0;
@@ -892,10 +894,6 @@ fn open_loop(
     loss: Loss,
 ) -> (Tensor<1>, Tensor<1>) {
     let n = hist.dims()[0];
-    let reduce = |d: Tensor<2>| match loss {
-        Loss::L1 => d.abs().mean(),
-        Loss::L2 => d.powi_scalar(2).mean(),
-    };
     let mut window = hist;
     let mut total = Tensor::<1>::zeros([1], &window.device());
     let mut last = total.clone();
@@ -903,7 +901,10 @@ fn open_loop(
         // [z_{t-H+1..=t}, a_{t-H+1..=t}] -> z_{t+1}, as the one-step loss and the planner.
         let a = acts.clone().slice([0..n, j * 2..(j + HISTORY) * 2]);
         let pred = mlp_forward(net, spec, ROLLER, Tensor::cat(vec![window.clone(), a], 1));
-        let err = reduce(pred.clone() - target.clone().slice([0..n, j * z..(j + 1) * z]));
+        let err = reduce(
+            pred.clone() - target.clone().slice([0..n, j * z..(j + 1) * z]),
+            loss,
+        );
         total = total + err.clone();
         last = err;
         window = Tensor::cat(vec![window.slice([0..n, z..HISTORY * z]), pred], 1);
@@ -956,8 +957,7 @@ impl super::epochs::Trainee for RollerTune<'_> {
         selected: &AlignedBlob,
         _rng: &mut Rng,
     ) -> Result<super::epochs::Validation> {
-        let w = propnet_core::blob::parse(selected.bytes())?.weights;
-        let eval_net = Net::from_weights(self.spec, w, self.plain);
+        let eval_net = eval_net(self.spec, selected, self.plain)?;
         let k = self.cfg.unroll;
         let t = self.valid.tensors(&self.valid_windows, k, self.plain);
         // The training latents' spread: one scale for both curves.

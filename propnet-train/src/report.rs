@@ -1028,12 +1028,14 @@ fn measured_on(n: &Named) -> String {
 /// model its decoder's and roller's errors.
 fn accuracy(records: &[Named], n: &Named) -> String {
     let o = &n.record.output;
-    match (o.get("decode_pos_mae"), o.get("roll1_rel")) {
-        (Some(d), Some(r)) => format!(
-            "decoded position MAE {}, roller error {} of the latents' spread",
-            num(d.as_f64().unwrap_or(f64::NAN)),
-            num(r.as_f64().unwrap_or(f64::NAN))
-        ),
+    let f = |k: &str| o.get(k).and_then(Value::as_f64).map(num);
+    match (f("decode_pos_mae"), f("roll1_rel")) {
+        (Some(d), Some(r)) => match f("roll10_rel") {
+            Some(r10) => format!(
+                "decoded position MAE {d}, roller error {r} ({r10} over 10 open-loop steps) of the latents' spread"
+            ),
+            None => format!("decoded position MAE {d}, roller error {r} of the latents' spread"),
+        },
         _ => format!("rollout MSE {}", mean_median(records, &n.name)),
     }
 }

@@ -8,6 +8,8 @@
 //! makes the roller's term blind to the latents' scale, so the encoder cannot lower it by
 //! shrinking them. With `metric_weight` μ > 0 the loss adds `μ L_metric` (`metric_loss`):
 //! the latent distance of two frames tied to the Chamfer distance of their visible boxes.
+//! With `unroll` > 1 and an init blob, only the roller is trained, on open-loop predictions
+//! from the frozen encoder's latents (`RollerTune`), as the planner rolls it out.
 //! Checkpoints, resume, the curve and the config as for the dynamics models.
 
 use super::model::{mlp_forward, propnet_module, Batch, Net};

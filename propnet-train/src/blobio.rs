@@ -28,10 +28,7 @@ impl AlignedBlob {
 
     /// Reads a blob file.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| HostError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let bytes = std::fs::read(path).map_err(HostError::io_at(path))?;
         Ok(Self::from_bytes(&bytes))
     }
 
@@ -126,10 +123,7 @@ pub fn parent_dir(path: &Path) -> &Path {
 pub fn sync_dir(dir: &Path) -> Result<()> {
     std::fs::File::open(dir)
         .and_then(|d| d.sync_all())
-        .map_err(|source| HostError::Io {
-            path: dir.display().to_string(),
-            source,
-        })
+        .map_err(HostError::io_at(dir))
 }
 
 #[cfg(test)]

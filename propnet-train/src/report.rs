@@ -97,10 +97,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|source| HostError::Io {
-        path: path.display().to_string(),
-        source,
-    })
+    std::fs::read_to_string(path).map_err(HostError::io_at(path))
 }
 
 /// Runs `command` (the first word `propnet` or `propnet-firmware-sim` runs this build's
@@ -127,10 +124,7 @@ pub fn record(command: &[String], repo: &Path, note: Option<String>) -> Result<R
         .args(args)
         .stderr(std::process::Stdio::inherit())
         .output()
-        .map_err(|source| HostError::Io {
-            path: exe.display().to_string(),
-            source,
-        })?;
+        .map_err(HostError::io_at(&exe))?;
     let seconds = t0.elapsed().as_secs_f64();
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
@@ -256,18 +250,10 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 
 /// Reads every `*.json` record of `dir`, sorted by name.
 pub fn read_records(dir: &Path) -> Result<Vec<Named>> {
-    let rd = std::fs::read_dir(dir).map_err(|source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
+    let rd = std::fs::read_dir(dir).map_err(HostError::io_at(dir))?;
     let mut out = Vec::new();
     for e in rd {
-        let p = e
-            .map_err(|source| HostError::Io {
-                path: dir.display().to_string(),
-                source,
-            })?
-            .path();
+        let p = e.map_err(HostError::io_at(dir))?.path();
         if p.extension().is_some_and(|x| x == "json") {
             let record: Record = serde_json::from_str(&read_text(&p)?)
                 .map_err(|e| HostError::Input(format!("{}: {e}", p.display())))?;
@@ -293,10 +279,7 @@ pub fn write_record(dir: &Path, name: &str, record: &Record) -> Result<PathBuf> 
             "record name `{name}`: use letters, digits, '-', '_' and '.'"
         )));
     }
-    std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
+    std::fs::create_dir_all(dir).map_err(HostError::io_at(dir))?;
     let path = dir.join(format!("{name}.json"));
     let text = serde_json::to_string_pretty(record).map_err(|e| HostError::Input(e.to_string()))?;
     crate::blobio::write_atomic(&path, format!("{text}\n").as_bytes())?;
@@ -1384,10 +1367,7 @@ pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
         {
             let path = root.join(rel);
             if let Some(dir) = path.parent() {
-                std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
-                    path: dir.display().to_string(),
-                    source,
-                })?;
+                std::fs::create_dir_all(dir).map_err(HostError::io_at(dir))?;
             }
             let plotted: Vec<Series<'_>> = series
                 .iter()

@@ -142,10 +142,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
     } = args;
     let models = parse_models(&models, task)?;
     if let Some(dir) = gif.parent() {
-        std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
-            path: dir.display().to_string(),
-            source,
-        })?;
+        std::fs::create_dir_all(dir).map_err(HostError::io_at(dir))?;
     }
     let cost = propnet_tasks::cradle::CostSettings {
         reading: match reading {

@@ -439,10 +439,7 @@ pub fn rollout_mse(
 
 /// Reads a JSON file as `T`.
 pub fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Result<T> {
-    let s = std::fs::read_to_string(p).map_err(|source| HostError::Io {
-        path: p.display().to_string(),
-        source,
-    })?;
+    let s = std::fs::read_to_string(p).map_err(HostError::io_at(p))?;
     serde_json::from_str(&s).map_err(|e| HostError::Input(format!("{}: {e}", p.display())))
 }
 
@@ -495,10 +492,7 @@ pub(crate) fn start_run(
     fresh: impl FnOnce() -> Vec<f32>,
     device: &Device,
 ) -> Result<(Net, TrainState, burn::optim::ModuleOptimizer)> {
-    std::fs::create_dir_all(dir).map_err(|source| HostError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
+    std::fs::create_dir_all(dir).map_err(HostError::io_at(dir))?;
     write_json(&dir.join("config.json"), cfg)?;
     let optim = AdamConfig::new().init();
     if resume {

@@ -134,6 +134,18 @@ impl BoxRollouts {
             .collect()
     }
 
+    /// The states of the visible boxes of rollout `r` at step `t`, in box order.
+    pub fn visible_states(&self, r: usize, t: usize) -> Vec<[f32; 6]> {
+        self.visible_at(r, t)
+            .iter()
+            .map(|&i| {
+                let mut b = [0f32; 6];
+                b.copy_from_slice(self.state(r, t, i));
+                b
+            })
+            .collect()
+    }
+
     /// State of box `i` at step `t` of rollout `r`.
     pub fn state(&self, r: usize, t: usize, i: usize) -> &[f32] {
         let o = ((r * self.t + t) * self.n + i) * 6;
@@ -283,16 +295,7 @@ fn frame_pairs(
     let views: Vec<Vec<[f32; 6]>> = samples
         .iter()
         .flat_map(|&(r, t)| (0..WINDOW).map(move |f| (r, t + 1 - WINDOW + f)))
-        .map(|(r, step)| {
-            data.visible_at(r, step)
-                .iter()
-                .map(|&i| {
-                    let mut b = [0f32; 6];
-                    b.copy_from_slice(data.state(r, step, i));
-                    b
-                })
-                .collect()
-        })
+        .map(|(r, step)| data.visible_states(r, step))
         .collect();
     let (mut ia, mut ib, mut c) = (Vec::new(), Vec::new(), Vec::new());
     for a in 0..views.len() {
@@ -503,6 +506,12 @@ pub fn train_partial(
     resume: bool,
     progress: bool,
 ) -> Result<TrainState> {
+    if cfg.unroll > 1 && cfg.init.is_none() {
+        return Err(HostError::Input(
+            "box --unroll: the roller is fine-tuned on the latents of an --init model's encoder"
+                .into(),
+        ));
+    }
     let dir = ckpt_dir(out);
     let mut data = BoxRollouts::load_range(
         cfg.data
@@ -527,10 +536,13 @@ pub fn train_partial(
     let norm = data.norm(&train_idx)?;
     let spec = partial_spec(&cfg, norm)?;
     // Fine-tuning keeps the initial blob's normalisation (its weights were trained for it).
-    let init = match &cfg.init {
-        None => None,
-        Some(p) => {
-            let blob = AlignedBlob::read(p)?;
+    let init_blob = cfg
+        .init
+        .as_ref()
+        .map(|p| AlignedBlob::read(p))
+        .transpose()?;
+    let init = match (&cfg.init, &init_blob) {
+        (Some(p), Some(blob)) => {
             let s = blob.model()?.spec().clone();
             if s.kind != spec.kind || s.layers != spec.layers || s.dims != spec.dims {
                 return Err(HostError::Input(format!(
@@ -541,6 +553,7 @@ pub fn train_partial(
             let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
             Some((s, w))
         }
+        _ => None,
     };
     let spec = init.as_ref().map_or(spec, |(s, _)| s.clone());
     let device = Device::flex().autodiff();
@@ -553,57 +566,27 @@ pub fn train_partial(
         Some((_, w)) => w,
         None => crate::synth::random_weights(&spec, cfg.seed),
     };
-    if cfg.unroll > 1 && cfg.init.is_none() {
-        return Err(HostError::Input(
-            "box --unroll: the roller is fine-tuned on the latents of an --init model's encoder"
-                .into(),
-        ));
-    }
     let (net, state, optim) = super::start_run(&dir, &cfg, &spec, resume, fresh, &device)?;
-    let lambda = cfg.forward_weight;
-    // Fixed validation samples (the selection criterion's).
-    let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
-    let metric = cfg.metric_weight > 0.0;
-    let valid_batches: Vec<Vec<(usize, usize)>> = (0..16)
-        .map(|_| {
-            draw_samples(
-                &valid_data,
-                &valid_idx,
-                cfg.batch.max(8),
-                metric,
-                1,
-                &mut vrng,
-            )
-        })
-        .collect();
     let plain = Device::flex();
-    let mut trainee = Latent {
-        cfg: &cfg,
-        spec: &spec,
-        data: &data,
-        train_idx: &train_idx,
-        device: &device,
-        lambda,
-        valid_data: &valid_data,
-        valid_batches: &valid_batches,
-        plain: &plain,
-    };
     let average = super::start_average(&dir, &cfg, &state, resume, init_weights)?;
-    if cfg.unroll > 1 {
+    let run = super::epochs::Run {
+        cfg: &cfg,
+        dir: &dir,
+        out,
+        spec: &spec,
+        labels: if cfg.unroll > 1 {
+            &ROLLER_CURVE
+        } else {
+            &BOX_CURVE
+        },
+        progress,
+    };
+    if let (true, Some(blob)) = (cfg.unroll > 1, &init_blob) {
         // The encoder is the init blob's, frozen: every frame is encoded once, as the
         // core's engine encodes at planning time.
-        let blob = AlignedBlob::read(cfg.init.as_deref().unwrap_or(out))?;
         let model = blob.model()?;
         let train = Latents::encode(&model, &data, &train_idx, progress)?;
         let valid = Latents::encode(&model, &valid_data, &valid_idx, progress)?;
-        let run = super::epochs::Run {
-            cfg: &cfg,
-            dir: &dir,
-            out,
-            spec: &spec,
-            labels: &ROLLER_CURVE,
-            progress,
-        };
         let mut vrng = Rng::new(cfg.seed ^ 0x5011);
         let valid_windows = (0..VALID_WINDOWS)
             .map(|_| valid.window(cfg.unroll, &mut vrng))
@@ -619,13 +602,31 @@ pub fn train_partial(
         };
         return super::epochs::run_epochs(run, net, state, optim, average, &mut trainee);
     }
-    let run = super::epochs::Run {
+    // Fixed validation samples (the selection criterion's).
+    let mut vrng = Rng::new(cfg.seed ^ 0x7A11);
+    let metric = cfg.metric_weight > 0.0;
+    let valid_batches: Vec<Vec<(usize, usize)>> = (0..16)
+        .map(|_| {
+            draw_samples(
+                &valid_data,
+                &valid_idx,
+                cfg.batch.max(8),
+                metric,
+                1,
+                &mut vrng,
+            )
+        })
+        .collect();
+    let mut trainee = Latent {
         cfg: &cfg,
-        dir: &dir,
-        out,
         spec: &spec,
-        labels: &BOX_CURVE,
-        progress,
+        data: &data,
+        train_idx: &train_idx,
+        device: &device,
+        lambda: cfg.forward_weight,
+        valid_data: &valid_data,
+        valid_batches: &valid_batches,
+        plain: &plain,
     };
     super::epochs::run_epochs(run, net, state, optim, average, &mut trainee)
 }
@@ -794,16 +795,7 @@ impl Latents {
             let mut engine = propnet_core::Engine::new(model.clone(), &mut ws)?;
             let mut out = Vec::with_capacity(data.t * z);
             for t in 0..data.t {
-                let vis: Vec<[f32; 6]> = data
-                    .visible_at(r, t)
-                    .iter()
-                    .map(|&i| {
-                        let mut b = [0f32; 6];
-                        b.copy_from_slice(data.state(r, t, i));
-                        b
-                    })
-                    .collect();
-                let g = propnet_tasks::boxes::graph(&vis)?;
+                let g = propnet_tasks::boxes::graph(&data.visible_states(r, t))?;
                 out.extend_from_slice(engine.encode(&g)?.latent);
             }
             Ok(out)

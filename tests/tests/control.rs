@@ -75,6 +75,7 @@ fn shooting_lowers_the_cost_within_bounds_and_mpc_replans() {
             controlled,
             lo: [-1.0; MAX_ACTION],
             hi: [1.0; MAX_ACTION],
+            evaluate_last: true,
         };
         // A reachable goal: where the model takes objects 4 and 5 under a random plan.
         let mut p = Box::new(Planner::<N, R, T>::new(g.dims()));
@@ -253,6 +254,7 @@ fn a_shortened_horizon_plans_as_a_planner_of_that_length() {
         controlled: core::array::from_fn(|i| i == 4 || i == 5),
         lo: [-1.0; MAX_ACTION],
         hi: [1.0; MAX_ACTION],
+        evaluate_last: true,
     };
     let mut goal = GoalL2::<N> {
         goal: core::array::from_fn(|i| [i as f32 * 0.5 + 0.3, 0.4]),
@@ -284,6 +286,103 @@ fn a_shortened_horizon_plans_as_a_planner_of_that_length() {
         assert_eq!(long.plan()[t][4], tail, "step {t} beyond the horizon moved");
         assert_eq!(long.plan_grad()[t], [[0.0; MAX_ACTION]; N]);
     }
+}
+
+/// Without `evaluate_last` a call keeps the plan its last Adam step made, whatever it
+/// costs, and does one rollout of the horizon less than with it; the steps before are the
+/// same bits. With it, a last step that overshoots is undone.
+#[test]
+fn the_last_step_unevaluated_keeps_its_plan_for_one_rollout_less() {
+    const H: usize = 4;
+    let (blob, g) = rope_like(ModelKind::PropNet, 4);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let mut goal = GoalL2::<N> {
+        goal: core::array::from_fn(|i| [i as f32 * 0.5 + 0.3, 0.4]),
+        mask: core::array::from_fn(|i| i == 4 || i == 5),
+        horizon: H,
+        running: 0.1,
+    };
+    // From a plan that 30 small steps improved: a large step from there overshoots.
+    let mut warm = Box::new(Planner::<N, R, H>::new(g.dims()));
+    let settle = PlanConfig::<N> {
+        iters: 30,
+        lr: 0.2,
+        controlled: core::array::from_fn(|i| i == 4 || i == 5),
+        lo: [-10.0; MAX_ACTION],
+        hi: [10.0; MAX_ACTION],
+        evaluate_last: true,
+    };
+    warm.optimize(&mut e, &mut (), &g, &mut goal, &settle)
+        .unwrap();
+    let mut overshoots = 0;
+    // Steps from small to ones that overshoot (the actions within ±10).
+    for lr in [0.2, 5.0, 50.0, 500.0] {
+        let checked = PlanConfig::<N> {
+            iters: 3,
+            lr,
+            controlled: core::array::from_fn(|i| i == 4 || i == 5),
+            lo: [-10.0; MAX_ACTION],
+            hi: [10.0; MAX_ACTION],
+            evaluate_last: true,
+        };
+        let unchecked = PlanConfig {
+            evaluate_last: false,
+            ..checked.clone()
+        };
+        let (mut p, mut q) = (warm.clone(), warm.clone());
+        let w0 = e.work();
+        let a = p
+            .optimize(&mut e, &mut (), &g, &mut goal, &checked)
+            .unwrap();
+        let w1 = e.work();
+        let b = q
+            .optimize(&mut e, &mut (), &g, &mut goal, &unchecked)
+            .unwrap();
+        let w2 = e.work();
+        assert_eq!(a.initial_cost.to_bits(), b.initial_cost.to_bits());
+        assert_eq!(a.iters, b.iters);
+        // The unchecked call's plan, evaluated: the checked call's last step.
+        let mut last = Box::new(Planner::<N, R, H>::new(g.dims()));
+        *last.plan_mut() = *q.plan();
+        let last_cost = last.cost(&mut e, &mut (), &g, &mut goal).unwrap();
+        let w3 = e.work();
+        eprintln!(
+            "lr {lr}: initial {} best {} last {last_cost}",
+            a.initial_cost, a.best_cost
+        );
+        if last_cost < b.best_cost {
+            // The checked call kept it: the same plan, and its cost is the best.
+            assert_eq!(p.plan(), q.plan(), "lr {lr}");
+            assert_eq!(a.best_cost.to_bits(), last_cost.to_bits(), "lr {lr}");
+        } else {
+            // It went back to the best evaluated plan; the unchecked call did not.
+            overshoots += 1;
+            assert_ne!(p.plan(), q.plan(), "lr {lr}");
+            assert_eq!(a.best_cost.to_bits(), b.best_cost.to_bits(), "lr {lr}");
+            let mut best = Box::new(Planner::<N, R, H>::new(g.dims()));
+            *best.plan_mut() = *p.plan();
+            let kept = best.cost(&mut e, &mut (), &g, &mut goal).unwrap();
+            assert_eq!(kept.to_bits(), a.best_cost.to_bits(), "lr {lr}");
+        }
+        // One forward rollout of H steps less (a lone cost call's work), the same backward.
+        let rollout = w3.forward_macs - w2.forward_macs;
+        assert!(rollout > 0);
+        assert_eq!(
+            (w1.forward_macs - w0.forward_macs) - (w2.forward_macs - w1.forward_macs),
+            rollout,
+            "lr {lr}"
+        );
+        assert_eq!(
+            w1.backward_macs - w0.backward_macs,
+            w2.backward_macs - w1.backward_macs
+        );
+    }
+    assert!(
+        overshoots > 0,
+        "no learning rate made the last step overshoot"
+    );
 }
 
 #[test]

@@ -419,6 +419,7 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
         shoot(
             self,
             cfg.iters,
+            true,
             |p, grad| {
                 if grad {
                     p.cost_and_grad(engine, goal, cfg)

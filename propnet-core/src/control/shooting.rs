@@ -52,6 +52,11 @@ pub struct PlanConfig<const N: usize> {
     pub lo: [f32; MAX_ACTION],
     /// Upper bound of each action component.
     pub hi: [f32; MAX_ACTION],
+    /// Evaluate the plan the last Adam step made and keep the best plan evaluated (`true`),
+    /// or keep the last step's plan without evaluating it (`false`: one rollout fewer per
+    /// call, what a tick budget of one iteration needs; the authors' released MPC keeps the
+    /// last step's plan too).
+    pub evaluate_last: bool,
 }
 
 /// What one call of [`Planner::optimize`] did.
@@ -59,7 +64,9 @@ pub struct PlanConfig<const N: usize> {
 pub struct PlanReport {
     /// Cost of the plan it started from.
     pub initial_cost: f32,
-    /// Cost of the plan it kept (the best it evaluated).
+    /// The lowest cost it evaluated: that of the plan it kept, unless
+    /// [`PlanConfig::evaluate_last`] is off (then the kept plan is the last step's, not
+    /// evaluated).
     pub best_cost: f32,
     /// Iterations run.
     pub iters: usize,
@@ -275,6 +282,7 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
         shoot(
             self,
             cfg.iters,
+            cfg.evaluate_last,
             |p, grad| {
                 if grad {
                     p.cost_and_grad(engine, rel, g0, obj)
@@ -320,13 +328,16 @@ impl<const N: usize, const R: usize, const T: usize> Planner<N, R, T> {
 }
 
 /// The shooting loop shared by the planners: `iters` evaluations with gradient, each
-/// followed by a descent step (`descend(p, t)`, Adam's step count `t` from 1), then one
-/// evaluation without. The best plan evaluated is kept (`keep` after a gradient evaluation
-/// that improved on every earlier one); when the final plan is no better, `restore` goes
-/// back to it. The number of model evaluations is fixed by `iters`.
+/// followed by a descent step (`descend(p, t)`, Adam's step count `t` from 1), then, with
+/// `evaluate_last`, one evaluation without. The best plan evaluated is kept (`keep` after a
+/// gradient evaluation that improved on every earlier one); when the final plan is no
+/// better, `restore` goes back to it. Without `evaluate_last` the last descent's plan stays,
+/// unevaluated (with `iters == 0`, the plan is evaluated once all the same). The number of
+/// model evaluations is fixed by `iters` and `evaluate_last`.
 pub(crate) fn shoot<P>(
     p: &mut P,
     iters: usize,
+    evaluate_last: bool,
     mut evaluate: impl FnMut(&mut P, bool) -> Result<f32>,
     mut descend: impl FnMut(&mut P, usize),
     mut keep: impl FnMut(&mut P),
@@ -344,6 +355,13 @@ pub(crate) fn shoot<P>(
             keep(p);
         }
         descend(p, it + 1);
+    }
+    if !evaluate_last && iters > 0 {
+        return Ok(PlanReport {
+            initial_cost: initial,
+            best_cost: best,
+            iters,
+        });
     }
     let c = evaluate(p, false)?;
     if iters == 0 {

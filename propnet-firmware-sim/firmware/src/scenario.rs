@@ -74,5 +74,6 @@ pub fn rope_plan(iters: usize) -> PlanConfig<ROPE_N> {
         controlled,
         lo: [-IMPULSE_MAX; MAX_ACTION],
         hi: [IMPULSE_MAX; MAX_ACTION],
+        evaluate_last: MpcSettings::mcu().evaluate_last,
     }
 }

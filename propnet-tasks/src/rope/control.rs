@@ -95,6 +95,9 @@ pub struct MpcSettings {
     pub to_end: Option<usize>,
     /// Weight of the goal cost at the steps before the horizon's last (1: every step alike).
     pub running: f32,
+    /// Evaluate each tick's last Adam step and keep the best plan evaluated
+    /// ([`PlanConfig::evaluate_last`]); off, a tick is one rollout shorter.
+    pub evaluate_last: bool,
 }
 
 impl Default for MpcSettings {
@@ -110,20 +113,23 @@ impl Default for MpcSettings {
             first_iters: None,
             to_end: None,
             running: 1.0,
+            evaluate_last: true,
         }
     }
 }
 
 impl MpcSettings {
     /// The microcontroller configuration: the chain graph, [`MCU_HORIZON`] steps, one Adam
-    /// iteration per tick of step [`MCU_LR`] (the tick of `models/rope-mcu.pnb` fits 3.3 M
-    /// Cortex-M4F instructions: 50 Hz at 168 MHz).
+    /// iteration per tick of step [`MCU_LR`], its plan kept unevaluated (`evaluate_last`
+    /// off: a tick is one rollout and one backward pass; `docs/FIRMWARE.md` gives its
+    /// Cortex-M4F cycles against the 3.36 M of a 50 Hz tick at 168 MHz).
     pub fn mcu() -> Self {
         Self {
             iters: 1,
             lr: MCU_LR,
             graph: RopeGraph::Chain,
             horizon: MCU_HORIZON,
+            evaluate_last: false,
             ..Self::default()
         }
     }
@@ -259,6 +265,7 @@ impl<'b, 'w, const H: usize, const NN: usize, const RR: usize, const F: usize>
             controlled,
             lo: [-IMPULSE_MAX; MAX_ACTION],
             hi: [IMPULSE_MAX; MAX_ACTION],
+            evaluate_last: settings.evaluate_last,
         };
         *planner.plan_mut() = [[[0.0; MAX_ACTION]; NN]; H];
         Ok(Self {

@@ -58,6 +58,10 @@ pub struct Args {
     /// protocol plans to the episode's end.
     #[arg(long, default_value_t = propnet_tasks::rope::HORIZON)]
     pub horizon: usize,
+    /// Rope: keep each tick's last Adam step without evaluating it (one rollout fewer per
+    /// tick, as the microcontroller configuration does), instead of the best plan evaluated.
+    #[arg(long)]
+    pub last_unevaluated: bool,
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
@@ -132,6 +136,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         lr_rope,
         graph: GraphArg { rope_graph },
         horizon,
+        last_unevaluated,
         lr_box,
         iters,
         lr,
@@ -197,6 +202,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
                 mpc: MpcSettings {
                     iters: iters.unwrap_or(base.iters),
                     lr: lr_rope.unwrap_or(base.lr),
+                    evaluate_last: !last_unevaluated,
                     ..base
                 },
                 graph: rope_graph,

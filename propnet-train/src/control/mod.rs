@@ -654,6 +654,35 @@ pub fn tune_pd(
     Ok((best.1, best.2))
 }
 
+/// The MPC's settings in an [`EpisodeCache`] key: spelt as the keys have spelt them since
+/// the cache began (the settings' `Debug` form then), with a later setting added only where
+/// it is not its default, so that the episodes run before it existed stay valid.
+fn mpc_key(s: &propnet_tasks::rope::MpcSettings) -> String {
+    let propnet_tasks::rope::MpcSettings {
+        iters,
+        lr,
+        radius_scale,
+        adapt_steps,
+        adapt_lr,
+        graph,
+        horizon,
+        first_iters,
+        to_end,
+        running,
+        evaluate_last,
+    } = s;
+    let mut key = format!(
+        "MpcSettings {{ iters: {iters:?}, lr: {lr:?}, radius_scale: {radius_scale:?}, \
+         adapt_steps: {adapt_steps:?}, adapt_lr: {adapt_lr:?}, graph: {graph:?}, \
+         horizon: {horizon:?}, first_iters: {first_iters:?}, to_end: {to_end:?}, \
+         running: {running:?} }}"
+    );
+    if !evaluate_last {
+        key.push_str(" last step unevaluated");
+    }
+    key
+}
+
 /// What a rope controller's results depend on, for [`EpisodeCache`] keys: PD's gains, or
 /// the SHA-256 of the policy or of the blob.
 fn rope_controller_id(ctl: Option<&Learned>, pd: (f32, f32)) -> Result<String> {
@@ -688,8 +717,8 @@ fn rope_condition(
     let mut frames = frames;
     for (e, &m) in cond.3.iter().enumerate() {
         let key = format!(
-            "rope | {id} | {:?} seed {} | {:?} | graph {:?} | {} radius x{} adapt {} | episode {e} | {m} masses",
-            task.protocol, task.seed, task.mpc, task.graph, cond.0, cond.1, cond.2
+            "rope | {id} | {:?} seed {} | {} | graph {:?} | {} radius x{} adapt {} | episode {e} | {m} masses",
+            task.protocol, task.seed, mpc_key(&task.mpc), task.graph, cond.0, cond.1, cond.2
         );
         let mut want = frames.take();
         if let Some(hit) = cache.get(&key) {
@@ -1156,4 +1185,34 @@ pub fn box_report(
         s.push('\n');
     }
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mpc_key;
+    use propnet_tasks::rope::MpcSettings;
+
+    /// The keys of the episodes in `runs/control-rope-authors/` and `runs/control-rope/`
+    /// were written as the settings' `Debug` form before `evaluate_last` existed; the same
+    /// settings give the same key, and the setting off gives another.
+    #[test]
+    fn cache_keys_of_earlier_settings_are_unchanged() {
+        assert_eq!(
+            mpc_key(&MpcSettings::authors()),
+            "MpcSettings { iters: 10, lr: 3.0, radius_scale: 1.0, adapt_steps: 0, adapt_lr: \
+             0.5, graph: Full, horizon: 100, first_iters: Some(100), to_end: Some(100), \
+             running: 0.0 }"
+        );
+        let ours = MpcSettings::default();
+        assert_eq!(
+            mpc_key(&ours),
+            "MpcSettings { iters: 10, lr: 5.0, radius_scale: 1.0, adapt_steps: 0, adapt_lr: \
+             0.5, graph: Full, horizon: 10, first_iters: None, to_end: None, running: 1.0 }"
+        );
+        let unevaluated = MpcSettings {
+            evaluate_last: false,
+            ..ours
+        };
+        assert_ne!(mpc_key(&unevaluated), mpc_key(&MpcSettings::default()));
+    }
 }

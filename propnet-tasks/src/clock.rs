@@ -31,13 +31,13 @@ pub const CRADLE_PLAN_CYCLES: u64 = 10 * M4_HZ;
 pub const A_MILLI: u64 = 2_900;
 
 /// Cycles per layer output of a forward pass, in thousandths.
-pub const B_MILLI: u64 = 46_636;
+pub const B_MILLI: u64 = 46_633;
 
 /// Cycles per multiply-add of a backward pass, in thousandths.
-pub const A_BACK_MILLI: u64 = 5_938;
+pub const A_BACK_MILLI: u64 = 6_101;
 
 /// Cycles per layer output of a backward pass, in thousandths.
-pub const B_BACK_MILLI: u64 = 145_081;
+pub const B_BACK_MILLI: u64 = 142_509;
 
 /// The estimated Cortex-M4F cycles of `work` (integer arithmetic: the same number on every
 /// host and target).

@@ -192,8 +192,10 @@ firmware() {
 }
 
 mainjob() {
-    rec mainjob-rope "${LOAD[@]}" -- propnet-firmware-sim --task rope --episodes 1 --json
-    rec mainjob-rope-5 "${LOAD[@]}" -- propnet-firmware-sim --task rope --episodes 5 --json
+    rec mainjob-rope "${LOAD[@]}" -- propnet-firmware-sim --task rope --mcu --episodes 1 --json
+    rec mainjob-rope-5 "${LOAD[@]}" -- propnet-firmware-sim --task rope --mcu --episodes 5 --json
+    rec mainjob-rope-published "${LOAD[@]}" --note "the published-size rope PropNet in the main job's controller" -- \
+        propnet-firmware-sim --task rope --episodes 1 --json
 }
 
 control() {

@@ -206,6 +206,9 @@ control() {
     rec control-cradle-mcu-l2 "${LOAD[@]}" --note "the paper's cradle protocol with the real-time microcontroller model on the host (same planner and targets as control-cradle)" -- \
         propnet control --task cradle --model MCU-L2=models/cradle-mcu-l2.pnb --json
     rec control-rope "${LOAD[@]}" -- propnet control --task rope --episodes 20 --cache runs/control-rope/episodes.jsonl --json
+    rec control-rope-mcu --note "the microcontroller configuration on the host (MpcSettings::mcu: chain graph, horizon 3, one Adam iteration of lr 40 per tick, its plan unevaluated), the episodes of control-rope" -- \
+        propnet control --task rope --model MCU=models/rope-mcu.pnb --rope-graph chain --horizon 3 --iters 1 --lr-rope 40 \
+        --last-unevaluated --episodes 20 --gif target/control-rope-mcu.gif --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
     # 100 ticks of 8-13 s per episode and published-size model (three sharing 2 cores): the

@@ -34,8 +34,9 @@ pub const R: usize = 514;
 pub const MAX_MASSES: usize = N - 2;
 /// Planning horizon (steps of 0.02 s).
 pub const HORIZON: usize = 10;
-/// Planning horizon of the microcontroller configuration: the longest whose tick (one Adam
-/// iteration with the chain-graph rope model) fits 50 Hz on a 168 MHz Cortex-M4F.
+/// Planning horizon of the microcontroller configuration: its tick (one Adam iteration with
+/// the chain-graph rope model, the plan kept unevaluated) fits 50 Hz on a 168 MHz Cortex-M4F
+/// (record `firmware-cycles` in `docs/RESULTS.md`).
 pub const MCU_HORIZON: usize = 3;
 /// Masses of the rope in the microcontroller configuration (the paper's rope).
 pub const MCU_MASSES: usize = 15;

@@ -220,10 +220,10 @@ control() {
     rec control-rope-authors-baselines --note "the authors' rope protocol, PD and the model-free policy only, 10 episodes per condition (the MPC rows: control-rope-authors)" -- \
         propnet control --task rope --protocol authors --episodes 10 --model DRL=runs/history/rope-authors-ppo/best.json \
         --gif target/control-rope-authors-baselines.gif --json
-    rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 20 --model PropNet=models/box-propnet.pnb \
+    rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 100 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-ppo/best.json --json
     rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \
-        propnet control --task box --protocol authors --episodes 30 --model PropNet=models/box-propnet.pnb \
+        propnet control --task box --protocol authors --episodes 100 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json --json
     # The validation episodes the box models were chosen on.
     for v in 4242:30 2021:20; do

@@ -68,6 +68,11 @@ pub struct ManifestModel {
     /// Names of the records (`results/<name>.json`) that measure it.
     #[serde(default)]
     pub metrics: Vec<String>,
+    /// Its control on the host for the README's microcontroller table, as `RECORD:LABEL`: a
+    /// `propnet control` record and the model's label in it (the cradle's angle planner, or
+    /// the rope MPC beside PD).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub control: Option<String>,
 }
 
 /// `models/manifest.toml`: the blobs users need.
@@ -1207,20 +1212,62 @@ fn step_and_tick(rec: Option<&Named>, file: &str, step: &str, tick: &str) -> Str
 /// The README's models table, from the manifest and the files.
 pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> String {
     let mut s = String::from(
-        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts | Cortex-M4F instructions per step (per MPC tick) | estimated cycles per step (per MPC tick) |\n\
+        "| file | scene | role | relation layout | bytes | accuracy, mean (median) over rollouts |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    for m in &manifest.model {
+        let bytes = blob_bytes(root, &m.file);
+        let _ = writeln!(
+            s,
+            "| `models/{}` | {} | {} | {} | {} | {} |",
+            m.file,
+            m.scene,
+            m.role,
+            m.layout,
+            bytes,
+            first_accuracy(records, m)
+        );
+    }
+    s
+}
+
+/// A model's first metric record as "what on which data", or "—".
+fn first_accuracy(records: &[Named], m: &ManifestModel) -> String {
+    m.metrics
+        .first()
+        .and_then(|k| records.iter().find(|n| &n.name == k))
+        .map_or("—".into(), |n| {
+            format!("{} on {}", accuracy(records, n), measured_on(n))
+        })
+}
+
+/// The README's microcontroller table: per model the firmware was built with
+/// (`firmware-counts`), its flash, static RAM and stack, instructions and estimated cycles
+/// per step and per MPC tick (`firmware-cycles`) with the share of the real-time budget,
+/// instructions per multiply-add, held-out accuracy and its control on the host (the
+/// manifest's `control` record).
+pub fn mcu_table(records: &[Named], manifest: &Manifest) -> String {
+    let mut s = String::from(
+        "| model | flash, static RAM, stack (bytes) | instructions per step (MPC tick) | estimated cycles per step (MPC tick) | real-time share | instructions per multiply-add | accuracy, mean (median) | control on the host |\n\
          |---|---|---|---|---|---|---|---|\n",
     );
     let fw = records.iter().find(|n| n.name == "firmware-counts");
     let cy = records.iter().find(|n| n.name == "firmware-cycles");
     for m in &manifest.model {
-        let bytes = blob_bytes(root, &m.file);
-        let acc = m
-            .metrics
-            .first()
-            .and_then(|k| records.iter().find(|n| &n.name == k))
-            .map_or("—".into(), |n| {
-                format!("{} on {}", accuracy(records, n), measured_on(n))
-            });
+        let Some(o) = fw.and_then(|n| n.record.output.get(&m.file)) else {
+            continue;
+        };
+        let f = |k: &str| o.get(k).and_then(Value::as_f64);
+        let bytes = |k: &str| f(k).map_or("?".into(), |x| format!("{x:.0}"));
+        let ram = match (f("data"), f("bss")) {
+            (Some(d), Some(b)) => format!("{:.0}", d + b),
+            _ => "?".into(),
+        };
+        let memory = format!(
+            "{}, {ram}, {}",
+            bytes("flash_text"),
+            bytes("stack_high_water_bytes")
+        );
         let m4 = step_and_tick(
             fw,
             &m.file,
@@ -1228,13 +1275,73 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
             "mpc_tick_instructions",
         );
         let cycles = step_and_tick(cy, &m.file, "step_cycles", "mpc_tick_cycles");
+        let budget = cy
+            .and_then(|n| n.record.output.get(&m.file))
+            .map_or("—".into(), budget_share);
+        let per_mac =
+            f("instructions_per_multiply_add").map_or("—".into(), |x| format!("{x:.2}"));
+        let acc = m
+            .metrics
+            .first()
+            .and_then(|k| records.iter().find(|n| &n.name == k))
+            .map_or("—".into(), |n| mean_median(records, &n.name));
+        let control = m
+            .control
+            .as_ref()
+            .and_then(|c| c.split_once(':'))
+            .and_then(|(k, label)| Some((records.iter().find(|n| n.name == k)?, label)))
+            .map_or("—".into(), |(n, label)| control_cell(n, label));
         let _ = writeln!(
             s,
-            "| `models/{}` | {} | {} | {} | {} | {acc} | {m4} | {cycles} |",
-            m.file, m.scene, m.role, m.layout, bytes
+            "| `{}` | {memory} | {m4} | {cycles} | {budget} | {per_mac} | {acc} | {control} |",
+            m.file
         );
     }
     s
+}
+
+/// A `firmware-cycles` entry's step and tick against their budgets: "step 85 % of 1 ms",
+/// "MPC tick 94 % of 20 ms", or "—" where it has no budget.
+fn budget_share(o: &Value) -> String {
+    let f = |k: &str| o.get(k).and_then(Value::as_f64);
+    let share = |what: &str, cycles: Option<f64>, budget: Option<f64>| {
+        let (c, b) = (cycles?, budget?);
+        // The budget in ms at the clock of the record (168 MHz).
+        let ms = b / 168_000.0;
+        Some(format!("{what} {:.0} % of {} ms", 100.0 * c / b, num(ms)))
+    };
+    let parts: Vec<String> = [
+        share("step", f("step_cycles"), f("step_budget_cycles")),
+        share(
+            "MPC tick",
+            f("mpc_tick_cycles"),
+            f("mpc_tick_budget_cycles"),
+        ),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    if parts.is_empty() {
+        "—".into()
+    } else {
+        parts.join("; ")
+    }
+}
+
+/// Model `label`'s figure in a control record: the cradle's angle MSE, or the rope's Normal
+/// goal MSE beside PD's on the same episodes.
+fn control_cell(n: &Named, label: &str) -> String {
+    let o = &n.record.output;
+    let f = |who: &str, k: &str| o.get(who).and_then(|v| v.get(k)).and_then(Value::as_f64);
+    if let Some(a) = f(label, "angle_mse_deg2") {
+        return format!("angle MSE {} deg²", num(a));
+    }
+    match (f(label, "normal"), f("PD", "normal")) {
+        (Some(x), Some(pd)) => {
+            format!("goal MSE {} vs PD {} (Normal)", num(x), num(pd))
+        }
+        _ => "—".into(),
+    }
 }
 
 /// The README's line on the main job, from its record.
@@ -1333,6 +1440,7 @@ pub fn report(root: &Path, check: bool) -> Result<Vec<PathBuf>> {
     let readme = read_text(&root.join("README.md"))?;
     let readme = fill_block(&readme, "headline", &headline(&records))?;
     let readme = fill_block(&readme, "models", &models_table(&records, &manifest, root))?;
+    let readme = fill_block(&readme, "mcu", &mcu_table(&records, &manifest))?;
     let readme = fill_block(&readme, "mainjob", &mainjob_line(&records))?;
     out.docs.push((PathBuf::from("README.md"), readme));
     let mut written = Vec::new();
@@ -1455,6 +1563,62 @@ mod tests {
         assert_eq!(out(0, vec![1.5, 3.5]), "1 (2)");
     }
 
+    /// The microcontroller table takes a model's memory and instruction counts from
+    /// `firmware-counts`, its cycles and budget share from `firmware-cycles`, its accuracy
+    /// from its first metric and its control from the manifest's `RECORD:LABEL`; a model the
+    /// firmware was not built with has no row.
+    #[test]
+    fn mcu_table_rows_come_from_the_firmware_records() {
+        let named = |name: &str, output| Named {
+            name: name.into(),
+            record: rec("x", output),
+        };
+        let records = vec![
+            named(
+                "firmware-counts",
+                serde_json::json!({"m.pnb": {"flash_text": 1000.0, "data": 20.0, "bss": 30.0,
+                    "stack_high_water_bytes": 400.0, "instructions_per_step": 5000.0,
+                    "mpc_tick_instructions": 60000.0, "instructions_per_multiply_add": 2.5}}),
+            ),
+            named(
+                "firmware-cycles",
+                serde_json::json!({"m.pnb": {"step_cycles": 6000.0, "mpc_tick_cycles": 3024000.0,
+                    "step_budget_cycles": null, "mpc_tick_budget_cycles": 3360000.0}}),
+            ),
+            named(
+                "acc",
+                serde_json::json!({"mse_mean": 3.0, "mse_median": 2.0, "mse": [1.0, 2.0, 6.0]}),
+            ),
+            named(
+                "ctl",
+                serde_json::json!({"M": {"normal": 40.0}, "PD": {"normal": 50.0}, "task": "rope"}),
+            ),
+        ];
+        let model = |file: &str| ManifestModel {
+            file: file.into(),
+            role: "r".into(),
+            scene: "rope".into(),
+            kind: "PropNet".into(),
+            layout: "chain".into(),
+            sha256: String::new(),
+            trained_by: vec![],
+            metrics: vec!["acc".into()],
+            control: Some("ctl:M".into()),
+        };
+        let m = Manifest {
+            model: vec![model("m.pnb"), model("other.pnb")],
+        };
+        let t = mcu_table(&records, &m);
+        assert_eq!(t.lines().count(), 3, "{t}");
+        assert!(
+            t.contains(
+                "| `m.pnb` | 1000, 50, 400 | 5000 (60000) | 6000 (3.024 M) | MPC tick 90 % of 20 ms \
+                 | 2.50 | 3 (2) | goal MSE 40 vs PD 50 (Normal) |"
+            ),
+            "{t}"
+        );
+    }
+
     /// The accuracy table computes median and tail from the per-rollout MSEs, and every
     /// record appears once, with its command.
     #[test]
@@ -1517,6 +1681,7 @@ mod tests {
             sha256: sha.into(),
             trained_by: vec![],
             metrics: vec![],
+            control: None,
         };
         let bad = check_manifest(
             &Manifest {

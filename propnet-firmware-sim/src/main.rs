@@ -65,8 +65,8 @@ struct Cli {
     #[arg(long)]
     iters: Option<usize>,
     /// The microcontroller configuration. Rope: `MpcSettings::mcu` (chain graph, horizon 3,
-    /// one Adam iteration per tick) with `models/rope-mcu.pnb` by default; overrides
-    /// --rope-graph and --horizon. Cradle: `McuCradlePolicy` (the rollout in checkpoints)
+    /// one Adam iteration per tick, its plan unevaluated) with `models/rope-mcu.pnb` by
+    /// default; overrides --rope-graph, --horizon and --last-unevaluated. Cradle: `McuCradlePolicy` (the rollout in checkpoints)
     /// with `models/cradle-mcu.pnb` by default.
     #[arg(long)]
     mcu: bool,
@@ -78,6 +78,10 @@ struct Cli {
     /// Rope: the MPC's horizon, 10 or 3 (the microcontroller configuration).
     #[arg(long, default_value_t = rope::HORIZON)]
     horizon: usize,
+    /// Rope: keep each tick's last Adam step without evaluating it (one rollout fewer per
+    /// tick; `--mcu` always does).
+    #[arg(long)]
+    last_unevaluated: bool,
     /// The clock that judges a tick's overrun: `m4`, the Cortex-M4F's cycles for the work the
     /// tick's model passes did (`propnet_tasks::clock`: the same on every host), against
     /// --budget-cycles; or `host`, the host's time against --budget-us. With --qemu the
@@ -347,6 +351,7 @@ fn main() -> ExitCode {
                 lr: cli.lr.unwrap_or(MpcSettings::default().lr),
                 graph,
                 horizon: cli.horizon,
+                evaluate_last: !cli.last_unevaluated,
                 ..Default::default()
             }
         };

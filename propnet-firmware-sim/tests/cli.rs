@@ -38,7 +38,7 @@ fn mcu_episode(extra: &[&str]) -> serde_json::Value {
 }
 
 /// The goal MSE of [`mcu_episode`] at a budget of 30 ms at 168 MHz: the rope-mcu tick's
-/// estimated 4.19 M cycles fit, so every tick plans and the flags reach the metric.
+/// estimated cycles fit with room, so every tick plans and the flags reach the metric.
 fn mcu_metric(extra: &[&str]) -> f64 {
     let mut args = vec!["--budget-cycles", "5040000"];
     args.extend_from_slice(extra);
@@ -68,7 +68,8 @@ fn seed_and_learning_rate_reach_the_rope_loop() {
 #[test]
 fn the_rope_graph_is_the_one_the_blob_records() {
     // models/rope-mcu.pnb records the chain layout: without --rope-graph or --mcu the loop
-    // builds the chain graph (at the microcontroller horizon); --rope-graph full is refused.
+    // builds the chain graph (here with the microcontroller's settings, as --mcu has them);
+    // --rope-graph full is refused.
     let chain = [
         "--task",
         "rope",
@@ -80,6 +81,7 @@ fn the_rope_graph_is_the_one_the_blob_records() {
         "1",
         "--lr",
         "40",
+        "--last-unevaluated",
         "--episodes",
         "1",
         "--faults",
@@ -164,21 +166,50 @@ fn the_m4_clock_judges_a_tick_by_its_work() {
             .map(|c| c.as_u64().unwrap())
             .collect()
     };
-    // The default clock: the rope-mcu tick's work is over 20 ms of the M4, every tick overruns,
+    // The default clock: the rope-mcu tick's work fits 20 ms of the M4, every tick plans,
     // and the figures are the same on every run.
     let m4 = json(&[]);
     let cycles = m4["tick_cycles_max"].as_f64().unwrap();
-    assert!(cycles > 3_360_000.0, "{m4}");
-    assert_eq!(counts(&m4)[0], 0, "{m4}");
-    assert_eq!(counts(&m4)[5], 40, "every tick overruns: {m4}");
+    assert!(cycles <= 3_360_000.0, "{m4}");
+    assert_eq!(counts(&m4)[0], 40, "{m4}");
     let again = json(&[]);
     for k in ["counts", "metric", "tick_cycles_mean", "tick_cycles_max"] {
         assert_eq!(again[k], m4[k], "{k}");
     }
-    // A budget the work fits: every tick plans, at the same estimated cycles.
-    let fits = json(&["--budget-cycles", "5040000"]);
-    assert_eq!(counts(&fits)[0], 40, "{fits}");
-    assert_eq!(fits["tick_cycles_max"], m4["tick_cycles_max"]);
+    // A budget below the work: every tick overruns, at the same estimated cycles.
+    let short = (cycles as u64 - 1).to_string();
+    let over = json(&["--budget-cycles", &short]);
+    assert_eq!(counts(&over)[0], 0, "{over}");
+    assert_eq!(counts(&over)[5], 40, "every tick overruns: {over}");
+    assert_eq!(over["tick_cycles_max"], m4["tick_cycles_max"]);
+    // The same settings with the last step evaluated (the host MPC's default): a rollout
+    // more, over 20 ms, so every tick overruns.
+    let out = run(&[
+        "--task",
+        "rope",
+        "--model",
+        "models/rope-mcu.pnb",
+        "--horizon",
+        "3",
+        "--iters",
+        "1",
+        "--lr",
+        "40",
+        "--episodes",
+        "1",
+        "--faults",
+        "none",
+        "--json",
+    ]);
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let checked = &v["episodes"][0];
+    assert!(
+        checked["tick_cycles_max"].as_f64().unwrap() > 3_360_000.0,
+        "{checked}"
+    );
+    assert_eq!(counts(checked)[5], 40, "{checked}");
     // The host's time, as an option: on this rope-mcu model well within 5 s.
     let host = json(&["--clock", "host"]);
     assert_eq!(counts(&host)[0], 40, "{host}");

@@ -274,9 +274,9 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
         propnet_firmware_sim::qemu::build(&path, LoopTask::Rope).expect("the loop firmware builds");
     let blob = propnet_firmware_sim::read_flash(&path).expect("models/rope-mcu.pnb is shipped");
     let ep = episode(15, 2019, 0);
-    // 30 ms at 168 MHz: the M4 clock charges the rope-mcu tick 4.19 M cycles, over the 20 ms
-    // of the default budget; at this one every tick plans, so the MPC's commands are compared.
-    let budget = 5_040_000;
+    // The real budget, 20 ms at 168 MHz: the M4 clock's charge for the rope-mcu tick fits
+    // it, so every tick with a reading plans and the MPC's commands are compared.
+    let budget = propnet_tasks::clock::TICK_CYCLES;
     let faults = Faults::typical();
     let linked = run(
         blob,
@@ -301,6 +301,7 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
     // (An injected tick without a usable reading does not plan, so is not an overrun.)
     let injected = faults.overrun_ticks.len();
     assert!((1..=injected).contains(&linked.counts[5]), "{linked:?}");
+    assert!(linked.counts[0] > EPISODE / 2, "most ticks plan in 20 ms: {linked:?}");
     assert!(
         link.instructions.0 > 0 && link.instructions.2 < propnet_tasks::clock::TICK_CYCLES,
         "{link:?}"

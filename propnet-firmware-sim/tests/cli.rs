@@ -11,6 +11,21 @@ fn run(args: &[&str]) -> Output {
         .expect("run propnet-firmware-sim")
 }
 
+/// The settings `--mcu` stands for, spelt out (the path without `--mcu` with
+/// `models/rope-mcu.pnb`), its plan's last step evaluated unless `--last-unevaluated`.
+const MCU_SETTINGS: [&str; 10] = [
+    "--task",
+    "rope",
+    "--model",
+    "models/rope-mcu.pnb",
+    "--horizon",
+    "3",
+    "--iters",
+    "1",
+    "--lr",
+    "40",
+];
+
 /// The JSON of one microcontroller-configuration rope episode without faults (fast: chain
 /// graph, horizon 3, one Adam iteration per tick).
 fn mcu_episode(extra: &[&str]) -> serde_json::Value {
@@ -71,25 +86,19 @@ fn the_rope_graph_is_the_one_the_blob_records() {
     // builds the chain graph (here with the microcontroller's settings, as --mcu has them);
     // --rope-graph full is refused.
     let chain = [
-        "--task",
-        "rope",
-        "--model",
-        "models/rope-mcu.pnb",
-        "--horizon",
-        "3",
-        "--iters",
-        "1",
-        "--lr",
-        "40",
-        "--last-unevaluated",
-        "--episodes",
-        "1",
-        "--faults",
-        "none",
-        "--budget-cycles",
-        "5040000",
-        "--json",
-    ];
+        MCU_SETTINGS.as_slice(),
+        &[
+            "--last-unevaluated",
+            "--episodes",
+            "1",
+            "--faults",
+            "none",
+            "--budget-cycles",
+            "5040000",
+            "--json",
+        ],
+    ]
+    .concat();
     let out = run(&chain);
     assert!(
         out.status.success(),
@@ -185,22 +194,10 @@ fn the_m4_clock_judges_a_tick_by_its_work() {
     // The same settings with the last step evaluated (the host MPC's default): a rollout
     // more, over 20 ms, so every tick overruns.
     let out = run(&[
-        "--task",
-        "rope",
-        "--model",
-        "models/rope-mcu.pnb",
-        "--horizon",
-        "3",
-        "--iters",
-        "1",
-        "--lr",
-        "40",
-        "--episodes",
-        "1",
-        "--faults",
-        "none",
-        "--json",
-    ]);
+        MCU_SETTINGS.as_slice(),
+        &["--episodes", "1", "--faults", "none", "--json"],
+    ]
+    .concat());
     assert!(out.status.success());
     let stdout = String::from_utf8_lossy(&out.stdout);
     let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();

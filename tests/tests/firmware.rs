@@ -301,7 +301,10 @@ fn the_firmware_in_the_loop_gives_the_host_controllers_commands() {
     // (An injected tick without a usable reading does not plan, so is not an overrun.)
     let injected = faults.overrun_ticks.len();
     assert!((1..=injected).contains(&linked.counts[5]), "{linked:?}");
-    assert!(linked.counts[0] > EPISODE / 2, "most ticks plan in 20 ms: {linked:?}");
+    assert!(
+        linked.counts[0] > EPISODE / 2,
+        "most ticks plan in 20 ms: {linked:?}"
+    );
     assert!(
         link.instructions.0 > 0 && link.instructions.2 < propnet_tasks::clock::TICK_CYCLES,
         "{link:?}"

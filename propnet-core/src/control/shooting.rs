@@ -54,8 +54,7 @@ pub struct PlanConfig<const N: usize> {
     pub hi: [f32; MAX_ACTION],
     /// Evaluate the plan the last Adam step made and keep the best plan evaluated (`true`),
     /// or keep the last step's plan without evaluating it (`false`: one rollout fewer per
-    /// call, what a tick budget of one iteration needs; the authors' released MPC keeps the
-    /// last step's plan too).
+    /// call, what a tick budget of one iteration needs).
     pub evaluate_last: bool,
 }
 

@@ -1306,8 +1306,8 @@ fn budget_share(o: &Value) -> String {
     let f = |k: &str| o.get(k).and_then(Value::as_f64);
     let share = |what: &str, cycles: Option<f64>, budget: Option<f64>| {
         let (c, b) = (cycles?, budget?);
-        // The budget in ms at the clock of the record (168 MHz).
-        let ms = b / 168_000.0;
+        // The budget in ms at the M4's clock.
+        let ms = b * 1000.0 / propnet_tasks::clock::M4_HZ as f64;
         Some(format!("{what} {:.0} % of {} ms", 100.0 * c / b, num(ms)))
     };
     let parts: Vec<String> = [

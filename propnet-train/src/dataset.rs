@@ -1102,18 +1102,7 @@ mod tests {
         let short = dir.join("short.safetensors");
         write_safetensors(&short, &generate_rope(1, 1, 10, None, false).unwrap()).unwrap();
         assert!(RopeStarts::load(&short, 15, 0, None).is_err());
-        assert!(generate(
-            Scene::Cradle,
-            1,
-            1,
-            15,
-            Some(&src),
-            0,
-            None,
-            BoxGroups::default(),
-            false
-        )
-        .is_err());
+        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), 0, None, 1, false).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -355,34 +355,21 @@ const GROUP_PUSH_SALT: u64 = 0x9B0C_5EED;
 /// Half range of the per-step pusher velocity around a grouped rollout's own mean.
 const GROUP_SPREAD: f32 = 350.0;
 
-/// How box rollouts share piles ([`box_rollout`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct BoxGroups {
-    /// Rollouts per pile (≤ 1: each its own, `box_train`'s way).
-    pub size: usize,
-    /// A grouped rollout's pushes change their mean once, at a step drawn per rollout.
-    pub two_phase: bool,
-}
-
 /// One box rollout: states `(T, boxes, 6)`, actions `(T, 1, 2)` = pusher `[x, xdot]`,
-/// visibility `(T, boxes)`, in the `box_train` layout. With `groups.size` ≤ 1, the pile and
-/// the velocities (U over the scene's range, per step) of rollout `i` come from one stream,
-/// as `box_train`'s; with `groups.size` > 1, rollouts `i` of one group (`i / size`) share
-/// their pile and each pushes it its own way: velocities U(c - 350, c + 350) per step,
-/// clamped to the scene's range, about a mean c drawn per rollout from the range's first
-/// 93 % (from pushing little to pushing at full speed), so that the piles a planner
-/// compares, one start pushed differently, are in the data. With `groups.two_phase` the
-/// mean becomes a second one, drawn over the whole range (pulling back included), at a
-/// step drawn from the rollout's middle 60 %: the piles of a plan that slows down, stops or
-/// pulls back half-way (the draws come after the first mean's, whose stream is unchanged).
+/// visibility `(T, boxes)`, in the `box_train` layout. With `group` ≤ 1, the pile and the
+/// velocities (U over the scene's range, per step) of rollout `i` come from one stream, as
+/// `box_train`'s; with `group` > 1, rollouts `i` of one group (`i / group`) share their pile
+/// and each pushes it its own way: velocities U(c - 350, c + 350) per step, clamped to the
+/// scene's range, about a mean c drawn per rollout from the range's first 93 % (from
+/// pushing little to pushing at full speed), so that the piles a planner compares, one
+/// start pushed differently, are in the data.
 pub fn box_rollout(
     params: BoxParams,
     seed: u64,
     i: usize,
     steps: usize,
-    groups: BoxGroups,
+    group: usize,
 ) -> (Vec<f32>, Vec<f32>, Vec<u8>) {
-    let group = groups.size;
     let grouped = group > 1;
     let mut rng = Rng::for_rollout(seed, (if grouped { i / group } else { i }) as u64);
     let mut scene = BoxScene::random(params, &mut rng);
@@ -398,20 +385,12 @@ pub fn box_rollout(
     } else {
         0.0
     };
-    let (second, switch) = if grouped && groups.two_phase {
-        let m = push.uniform_f32(lo, hi);
-        let at = push.uniform_f32(0.2, 0.8) * steps as f32;
-        (m, at as usize)
-    } else {
-        (mean, steps)
-    };
     let (mut st, mut ac, mut vis) = (Vec::new(), Vec::new(), Vec::new());
     for t in 0..steps {
         let xdot = if t == 0 {
             0.0
         } else if grouped {
-            let c = if t < switch { mean } else { second };
-            push.uniform_f32(c - GROUP_SPREAD, c + GROUP_SPREAD)
+            push.uniform_f32(mean - GROUP_SPREAD, mean + GROUP_SPREAD)
                 .clamp(lo, hi)
         } else {
             scene.random_xdot(&mut push)
@@ -426,18 +405,18 @@ pub fn box_rollout(
     (st, ac, vis)
 }
 
-/// Generates `rollouts` box-pushing rollouts in the `box_train` layout, grouped by `groups`
-/// ([`box_rollout`]).
+/// Generates `rollouts` box-pushing rollouts in the `box_train` layout, in groups of
+/// `group` sharing a pile ([`box_rollout`]).
 pub fn generate_box(
     rollouts: usize,
     seed: u64,
-    groups: BoxGroups,
+    group: usize,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
     let params = BoxParams::default();
     let bar = crate::progress::bar(rollouts as u64, "box rollouts", progress);
     let res = parallel_map(rollouts, &bar, |i| {
-        box_rollout(params, seed, i, BOX_STEPS, groups)
+        box_rollout(params, seed, i, BOX_STEPS, group)
     });
     bar.finish_and_clear();
     let nb = params.boxes;
@@ -456,8 +435,8 @@ pub fn generate_box(
 
 /// Generates a dataset of `scene`; `rope_starts` (rope only) is a dataset whose first
 /// states (of its rollouts `start_skip..start_skip + start_limit`, to the end without a
-/// limit) the rollouts start from ([`generate_rope`]); `box_groups` (box only) how the
-/// rollouts share piles ([`box_rollout`]; the default: `box_train`'s way).
+/// limit) the rollouts start from ([`generate_rope`]); `box_group` (box only) the rollouts
+/// per shared pile ([`box_rollout`]; 1: `box_train`'s way).
 #[allow(clippy::too_many_arguments)]
 pub fn generate(
     scene: Scene,
@@ -467,7 +446,7 @@ pub fn generate(
     rope_starts: Option<&Path>,
     start_skip: usize,
     start_limit: Option<usize>,
-    box_groups: BoxGroups,
+    box_group: usize,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
     if rope_starts.is_some() && scene != Scene::Rope {
@@ -475,13 +454,8 @@ pub fn generate(
             "--start-from is for the rope scene only".into(),
         ));
     }
-    if (box_groups.size > 1 || box_groups.two_phase) && scene != Scene::Box {
-        return Err(HostError::Input(
-            "--group and --two-phase are for the box scene only".into(),
-        ));
-    }
-    if box_groups.two_phase && box_groups.size <= 1 {
-        return Err(HostError::Input("--two-phase needs --group above 1".into()));
+    if box_group > 1 && scene != Scene::Box {
+        return Err(HostError::Input("--group is for the box scene only".into()));
     }
     match scene {
         Scene::Cradle => generate_cradle(rollouts, seed, progress),
@@ -492,7 +466,7 @@ pub fn generate(
             };
             generate_rope(rollouts, seed, rope_length, starts.as_ref(), progress)
         }
-        Scene::Box => generate_box(rollouts, seed, box_groups, progress),
+        Scene::Box => generate_box(rollouts, seed, box_group, progress),
     }
 }
 

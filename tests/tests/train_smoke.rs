@@ -96,11 +96,11 @@ fn tiny_training_run_learns_and_resumes() {
 /// resumes.
 #[test]
 fn tiny_box_latent_training_learns_and_resumes() {
-    use propnet_train::dataset::{generate_box, BoxGroups};
+    use propnet_train::dataset::generate_box;
     let (dir, data) = scratch(
         "propnet-smoke-box",
         "box.safetensors",
-        generate_box(4, 11, BoxGroups::default(), false).unwrap(),
+        generate_box(4, 11, 1, false).unwrap(),
     );
     let out = dir.join("tiny-box.pnb");
     let cfg = TrainConfig {
@@ -132,13 +132,13 @@ fn tiny_box_latent_training_learns_and_resumes() {
 #[test]
 fn box_roller_fine_tuning_trains_only_the_roller() {
     use propnet_core::Engine;
-    use propnet_train::dataset::{generate_box, BoxGroups};
+    use propnet_train::dataset::generate_box;
     use propnet_train::run::{boxed_workspace, BOX_F};
     use propnet_train::scene::{BOX_N, BOX_R};
     let (dir, data) = scratch(
         "propnet-smoke-roller",
         "box.safetensors",
-        generate_box(6, 13, BoxGroups::default(), false).unwrap(),
+        generate_box(6, 13, 1, false).unwrap(),
     );
     let base = dir.join("base.pnb");
     let cfg = TrainConfig {
@@ -206,33 +206,18 @@ fn box_roller_fine_tuning_trains_only_the_roller() {
 #[test]
 fn grouped_box_rollouts_share_the_pile_and_not_the_pushes() {
     use propnet_tasks::BoxParams;
-    use propnet_train::dataset::{box_rollout, BoxGroups};
-    let g = |size| BoxGroups {
-        size,
-        two_phase: false,
-    };
+    use propnet_train::dataset::box_rollout;
     let p = BoxParams::default();
-    let (s0, a0, _) = box_rollout(p, 21, 4, 30, g(4));
-    let (s1, a1, _) = box_rollout(p, 21, 5, 30, g(4));
-    let (s2, _, _) = box_rollout(p, 21, 8, 30, g(4));
+    let (s0, a0, _) = box_rollout(p, 21, 4, 30, 4);
+    let (s1, a1, _) = box_rollout(p, 21, 5, 30, 4);
+    let (s2, _, _) = box_rollout(p, 21, 8, 30, 4);
     let first = 6 * p.boxes;
     assert_eq!(s0[..first], s1[..first], "one group, one pile");
     assert_ne!(s0[..first], s2[..first], "another group, another pile");
     assert_ne!(a0, a1, "the pushes differ");
     // Ungrouped rollouts are the stream of `box_train`'s generator: pile and pushes.
-    assert_eq!(
-        box_rollout(p, 21, 4, 30, g(1)),
-        box_rollout(p, 21, 4, 30, g(0))
-    );
-    assert_ne!(box_rollout(p, 21, 4, 30, g(1)).0, s0);
-    // Two-phase pushes: the group's pile, other pushes than one phase's.
-    let two = BoxGroups {
-        size: 4,
-        two_phase: true,
-    };
-    let (t0, b0, _) = box_rollout(p, 21, 4, 30, two);
-    assert_eq!(t0[..first], s0[..first], "the group's pile");
-    assert_ne!(b0, a0, "a second phase");
+    assert_eq!(box_rollout(p, 21, 4, 30, 1), box_rollout(p, 21, 4, 30, 0));
+    assert_ne!(box_rollout(p, 21, 4, 30, 1).0, s0);
 }
 
 /// `--resume` continues a run exactly: two epochs, then two more resumed from the

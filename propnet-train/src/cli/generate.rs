@@ -36,10 +36,6 @@ pub struct Args {
     /// rollout); 1: every rollout its own pile and velocities U(-600, 100), as `box_train`.
     #[arg(long, default_value_t = 1)]
     pub group: usize,
-    /// Box, with `--group`: each rollout's pushes change their mean once, to a second drawn
-    /// over the whole range (pulling back included), at a step drawn from the middle 60 %.
-    #[arg(long)]
-    pub two_phase: bool,
     /// Output file.
     #[arg(long)]
     pub out: PathBuf,
@@ -56,7 +52,6 @@ pub fn run(args: Args) -> Result<(), HostError> {
         start_skip,
         start_limit,
         group,
-        two_phase,
         out,
     } = args;
     let t = dataset::generate(
@@ -67,10 +62,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         start_from.as_deref(),
         start_skip,
         start_limit,
-        dataset::BoxGroups {
-            size: group,
-            two_phase,
-        },
+        group,
         true,
     )?;
     dataset::write_safetensors(&out, &t)?;

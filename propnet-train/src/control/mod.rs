@@ -1149,10 +1149,9 @@ pub fn box_report(
     let mut gif_run = None;
     for ((label, (ctl, _)), r) in items.iter().zip(results) {
         let (runs, per_tick) = r?;
-        let mut cds: Vec<f64> = runs.iter().map(|r| r.chamfer).collect();
+        let cds: Vec<f64> = runs.iter().map(|r| r.chamfer).collect();
         let mean = cds.iter().sum::<f64>() / cds.len().max(1) as f64;
-        cds.sort_by(f64::total_cmp);
-        let med = cds.get(cds.len() / 2).copied().unwrap_or(f64::NAN);
+        let med = crate::run::median(&cds);
         let ms = per_tick * 1e3;
         s.push_str(&format!("| {label} | {mean:.2} | {med:.2} | {ms:.1} |\n"));
         js.insert(

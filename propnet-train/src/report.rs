@@ -1231,14 +1231,18 @@ pub fn models_table(records: &[Named], manifest: &Manifest, root: &Path) -> Stri
     s
 }
 
-/// A model's first metric record as "what on which data", or "—".
-fn first_accuracy(records: &[Named], m: &ManifestModel) -> String {
+/// A model's first metric record, if it is recorded.
+fn first_metric<'r>(records: &'r [Named], m: &ManifestModel) -> Option<&'r Named> {
     m.metrics
         .first()
         .and_then(|k| records.iter().find(|n| &n.name == k))
-        .map_or("—".into(), |n| {
-            format!("{} on {}", accuracy(records, n), measured_on(n))
-        })
+}
+
+/// A model's first metric record as "what on which data", or "—".
+fn first_accuracy(records: &[Named], m: &ManifestModel) -> String {
+    first_metric(records, m).map_or("—".into(), |n| {
+        format!("{} on {}", accuracy(records, n), measured_on(n))
+    })
 }
 
 /// The README's microcontroller table: per model the firmware was built with
@@ -1280,11 +1284,7 @@ pub fn mcu_table(records: &[Named], manifest: &Manifest) -> String {
             .map_or("—".into(), budget_share);
         let per_mac =
             f("instructions_per_multiply_add").map_or("—".into(), |x| format!("{x:.2}"));
-        let acc = m
-            .metrics
-            .first()
-            .and_then(|k| records.iter().find(|n| &n.name == k))
-            .map_or("—".into(), |n| mean_median(records, &n.name));
+        let acc = first_metric(records, m).map_or("—".into(), |n| mean_median(records, &n.name));
         let control = m
             .control
             .as_ref()

@@ -658,3 +658,64 @@ fn a_rope_control_run_resumes_from_its_episode_cache_with_the_same_table() {
     assert_ne!(rope_numbers(&o), rope_numbers(&fresh));
     assert_eq!(std::fs::read_to_string(&cache).unwrap().lines().count(), 16);
 }
+
+#[test]
+fn box_mpc_episodes_become_a_dataset_of_the_pushes_the_planner_sent() {
+    use propnet_tasks::boxes::{self, Protocol};
+    use propnet_train::control::{box_mpc_dataset, box_report, BoxTask};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let blob = root.join("models/box-propnet.pnb");
+    let task = BoxTask {
+        episodes: 2,
+        mpc: boxes::MpcSettings {
+            iters: 2,
+            guess: -600.0,
+            ..Default::default()
+        },
+        seed: 31,
+        protocol: Protocol::Authors,
+    };
+    let (tensors, cds) = box_mpc_dataset(&task, &blob, false).unwrap();
+    // The recorder leaves the controller as it is: the report's Chamfer distances.
+    let report = box_report(&task, &[("PropNet".into(), blob.clone())], true, None).unwrap();
+    let v: serde_json::Value = serde_json::from_str(report.lines().last().unwrap()).unwrap();
+    let want: Vec<f64> = serde_json::from_value(v["PropNet"]["chamfer"].clone()).unwrap();
+    assert_eq!(cds, want);
+    // Written and read back in the `box_train` layout.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("mpc.safetensors");
+    propnet_train::dataset::write_safetensors(&path, &tensors).unwrap();
+    let d = propnet_train::train::partial::BoxRollouts::load(&path).unwrap();
+    let nb = boxes::BoxParams::default().boxes;
+    assert_eq!((d.b, d.t, d.n), (2, propnet_train::dataset::BOX_STEPS, nb));
+    let p = boxes::BoxParams::default();
+    for e in 0..2usize {
+        let ep = boxes::episode_of(Protocol::Authors, 31, e as u64);
+        let acts = &d.actions[e * d.t * 2..(e + 1) * d.t * 2];
+        // The first step still, then the planner's pushes within the scene's range, and the
+        // pusher's x integrated from them.
+        assert_eq!(acts[1], 0.0);
+        for k in 1..d.t {
+            let (x0, x1, v) = (acts[2 * k - 2], acts[2 * k], acts[2 * k + 1]);
+            assert!((p.xdot[0]..=p.xdot[1]).contains(&v), "{v}");
+            assert_eq!(x1, x0 + v * p.dt);
+        }
+        // Not a constant push: the planner moved off its first guess.
+        assert!(acts.chunks(2).skip(1).any(|a| a[1] != -600.0));
+        // The first state is the episode's pile after its still step.
+        let (mut s, _) = boxes::pile(ep.seed, ep.index);
+        let still: Vec<f32> = s.step(0.0).into_iter().flatten().collect();
+        assert_eq!(
+            &d.states[e * d.t * nb * 6..(e * d.t + 1) * nb * 6],
+            &still[..]
+        );
+        assert_eq!(acts[0], s.pusher_x);
+        assert_eq!(ep.steps, propnet_train::dataset::BOX_STEPS + 1);
+    }
+    // Our protocol's episodes are shorter than a rollout: refused.
+    let ours = BoxTask {
+        protocol: Protocol::Ours,
+        ..task
+    };
+    assert!(box_mpc_dataset(&ours, &blob, false).is_err());
+}

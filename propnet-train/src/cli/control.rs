@@ -83,6 +83,11 @@ pub struct Args {
     /// gains, the task's settings, the condition, the episode).
     #[arg(long)]
     pub cache: Option<PathBuf>,
+    /// Box, the authors' protocol: instead of the table, run the first model's latent MPC on
+    /// the episodes and write them to this file as a dataset in the `box_train` layout (its
+    /// own pushes, to train a roller on the actions a planner sends; use a seed of its own).
+    #[arg(long)]
+    pub box_data: Option<PathBuf>,
     /// Print one JSON object of the table's numbers as the last line.
     #[arg(long)]
     pub json: bool,
@@ -143,6 +148,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         seed,
         gif,
         cache,
+        box_data,
         json,
     } = args;
     let models = parse_models(&models, task)?;
@@ -236,10 +242,27 @@ pub fn run(args: Args) -> Result<(), HostError> {
                 seed,
                 protocol: protocol.boxes(),
             };
-            out!(
-                "{}",
-                propnet_train::control::box_report(&t, &models, json, Some(&gif))?
-            );
+            match (box_data, models.first()) {
+                (Some(out), Some((label, blob))) => {
+                    let (tensors, cds) = propnet_train::control::box_mpc_dataset(&t, blob, true)?;
+                    propnet_train::dataset::write_safetensors(&out, &tensors)?;
+                    out!(
+                        "wrote {} ({} episodes of {label}'s latent MPC, seed {}; final Chamfer mean {:.2}, median {:.2})",
+                        out.display(),
+                        cds.len(),
+                        seed,
+                        cds.iter().sum::<f64>() / cds.len().max(1) as f64,
+                        propnet_train::run::median(&cds)
+                    );
+                }
+                (Some(_), None) => {
+                    return Err(HostError::Input("--box-data needs a --model".into()))
+                }
+                (None, _) => out!(
+                    "{}",
+                    propnet_train::control::box_report(&t, &models, json, Some(&gif))?
+                ),
+            }
         }
     }
     Ok(())

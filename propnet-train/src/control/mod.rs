@@ -349,12 +349,11 @@ pub fn cradle_report(
             found_first.push((label.clone(), o.found_deg));
         }
         let mse = angle_mse(&out);
-        let mut errs: Vec<f64> = out
+        let errs: Vec<f64> = out
             .iter()
             .map(|o| (o.found_deg - o.true_deg).abs())
             .collect();
-        errs.sort_by(f64::total_cmp);
-        let med = errs.get(errs.len() / 2).copied().unwrap_or(f64::NAN);
+        let med = crate::run::median(&errs);
         let h_rmse = (out
             .iter()
             .map(|o| (o.achieved - o.target as f64).powi(2))
@@ -1013,6 +1012,96 @@ impl<C: boxes::BoxController> boxes::BoxController for Timed<C> {
         self.ticks += 1;
         r
     }
+}
+
+/// A box controller whose inputs are kept as one rollout in the `box_train` layout: at each
+/// tick the states of every box (6 each), their visibility and the action that led there
+/// (`[pusher x, xdot]`).
+struct Recorder<C> {
+    inner: C,
+    states: Vec<f32>,
+    actions: Vec<f32>,
+    visible: Vec<u8>,
+}
+
+impl<C: boxes::BoxController> boxes::BoxController for Recorder<C> {
+    fn act(
+        &mut self,
+        t: usize,
+        states: &[[f32; 6]],
+        vis: &[bool],
+        action: [f32; 2],
+    ) -> std::result::Result<f32, propnet_core::Error> {
+        self.states.extend(states.iter().flatten());
+        self.actions.extend(action);
+        self.visible.extend(vis.iter().map(|&v| u8::from(v)));
+        self.inner.act(t, states, vis, action)
+    }
+}
+
+/// Runs the latent MPC of `blob` on the task's episodes (the authors' protocol; both cores,
+/// the episodes split between them) and returns them as a dataset in the `box_train` layout,
+/// one rollout per episode of its [`crate::dataset::BOX_STEPS`] ticks (the MPC's own pushes,
+/// so that a roller can be trained on the actions a planner sends), with each episode's
+/// final Chamfer distance.
+pub fn box_mpc_dataset(
+    task: &BoxTask,
+    blob: &std::path::Path,
+    progress: bool,
+) -> Result<(Vec<crate::dataset::OutTensor>, Vec<f64>)> {
+    use crate::dataset::{parallel_map, OutTensor, BOX_STEPS};
+    let blob = crate::blobio::AlignedBlob::read(blob)?;
+    // The authors' episodes have BOX_STEPS ticks after their first state; ours are shorter.
+    if task.protocol != boxes::Protocol::Authors {
+        return Err(HostError::Input(format!(
+            "box MPC data: episodes of the authors' protocol only ({BOX_STEPS} ticks each)"
+        )));
+    }
+    let bar = crate::progress::bar(task.episodes as u64, "box MPC episodes", progress);
+    let runs = parallel_map(task.episodes, &bar, |i| -> Result<_> {
+        let ep = boxes::episode_of(task.protocol, task.seed, i as u64);
+        let model = blob.model()?;
+        let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
+        let mut planner = Box::new(LatentPlanner::<
+            { boxes::Z },
+            { boxes::H },
+            { boxes::AUTHORS_EPISODE },
+        >::new());
+        let mpc = BoxMpc::<{ boxes::AUTHORS_EPISODE }>::new(
+            model,
+            (&mut ws, &mut planner),
+            &ep.goal_visible(),
+            &task.mpc,
+        )?;
+        let mut rec = Recorder {
+            inner: mpc,
+            states: Vec::new(),
+            actions: Vec::new(),
+            visible: Vec::new(),
+        };
+        let out = boxes::run_episode(&ep, &mut rec)?;
+        Ok(((rec.states, rec.actions, rec.visible), out.chamfer))
+    });
+    bar.finish_and_clear();
+    let nb = boxes::BoxParams::default().boxes;
+    let (mut s, mut a, mut v, mut cds) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for r in runs {
+        let ((rs, ra, rv), cd) = r?;
+        let short = || HostError::Input(format!("a box episode of fewer than {BOX_STEPS} ticks"));
+        s.extend_from_slice(rs.get(..BOX_STEPS * nb * 6).ok_or_else(short)?);
+        a.extend_from_slice(ra.get(..BOX_STEPS * 2).ok_or_else(short)?);
+        v.extend_from_slice(rv.get(..BOX_STEPS * nb).ok_or_else(short)?);
+        cds.push(cd);
+    }
+    let n = cds.len();
+    Ok((
+        vec![
+            OutTensor::f32("states", vec![n, BOX_STEPS, nb, 6], &s),
+            OutTensor::f32("actions", vec![n, BOX_STEPS, 1, 2], &a),
+            OutTensor::u8("visible", vec![n, BOX_STEPS, nb], v),
+        ],
+        cds,
+    ))
 }
 
 /// One episode of `T` steps under the latent MPC of `model`: the outcome, the planning time

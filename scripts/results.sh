@@ -118,6 +118,14 @@ box() {
     done
     rec accuracy-box-authors-train760 --note "original simulator" -- \
         propnet eval --model target/authors/box.pnb --data "$D/box_train.safetensors" --from 760 --json
+    # The roller on the pushes its own latent MPC sends, beside random pushes.
+    "$P" control --task box --protocol authors --episodes 40 --seed 32 --model PropNet=models/box-propnet.pnb \
+        --box-data target/data/box_mpc32.safetensors
+    "$P" generate --scene box --rollouts 40 --seed 8102 --out target/data/box_valid8102.safetensors
+    rec accuracy-box-propnet-mpc32 --note "the shipped box PropNet on 40 episodes of its own latent MPC (authors' protocol, seed 32; propnet control --box-data), beside its random-push validation rollouts (box_valid8102)" -- \
+        propnet eval --model models/box-propnet.pnb --data target/data/box_mpc32.safetensors --json
+    rec accuracy-box-propnet-valid8102 --note "the shipped box PropNet on the 40 random-push validation rollouts of its roller stages" -- \
+        propnet eval --model models/box-propnet.pnb --data target/data/box_valid8102.safetensors --json
     rec box-latent-chamfer --note "per episode: 12 constant pushes over U(-600, 100), ranked by latent distance and by Chamfer distance to the goal" -- \
         propnet box-latent --model PropNet=models/box-propnet.pnb --model IN=models/box-in.pnb \
         --model authors=target/authors/box.pnb --episodes 20 --speeds 12 --json

@@ -217,6 +217,12 @@ control() {
     rec control-rope-mcu --note "the microcontroller configuration on the host (MpcSettings::mcu: chain graph, horizon 3, one Adam iteration of lr 40 per tick, its plan unevaluated), the episodes of control-rope" -- \
         propnet control --task rope --model MCU=models/rope-mcu.pnb --rope-graph chain --horizon 3 --iters 1 --lr-rope 40 \
         --last-unevaluated --episodes 20 --gif target/control-rope-mcu.gif --json
+    rec control-rope-adapt2020 "${LOAD[@]}" --note "validation episodes (seed 2020) of our rope protocol, Bias and Adapt: how far online adaptation brings the radius attributes back" -- \
+        propnet control --task rope --seed 2020 --episodes 10 --conditions bias --conditions adapt \
+        --model PropNet=models/rope-propnet.pnb --model authors=target/authors/rope.pnb --gif target/control-rope-adapt.gif --json
+    rec control-rope-adapt2020-lr50 "${LOAD[@]}" --note "as control-rope-adapt2020, the adaptation's learning rate 100 times larger" -- \
+        propnet control --task rope --seed 2020 --episodes 10 --conditions bias --conditions adapt --adapt-lr 50 \
+        --model PropNet=models/rope-propnet.pnb --model authors=target/authors/rope.pnb --gif target/control-rope-adapt.gif --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
     # 100 ticks of 8-13 s per episode and published-size model (three sharing 2 cores): the

@@ -637,6 +637,16 @@ fn a_rope_control_run_resumes_from_its_episode_cache_with_the_same_table() {
     let dir = tempfile::tempdir().unwrap();
     let cache = dir.path().join("episodes.jsonl");
     let fresh = rope_report(&task, &models, true, None, None).unwrap();
+    // The radii the MPC gave its model: the true ones under Normal; under Adapt, Bias's
+    // x1.15 moved by the adaptation (PD has no model).
+    let r = &rope_numbers(&fresh)["MCU"]["radius_error"];
+    assert!(r["normal"].as_f64().unwrap() < 1e-6, "{r}");
+    let adapt = r["adapt"].as_f64().unwrap();
+    assert!(
+        adapt.is_finite() && adapt != 0.0 && (adapt - 0.15).abs() > 1e-6,
+        "{r}"
+    );
+    assert!(rope_numbers(&fresh)["PD"].get("radius_error").is_none());
     let first = rope_report(&task, &models, true, None, Some(&cache)).unwrap();
     assert_eq!(rope_numbers(&first), rope_numbers(&fresh));
     // PD and the MPC, 2 conditions of 2 episodes each.

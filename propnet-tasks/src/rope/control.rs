@@ -207,6 +207,11 @@ pub struct RopeMpc<
 impl<'b, 'w, const H: usize, const NN: usize, const RR: usize, const F: usize>
     RopeMpc<'b, 'w, H, NN, RR, F>
 {
+    /// The graph the model is given: the task's, with the attributes adaptation has made.
+    pub fn graph(&self) -> &Graph<NN, RR> {
+        &self.g
+    }
+
     /// An MPC for `task` with `model`, in the memory `mem` (workspace, planner,
     /// gradient scratch; statics in firmware). The plan starts at zero. `settings.horizon`
     /// must be `H`.

@@ -62,6 +62,10 @@ pub struct Args {
     /// tick, as the microcontroller configuration does), instead of the best plan evaluated.
     #[arg(long)]
     pub last_unevaluated: bool,
+    /// Rope, the Adapt condition: the learning rate of the radii's online adaptation
+    /// (default: the MPC settings', 0.5).
+    #[arg(long)]
+    pub adapt_lr: Option<f32>,
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
@@ -142,6 +146,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         graph: GraphArg { rope_graph },
         horizon,
         last_unevaluated,
+        adapt_lr,
         lr_box,
         iters,
         lr,
@@ -209,6 +214,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
                     iters: iters.unwrap_or(base.iters),
                     lr: lr_rope.unwrap_or(base.lr),
                     evaluate_last: !last_unevaluated,
+                    adapt_lr: adapt_lr.unwrap_or(base.adapt_lr),
                     ..base
                 },
                 graph: rope_graph,

@@ -27,6 +27,10 @@ pub struct Entry {
     pub seconds_per_step: f64,
     /// The episode's frames, where they were recorded (for an animation).
     pub frames: Option<Vec<Vec<[f64; 2]>>>,
+    /// A model's MPC: how far the radius attributes it gave the model were from the
+    /// episode's at its end (mean |given / true - 1|); absent in lines written before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius_error: Option<f64>,
 }
 
 /// The episodes of a file, and the file to add to (none: nothing is kept).
@@ -122,6 +126,7 @@ mod tests {
             mse,
             seconds_per_step: 0.25,
             frames: Some(vec![vec![[0.1, -2.0 / 3.0]]]),
+            radius_error: (mse > 1.0).then_some(mse / 3.0),
         }
     }
 

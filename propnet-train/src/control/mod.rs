@@ -653,10 +653,15 @@ pub fn tune_pd(
     Ok((best.1, best.2))
 }
 
+/// The adaptation rate the keys of conditions without adaptation spell (the rate every
+/// condition was first run with): there it acts on nothing.
+const KEY_ADAPT_LR: f32 = 0.5;
+
 /// The MPC's settings in an [`EpisodeCache`] key: spelt as the keys have spelt them since
 /// the cache began (the settings' `Debug` form then), with a later setting added only where
-/// it is not its default, so that the episodes run before it existed stay valid.
-fn mpc_key(s: &propnet_tasks::rope::MpcSettings) -> String {
+/// it is not its default, so that the episodes run before it existed stay valid. The
+/// adaptation rate counts only where the condition `adapts`.
+fn mpc_key(s: &propnet_tasks::rope::MpcSettings, adapts: bool) -> String {
     let propnet_tasks::rope::MpcSettings {
         iters,
         lr,
@@ -670,6 +675,7 @@ fn mpc_key(s: &propnet_tasks::rope::MpcSettings) -> String {
         running,
         evaluate_last,
     } = s;
+    let adapt_lr = if adapts { *adapt_lr } else { KEY_ADAPT_LR };
     let mut key = format!(
         "MpcSettings {{ iters: {iters:?}, lr: {lr:?}, radius_scale: {radius_scale:?}, \
          adapt_steps: {adapt_steps:?}, adapt_lr: {adapt_lr:?}, graph: {graph:?}, \
@@ -695,9 +701,13 @@ fn rope_controller_id(ctl: Option<&Learned>, pd: (f32, f32)) -> Result<String> {
     })
 }
 
-/// The final goal MSE of each of a condition's episodes under one controller (`id`, from
-/// [`rope_controller_id`]), and the mean controller time per tick (seconds). Episodes
-/// in `cache` are read from it, the others run and added to it.
+/// One condition's results under one controller: each episode's final goal MSE, the mean
+/// controller time per tick (seconds), and for a model's MPC each episode's radius error at
+/// its end ([`radius_error`]; `None` for an episode cached before it was kept).
+type ConditionRun = (Vec<f64>, f64, Vec<Option<f64>>);
+
+/// A condition's episodes under one controller (`id`, from [`rope_controller_id`]): see
+/// [`ConditionRun`]. Episodes in `cache` are read from it, the others run and added to it.
 #[allow(clippy::too_many_arguments)]
 fn rope_condition(
     ctl: Option<&Learned>,
@@ -708,16 +718,17 @@ fn rope_condition(
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
     cache: &EpisodeCache,
     bar: &indicatif::ProgressBar,
-) -> Result<(Vec<f64>, f64)> {
+) -> Result<ConditionRun> {
     use propnet_tasks::rope::AUTHORS_EPISODE;
     use propnet_tasks::rope::{episode_of, run_episode, MpcSettings, Pd, HORIZON, MCU_HORIZON};
     let mut mses = Vec::new();
+    let mut radius_errors = Vec::new();
     let mut time = 0.0;
     let mut frames = frames;
     for (e, &m) in cond.3.iter().enumerate() {
         let key = format!(
             "rope | {id} | {:?} seed {} | {} | graph {:?} | {} radius x{} adapt {} | episode {e} | {m} masses",
-            task.protocol, task.seed, mpc_key(&task.mpc), task.graph, cond.0, cond.1, cond.2
+            task.protocol, task.seed, mpc_key(&task.mpc, cond.2 > 0), task.graph, cond.0, cond.1, cond.2
         );
         let mut want = frames.take();
         if let Some(hit) = cache.get(&key) {
@@ -726,13 +737,14 @@ fn rope_condition(
             }
             time += hit.seconds_per_step;
             mses.push(hit.mse);
+            radius_errors.push(hit.radius_error);
             bar.inc(1);
             continue;
         }
         let ep = episode_of(task.protocol, m, task.seed, e as u64);
         let t0 = Instant::now();
         let fr = want.as_deref_mut();
-        let mse = match ctl {
+        let (mse, radius_error) = match ctl {
             None => {
                 let goal = [m - 2, m - 1].map(|k| [ep.goal[k][0] as f32, ep.goal[k][1] as f32]);
                 let mut c = Pd {
@@ -740,7 +752,7 @@ fn rope_condition(
                     kd: pd.1,
                     goal,
                 };
-                run_episode(&ep, &mut c, fr)?
+                (run_episode(&ep, &mut c, fr)?, None)
             }
             Some(Learned::Drl(policy)) => {
                 let mut c = crate::ppo::DrlRope {
@@ -749,7 +761,7 @@ fn rope_condition(
                     cyl_radius: ep.init.cyl_radius.map(|r| r as f32 * cond.1),
                     steps: ep.steps,
                 };
-                run_episode(&ep, &mut c, fr)?
+                (run_episode(&ep, &mut c, fr)?, None)
             }
             Some(Learned::Mpc(blob)) => {
                 let settings = MpcSettings {
@@ -758,7 +770,7 @@ fn rope_condition(
                     graph: propnet_tasks::rope::graph_for(&blob.model()?, task.graph)?,
                     ..task.mpc.clone()
                 };
-                match settings.horizon {
+                let (mse, r) = match settings.horizon {
                     HORIZON => {
                         rope_mpc_episode::<HORIZON>(blob.model()?, &ep, settings, fr)?
                     }
@@ -779,7 +791,8 @@ fn rope_condition(
                             "rope MPC horizon {h}: must be {HORIZON}, {MCU_HORIZON} or {AUTHORS_EPISODE}"
                         )))
                     }
-                }
+                };
+                (mse, Some(r))
             }
         };
         let seconds_per_step = t0.elapsed().as_secs_f64() / ep.steps.max(1) as f64;
@@ -788,29 +801,54 @@ fn rope_condition(
             mse,
             seconds_per_step,
             frames: want.map(|f| f.clone()),
+            radius_error,
         })?;
         time += seconds_per_step;
         mses.push(mse);
+        radius_errors.push(radius_error);
         bar.inc(1);
     }
     let k = cond.3.len().max(1) as f64;
-    Ok((mses, time / k))
+    Ok((mses, time / k, radius_errors))
 }
 
-/// One rope episode under the MPC over `H` steps with `model`; the final goal MSE.
+/// One rope episode under the MPC over `H` steps with `model`: the final goal MSE and the
+/// radius attributes' error at the end ([`radius_error`]).
 fn rope_mpc_episode<const H: usize>(
     model: propnet_core::Model<'_>,
     ep: &propnet_tasks::rope::Episode,
     settings: propnet_tasks::rope::MpcSettings,
     frames: Option<&mut Vec<Vec<[f64; 2]>>>,
-) -> Result<f64> {
+) -> Result<(f64, f64)> {
     use propnet_tasks::rope::{run_episode, RopeMpc, DIMS, MPC_F, N, R};
     let mut ws = boxed_workspace::<N, R, MPC_F>();
     let mut planner = Box::new(Planner::<N, R, H>::new(DIMS));
     let mut grad = Box::new(propnet_core::GraphGrad::<N, R>::new());
     let mem = (&mut *ws, &mut *planner, &mut *grad);
     let mut c = RopeMpc::<H>::new(model, mem, &ep.task(), settings)?;
-    Ok(run_episode(ep, &mut c, frames)?)
+    let mse = run_episode(ep, &mut c, frames)?;
+    Ok((mse, radius_error(c.graph(), ep)))
+}
+
+/// How far the radius attributes a rope MPC gives its model are from the episode's: the mean
+/// over objects (masses, then the two cylinders) of |given / true - 1|.
+fn radius_error<const NN: usize, const RR: usize>(
+    g: &propnet_core::Graph<NN, RR>,
+    ep: &propnet_tasks::rope::Episode,
+) -> f64 {
+    let mass = propnet_tasks::rope::RopeParams::default().radius;
+    let masses = ep.init.pos.len();
+    let truth = std::iter::repeat_n(mass, masses).chain(ep.init.cyl_radius);
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (i, t) in truth.enumerate() {
+        let given = g
+            .attr(i)
+            .and_then(|a| a.get(2))
+            .map_or(f64::NAN, |&r| f64::from(r));
+        sum += (given / t - 1.0).abs();
+        n += 1;
+    }
+    sum / n.max(1) as f64
 }
 
 /// Runs the rope task: PD and each `(label, blob)` under the four conditions; returns the
@@ -917,6 +955,7 @@ pub fn rope_report(
     let mut js = serde_json::Map::new();
     js.insert("task".into(), "rope".into());
     let mut gif_frames = None;
+    let mut radius_lines = String::new();
     for ((label, _), r) in ctls.iter().zip(results) {
         let (rows, frames) = r?;
         let ms = rows.iter().map(|r| r.1).sum::<f64>() / rows.len().max(1) as f64 * 1e3;
@@ -933,11 +972,35 @@ pub fn rope_report(
             per_episode.insert(c.0.to_lowercase(), r.0.clone().into());
         }
         o.insert("episodes".into(), per_episode.into());
+        // A condition's mean radius error, where every one of its episodes has one.
+        let radius: Vec<(&str, f64)> = conds
+            .iter()
+            .zip(&rows)
+            .filter_map(|(c, r)| {
+                let v: Option<Vec<f64>> = r.2.iter().copied().collect();
+                v.filter(|v| !v.is_empty()).map(|v| (c.0, mean(&v)))
+            })
+            .collect();
+        if !radius.is_empty() {
+            let cells: Vec<String> = radius.iter().map(|(c, e)| format!("{c} {e:.4}")).collect();
+            radius_lines.push_str(&format!("  {label}: {}\n", cells.join(", ")));
+            let m: serde_json::Map<String, serde_json::Value> = radius
+                .iter()
+                .map(|(c, e)| (c.to_lowercase(), (*e).into()))
+                .collect();
+            o.insert("radius_error".into(), m.into());
+        }
         o.insert("ms_per_tick".into(), ms.into());
         js.insert(label.clone(), serde_json::Value::Object(o));
         if label == "PropNet" || (gif_frames.is_none() && label != "PD") {
             gif_frames = Some(frames);
         }
+    }
+    if !radius_lines.is_empty() {
+        s.push_str(
+            "\nradius attributes given to the model at the episode's end, mean over objects of |given / true - 1| (Bias without adaptation: 0.15):\n",
+        );
+        s.push_str(&radius_lines);
     }
     s.push_str("\nThe paper: PD 2.50, PropNet best.\n");
     if let (Some(path), Some(frames)) = (gif, gif_frames) {
@@ -1282,18 +1345,39 @@ mod tests {
 
     /// The keys of the episodes in `runs/control-rope-authors/` and `runs/control-rope/`
     /// were written as the settings' `Debug` form before `evaluate_last` existed; the same
-    /// settings give the same key, and the setting off gives another.
+    /// settings give the same key, and the setting off gives another. The adaptation rate
+    /// counts only where a condition adapts.
     #[test]
     fn cache_keys_of_earlier_settings_are_unchanged() {
+        for adapts in [false, true] {
+            assert_eq!(
+                mpc_key(&MpcSettings::authors(), adapts),
+                "MpcSettings { iters: 10, lr: 3.0, radius_scale: 1.0, adapt_steps: 0, adapt_lr: \
+                 0.5, graph: Full, horizon: 100, first_iters: Some(100), to_end: Some(100), \
+                 running: 0.0 }"
+            );
+        }
+        let faster = MpcSettings {
+            adapt_lr: 50.0,
+            ..MpcSettings::authors()
+        };
         assert_eq!(
-            mpc_key(&MpcSettings::authors()),
+            mpc_key(&faster, false),
+            mpc_key(&MpcSettings::authors(), false)
+        );
+        assert_ne!(
+            mpc_key(&faster, true),
+            mpc_key(&MpcSettings::authors(), true)
+        );
+        assert_eq!(
+            mpc_key(&MpcSettings::authors(), false),
             "MpcSettings { iters: 10, lr: 3.0, radius_scale: 1.0, adapt_steps: 0, adapt_lr: \
              0.5, graph: Full, horizon: 100, first_iters: Some(100), to_end: Some(100), \
              running: 0.0 }"
         );
         let ours = MpcSettings::default();
         assert_eq!(
-            mpc_key(&ours),
+            mpc_key(&ours, false),
             "MpcSettings { iters: 10, lr: 5.0, radius_scale: 1.0, adapt_steps: 0, adapt_lr: \
              0.5, graph: Full, horizon: 10, first_iters: None, to_end: None, running: 1.0 }"
         );
@@ -1301,6 +1385,9 @@ mod tests {
             evaluate_last: false,
             ..ours
         };
-        assert_ne!(mpc_key(&unevaluated), mpc_key(&MpcSettings::default()));
+        assert_ne!(
+            mpc_key(&unevaluated, false),
+            mpc_key(&MpcSettings::default(), false)
+        );
     }
 }

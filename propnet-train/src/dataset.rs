@@ -419,18 +419,27 @@ pub fn generate_box(
         box_rollout(params, seed, i, BOX_STEPS, group)
     });
     bar.finish_and_clear();
-    let nb = params.boxes;
-    let (mut s, mut a, mut v) = (Vec::new(), Vec::new(), Vec::new());
-    for (x, y, z) in res {
+    Ok(box_tensors(res, params.boxes))
+}
+
+/// Box rollouts of [`BOX_STEPS`] steps each (states, actions, visibility, as
+/// [`box_rollout`] returns them) as the tensors of the `box_train` layout.
+pub fn box_tensors(
+    rollouts: impl IntoIterator<Item = (Vec<f32>, Vec<f32>, Vec<u8>)>,
+    boxes: usize,
+) -> Vec<OutTensor> {
+    let (mut s, mut a, mut v, mut n) = (Vec::new(), Vec::new(), Vec::new(), 0);
+    for (x, y, z) in rollouts {
         s.extend(x);
         a.extend(y);
         v.extend(z);
+        n += 1;
     }
-    Ok(vec![
-        OutTensor::f32("states", vec![rollouts, BOX_STEPS, nb, 6], &s),
-        OutTensor::f32("actions", vec![rollouts, BOX_STEPS, 1, 2], &a),
-        OutTensor::u8("visible", vec![rollouts, BOX_STEPS, nb], v),
-    ])
+    vec![
+        OutTensor::f32("states", vec![n, BOX_STEPS, boxes, 6], &s),
+        OutTensor::f32("actions", vec![n, BOX_STEPS, 1, 2], &a),
+        OutTensor::u8("visible", vec![n, BOX_STEPS, boxes], v),
+    ]
 }
 
 /// Generates a dataset of `scene`; `rope_starts` (rope only) is a dataset whose first

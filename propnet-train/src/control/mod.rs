@@ -839,16 +839,17 @@ fn radius_error<const NN: usize, const RR: usize>(
     let mass = propnet_tasks::rope::RopeParams::default().radius;
     let masses = ep.init.pos.len();
     let truth = std::iter::repeat_n(mass, masses).chain(ep.init.cyl_radius);
-    let (mut sum, mut n) = (0.0, 0usize);
-    for (i, t) in truth.enumerate() {
-        let given = g
-            .attr(i)
-            .and_then(|a| a.get(2))
-            .map_or(f64::NAN, |&r| f64::from(r));
-        sum += (given / t - 1.0).abs();
-        n += 1;
-    }
-    sum / n.max(1) as f64
+    let sum: f64 = truth
+        .enumerate()
+        .map(|(i, t)| {
+            let given = g
+                .attr(i)
+                .and_then(|a| a.get(2))
+                .map_or(f64::NAN, |&r| f64::from(r));
+            (given / t - 1.0).abs()
+        })
+        .sum();
+    sum / (masses + ep.init.cyl_radius.len()) as f64
 }
 
 /// Runs the rope task: PD and each `(label, blob)` under the four conditions; returns the
@@ -1112,59 +1113,63 @@ pub fn box_mpc_dataset(
     blob: &std::path::Path,
     progress: bool,
 ) -> Result<(Vec<crate::dataset::OutTensor>, Vec<f64>)> {
-    use crate::dataset::{parallel_map, OutTensor, BOX_STEPS};
-    let blob = crate::blobio::AlignedBlob::read(blob)?;
+    use crate::dataset::{box_tensors, parallel_map, BOX_STEPS};
     // The authors' episodes have BOX_STEPS ticks after their first state; ours are shorter.
     if task.protocol != boxes::Protocol::Authors {
         return Err(HostError::Input(format!(
             "box MPC data: episodes of the authors' protocol only ({BOX_STEPS} ticks each)"
         )));
     }
+    let blob = crate::blobio::AlignedBlob::read(blob)?;
+    let nb = boxes::BoxParams::default().boxes;
     let bar = crate::progress::bar(task.episodes as u64, "box MPC episodes", progress);
     let runs = parallel_map(task.episodes, &bar, |i| -> Result<_> {
         let ep = boxes::episode_of(task.protocol, task.seed, i as u64);
-        let model = blob.model()?;
-        let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
-        let mut planner = Box::new(LatentPlanner::<
-            { boxes::Z },
-            { boxes::H },
-            { boxes::AUTHORS_EPISODE },
-        >::new());
-        let mpc = BoxMpc::<{ boxes::AUTHORS_EPISODE }>::new(
-            model,
-            (&mut ws, &mut planner),
-            &ep.goal_visible(),
-            &task.mpc,
-        )?;
-        let mut rec = Recorder {
-            inner: mpc,
-            states: Vec::new(),
-            actions: Vec::new(),
-            visible: Vec::new(),
-        };
-        let out = boxes::run_episode(&ep, &mut rec)?;
-        Ok(((rec.states, rec.actions, rec.visible), out.chamfer))
+        with_box_mpc::<{ boxes::AUTHORS_EPISODE }, _>(blob.model()?, &ep, &task.mpc, |mpc| {
+            let mut rec = Recorder {
+                inner: mpc,
+                states: Vec::new(),
+                actions: Vec::new(),
+                visible: Vec::new(),
+            };
+            let out = boxes::run_episode(&ep, &mut rec)?;
+            // Every tick adds one row to each; the first BOX_STEPS ticks are kept.
+            if rec.actions.len() < BOX_STEPS * 2 {
+                return Err(HostError::Input(format!(
+                    "a box episode of fewer than {BOX_STEPS} ticks"
+                )));
+            }
+            rec.states.truncate(BOX_STEPS * nb * 6);
+            rec.actions.truncate(BOX_STEPS * 2);
+            rec.visible.truncate(BOX_STEPS * nb);
+            Ok(((rec.states, rec.actions, rec.visible), out.chamfer))
+        })
     });
     bar.finish_and_clear();
-    let nb = boxes::BoxParams::default().boxes;
-    let (mut s, mut a, mut v, mut cds) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for r in runs {
-        let ((rs, ra, rv), cd) = r?;
-        let short = || HostError::Input(format!("a box episode of fewer than {BOX_STEPS} ticks"));
-        s.extend_from_slice(rs.get(..BOX_STEPS * nb * 6).ok_or_else(short)?);
-        a.extend_from_slice(ra.get(..BOX_STEPS * 2).ok_or_else(short)?);
-        v.extend_from_slice(rv.get(..BOX_STEPS * nb).ok_or_else(short)?);
-        cds.push(cd);
-    }
-    let n = cds.len();
-    Ok((
-        vec![
-            OutTensor::f32("states", vec![n, BOX_STEPS, nb, 6], &s),
-            OutTensor::f32("actions", vec![n, BOX_STEPS, 1, 2], &a),
-            OutTensor::u8("visible", vec![n, BOX_STEPS, nb], v),
-        ],
-        cds,
-    ))
+    let (rollouts, cds): (Vec<_>, Vec<f64>) = runs
+        .into_iter()
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
+    Ok((box_tensors(rollouts, nb), cds))
+}
+
+/// Runs `run` with the latent MPC of `model` for episode `ep` of `T` steps, in memory of
+/// its own.
+fn with_box_mpc<const T: usize, O>(
+    model: propnet_core::Model<'_>,
+    ep: &boxes::Episode,
+    settings: &BoxSettings,
+    run: impl FnOnce(BoxMpc<'_, '_, T>) -> Result<O>,
+) -> Result<O> {
+    let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
+    let mut planner = Box::new(LatentPlanner::<{ boxes::Z }, { boxes::H }, T>::new());
+    run(BoxMpc::<T>::new(
+        model,
+        (&mut ws, &mut planner),
+        &ep.goal_visible(),
+        settings,
+    )?)
 }
 
 /// One episode of `T` steps under the latent MPC of `model`: the outcome, the planning time
@@ -1174,16 +1179,15 @@ fn mpc_episode<const T: usize>(
     ep: &boxes::Episode,
     settings: &BoxSettings,
 ) -> Result<(boxes::Outcome, f64, usize)> {
-    let mut ws = boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>();
-    let mut planner = Box::new(LatentPlanner::<{ boxes::Z }, { boxes::H }, T>::new());
-    let mpc = BoxMpc::<T>::new(model, (&mut ws, &mut planner), &ep.goal_visible(), settings)?;
-    let mut timed = Timed {
-        inner: mpc,
-        seconds: 0.0,
-        ticks: 0,
-    };
-    let out = boxes::run_episode(ep, &mut timed)?;
-    Ok((out, timed.seconds, timed.ticks))
+    with_box_mpc::<T, _>(model, ep, settings, |mpc| {
+        let mut timed = Timed {
+            inner: mpc,
+            seconds: 0.0,
+            ticks: 0,
+        };
+        let out = boxes::run_episode(ep, &mut timed)?;
+        Ok((out, timed.seconds, timed.ticks))
+    })
 }
 
 /// One controller's outcomes over the episodes, and its mean planning time per tick (s).

@@ -83,10 +83,20 @@ pub fn rust_target_installed(target: &str) -> bool {
         .unwrap_or(false)
 }
 
-/// Whether `program` runs (`program --version` starts).
+/// Whether `program` runs (`program --version` starts; flip-link, a linker wrapper, exits
+/// with an error there).
 pub fn program_runs(program: &str) -> bool {
     std::process::Command::new(program)
         .arg("--version")
         .output()
         .is_ok()
+}
+
+/// Whether `program --version` runs and succeeds (a program that is there but broken
+/// does not).
+pub fn program_answers(program: &str) -> bool {
+    std::process::Command::new(program)
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
 }

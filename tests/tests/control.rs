@@ -6,7 +6,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use propnet_core::control::{
-    adapt_attributes, CheckpointedRollout, GoalL2, Objective, PlanConfig, Planner, TargetHeight,
+    adapt_attribute_scale, adapt_attributes, CheckpointedRollout, GoalL2, Objective, PlanConfig,
+    Planner, TargetHeight,
 };
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
 use propnet_core::{Engine, Graph, GraphDims, GraphGrad, ModelKind, Workspace};
@@ -385,15 +386,25 @@ fn the_last_step_unevaluated_keeps_its_plan_for_one_rollout_less() {
     );
 }
 
-#[test]
-fn adaptation_recovers_perturbed_attributes() {
+/// An adaptation step: `adapt_attributes` or `adapt_attribute_scale` with their rates.
+type AdaptStep = dyn Fn(
+    &mut Engine<'_, '_, N, R, F>,
+    &mut Graph<N, R>,
+    &[[f32; MAX_STATE]],
+    &[[bool; MAX_ATTR]; N],
+    &mut GraphGrad<N, R>,
+) -> propnet_core::Result<propnet_core::control::AdaptReport>;
+
+/// Runs `steps` steps of a plant (the model with the true attributes) under random actions
+/// while `adapt` corrects an estimate that starts with every object's third attribute (a
+/// radius) 15 % too large. Returns the prediction errors of the first and last step and
+/// the estimate's radii divided by the true ones.
+fn adapt_from_bias(adapt: &AdaptStep, steps: usize) -> (f32, f32, Vec<f32>) {
     let (blob, truth) = rope_like(ModelKind::PropNet, 5);
     let model = blob.model().unwrap();
     let mut ws = Box::new(Workspace::<N, R, F>::new());
     let mut e = Engine::new(model, &mut ws).unwrap();
     let mut grad = Box::new(GraphGrad::<N, R>::new());
-    // The plant is the model with the true attributes; the estimate starts 15 % off in the
-    // third attribute (a radius) of every object.
     let mut est = truth.clone();
     for i in 0..est.n_objects() {
         let mut a = est.attr(i).unwrap().to_vec();
@@ -408,7 +419,7 @@ fn adaptation_recovers_perturbed_attributes() {
     let mut first = None;
     let mut last = 0.0;
     let mut rng = Rng::new(9);
-    for _ in 0..60 {
+    for _ in 0..steps {
         let act: Vec<[f32; 2]> = (0..plant.n_objects())
             .map(|_| [rng.uniform_f32(-0.5, 0.5), rng.uniform_f32(-0.5, 0.5)])
             .collect();
@@ -428,17 +439,92 @@ fn adaptation_recovers_perturbed_attributes() {
                 r
             })
             .collect();
-        let rep =
-            adapt_attributes(&mut e, &mut est, &observed, &mask, 20.0, 0.02, &mut grad).unwrap();
+        let rep = adapt(&mut e, &mut est, &observed, &mask, &mut grad).unwrap();
         first.get_or_insert(rep.error);
         last = rep.error;
     }
-    let first = first.unwrap();
+    let ratios = (0..est.n_objects())
+        .map(|i| est.attr(i).unwrap()[2] / truth.attr(i).unwrap()[2])
+        .collect();
+    (first.unwrap(), last, ratios)
+}
+
+#[test]
+fn adaptation_recovers_perturbed_attributes() {
+    let (first, last, ratios) = adapt_from_bias(
+        &|e, g, o, m, grad| adapt_attributes(e, g, o, m, 20.0, 0.02, grad),
+        60,
+    );
     assert!(last < 0.2 * first, "prediction error {first} -> {last}");
-    let dev: f32 = (0..est.n_objects())
-        .map(|i| (est.attr(i).unwrap()[2] - truth.attr(i).unwrap()[2]).abs())
-        .fold(0.0, f32::max);
-    eprintln!("adaptation: prediction error {first:e} -> {last:e}; largest radius error {dev} (started at 0.075)");
+    let dev = ratios.iter().map(|r| (r - 1.0).abs()).fold(0.0, f32::max);
+    eprintln!("adaptation: prediction error {first:e} -> {last:e}; largest relative radius error {dev} (started at 0.15)");
+}
+
+/// A bias common to every object's radius: the shared factor moves every radius by the
+/// same ratio, towards the truth.
+#[test]
+fn shared_scale_adaptation_recovers_a_common_bias() {
+    let (first, last, ratios) = adapt_from_bias(
+        &|e, g, o, m, grad| adapt_attribute_scale(e, g, o, m, SCALE_LR, 0.02, grad),
+        60,
+    );
+    assert!(last < 0.2 * first, "prediction error {first} -> {last}");
+    for r in &ratios {
+        assert!((r - ratios[0]).abs() < 1e-5, "not one factor: {ratios:?}");
+    }
+    assert!(
+        (ratios[0] - 1.0).abs() < 0.03,
+        "radius / truth {}",
+        ratios[0]
+    );
+    eprintln!(
+        "shared adaptation: prediction error {first:e} -> {last:e}; radius / truth {}",
+        ratios[0]
+    );
+}
+
+/// The rate of the shared factor in [`shared_scale_adaptation_recovers_a_common_bias`].
+const SCALE_LR: f32 = 20.0;
+
+#[test]
+fn shared_scale_adaptation_refuses_a_step_that_could_flip_the_sign() {
+    let err = adapt_from_bias_checked(1.0);
+    assert!(
+        matches!(err, Err(propnet_core::Error::CallParameter { .. })),
+        "{err:?}"
+    );
+}
+
+/// One shared-factor step with `max_step`, on the setup of [`adapt_from_bias`].
+fn adapt_from_bias_checked(
+    max_step: f32,
+) -> propnet_core::Result<propnet_core::control::AdaptReport> {
+    let (blob, truth) = rope_like(ModelKind::PropNet, 5);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let mut grad = Box::new(GraphGrad::<N, R>::new());
+    let mut g = truth.clone();
+    let observed: Vec<[f32; MAX_STATE]> = (0..g.n_objects())
+        .map(|i| {
+            let mut r = [0f32; MAX_STATE];
+            r[..4].copy_from_slice(&truth.state(i).unwrap()[..4]);
+            r
+        })
+        .collect();
+    let mask = [[true; MAX_ATTR]; N];
+    let before: Vec<Vec<f32>> = (0..g.n_objects())
+        .map(|i| g.attr(i).unwrap().to_vec())
+        .collect();
+    let r = adapt_attribute_scale(&mut e, &mut g, &observed, &mask, 1.0, max_step, &mut grad);
+    for (i, b) in before.iter().enumerate() {
+        assert_eq!(
+            g.attr(i).unwrap(),
+            &b[..],
+            "the attributes changed on error"
+        );
+    }
+    r
 }
 
 // ---------------------------------------------------------------------------------------

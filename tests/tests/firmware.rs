@@ -5,7 +5,7 @@
 
 use propnet_core::{Engine, Workspace};
 use propnet_firmware_sim::qemu::LoopTask;
-use propnet_tests::{program_runs, rust_target_installed, skip};
+use propnet_tests::{program_answers, program_runs, rust_target_installed, skip};
 use propnet_train::blobio::write_atomic;
 use std::path::Path;
 use std::process::Command;
@@ -124,7 +124,7 @@ fn host_mpc(blob: &[u8], task: Task) -> Option<[u32; 5]> {
 /// Whether QEMU and the thumbv7em target are here; if not, [`skip`] says what is missing.
 fn firmware_tools() -> bool {
     let missing: Vec<&str> = [
-        (!program_runs("qemu-system-arm")).then_some("qemu-system-arm"),
+        (!program_answers("qemu-system-arm")).then_some("qemu-system-arm"),
         (!program_runs("flip-link")).then_some("flip-link (the firmware's linker)"),
         (!rust_target_installed("thumbv7em-none-eabihf"))
             .then_some("the thumbv7em-none-eabihf target"),

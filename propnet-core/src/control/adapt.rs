@@ -31,6 +31,80 @@ pub fn adapt_attributes<const N: usize, const R: usize, const F: usize>(
     max_step: f32,
     grad: &mut GraphGrad<N, R>,
 ) -> Result<AdaptReport> {
+    let error = attribute_gradient(engine, g, observed, lr, max_step, grad)?;
+    let dims = g.dims();
+    let mut max_change = 0f32;
+    for ((row, grow), m) in g.attr_rows_mut().iter_mut().zip(&grad.attr).zip(mask) {
+        for k in 0..dims.attr {
+            if m[k] {
+                let d = (lr * grow[k]).clamp(-max_step, max_step);
+                row[k] -= d;
+                max_change = max_change.max(d.abs());
+            }
+        }
+    }
+    Ok(AdaptReport { error, max_change })
+}
+
+/// One SGD step on a factor shared by the attributes of `g` selected by `mask`, for an
+/// attribute known up to one common scale (a miscalibrated sensor, a unit): each selected
+/// `attr` becomes `attr * (1 - d)`, with `d = lr * d error / d log(scale)
+/// = lr * sum(attr * d error / d attr)` over the selected attributes, limited to
+/// `|d| <= max_step < 1`. Every object's prediction error moves the one factor, so objects
+/// whose own attribute gets no gradient at a step (no contact) are corrected by the others.
+/// `error`, `observed` and `grad` as in [`adapt_attributes`]; `max_change` is `|d|`. On
+/// error nothing changes.
+#[allow(clippy::too_many_arguments)]
+pub fn adapt_attribute_scale<const N: usize, const R: usize, const F: usize>(
+    engine: &mut Engine<'_, '_, N, R, F>,
+    g: &mut Graph<N, R>,
+    observed: &[[f32; MAX_STATE]],
+    mask: &[[bool; MAX_ATTR]; N],
+    lr: f32,
+    max_step: f32,
+    grad: &mut GraphGrad<N, R>,
+) -> Result<AdaptReport> {
+    if max_step >= 1.0 {
+        return Err(Error::CallParameter {
+            what: "max_step of a shared scale must be < 1",
+        });
+    }
+    let error = attribute_gradient(engine, g, observed, lr, max_step, grad)?;
+    let dims = g.dims();
+    // d error / d log(scale), summed in object then component order.
+    let mut dlog = 0f32;
+    for ((row, grow), m) in g.attr_rows().iter().zip(&grad.attr).zip(mask) {
+        for k in 0..dims.attr {
+            if m[k] {
+                dlog += row[k] * grow[k];
+            }
+        }
+    }
+    let d = (lr * dlog).clamp(-max_step, max_step);
+    for (row, m) in g.attr_rows_mut().iter_mut().zip(mask) {
+        for k in 0..dims.attr {
+            if m[k] {
+                row[k] *= 1.0 - d;
+            }
+        }
+    }
+    Ok(AdaptReport {
+        error,
+        max_change: d.abs(),
+    })
+}
+
+/// The prediction error of [`adapt_attributes`] and, in `grad.attr`, its gradient with
+/// respect to every attribute of `g`; checks the call's parameters and that the gradient
+/// is finite.
+fn attribute_gradient<const N: usize, const R: usize, const F: usize>(
+    engine: &mut Engine<'_, '_, N, R, F>,
+    g: &Graph<N, R>,
+    observed: &[[f32; MAX_STATE]],
+    lr: f32,
+    max_step: f32,
+    grad: &mut GraphGrad<N, R>,
+) -> Result<f32> {
     if !(lr.is_finite() && max_step >= 0.0 && max_step.is_finite()) {
         return Err(Error::CallParameter {
             what: "lr must be finite and max_step finite and >= 0",
@@ -76,18 +150,5 @@ pub fn adapt_attributes<const N: usize, const R: usize, const F: usize>(
     if !finite {
         return Err(Error::OutputNotFinite { index: 0 });
     }
-    let mut max_change = 0f32;
-    for ((row, grow), m) in g.attr_rows_mut().iter_mut().zip(&grad.attr).zip(mask) {
-        for k in 0..dims.attr {
-            if m[k] {
-                let d = (lr * grow[k]).clamp(-max_step, max_step);
-                row[k] -= d;
-                max_change = max_change.max(d.abs());
-            }
-        }
-    }
-    Ok(AdaptReport {
-        error: err,
-        max_change,
-    })
+    Ok(err)
 }

@@ -17,7 +17,7 @@ mod objective;
 mod shooting;
 
 pub use adam::Adam;
-pub use adapt::{adapt_attributes, AdaptReport};
+pub use adapt::{adapt_attribute_scale, adapt_attributes, AdaptReport};
 pub use checkpoint::CheckpointedRollout;
 pub use latent::{Integral, LatentPlanConfig, LatentPlanner};
 pub use objective::{GoalL2, Objective, Relations, TargetHeight};

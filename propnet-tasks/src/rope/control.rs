@@ -6,7 +6,9 @@ use super::{rope_graph, RopeGraph, HORIZON, IMPULSE_MAX, MCU_HORIZON, MCU_LR, MP
 use super::{MCU_F, MCU_N, MCU_R};
 use crate::tick::{Policy, Reading};
 use nalgebra::Vector2;
-use propnet_core::control::{adapt_attributes, GoalL2, PlanConfig, PlanReport, Planner};
+use propnet_core::control::{
+    adapt_attribute_scale, adapt_attributes, GoalL2, PlanConfig, PlanReport, Planner,
+};
 use propnet_core::graph::{MAX_ACTION, MAX_ATTR, MAX_STATE};
 use propnet_core::{Engine, Error, Graph, GraphGrad, Model, Work, Workspace};
 
@@ -80,6 +82,10 @@ pub struct MpcSettings {
     pub adapt_steps: usize,
     /// Adaptation learning rate.
     pub adapt_lr: f32,
+    /// Adapt one factor shared by every radius
+    /// ([`adapt_attribute_scale`](propnet_core::control::adapt_attribute_scale)) instead of
+    /// each object's radius on its own.
+    pub adapt_shared: bool,
     /// The relations of the model's graph: the one it was trained on ([`RopeMpc::new`]
     /// refuses another layout than the blob records; [`graph_for`](super::graph_for) picks
     /// the blob's).
@@ -108,6 +114,7 @@ impl Default for MpcSettings {
             radius_scale: 1.0,
             adapt_steps: 0,
             adapt_lr: 0.5,
+            adapt_shared: false,
             graph: RopeGraph::Full,
             horizon: HORIZON,
             first_iters: None,
@@ -366,7 +373,12 @@ impl<const H: usize, const NN: usize, const RR: usize, const F: usize> RopeContr
         for m in mask.iter_mut().take(n) {
             m[2] = true;
         }
-        let rep = adapt_attributes(
+        let adapt = if self.settings.adapt_shared {
+            adapt_attribute_scale
+        } else {
+            adapt_attributes
+        };
+        let rep = adapt(
             &mut self.engine,
             &mut self.g,
             &after[..n],

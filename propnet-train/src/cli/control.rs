@@ -66,6 +66,13 @@ pub struct Args {
     /// (default: the MPC settings', 0.5).
     #[arg(long)]
     pub adapt_lr: Option<f32>,
+    /// Rope, the Adapt condition: adapt one factor shared by every radius instead of each
+    /// radius on its own.
+    #[arg(long)]
+    pub adapt_shared: bool,
+    /// Rope, the Adapt condition: the steps at the start of an episode with adaptation.
+    #[arg(long, default_value_t = 20)]
+    pub adapt_steps: usize,
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
@@ -147,6 +154,8 @@ pub fn run(args: Args) -> Result<(), HostError> {
         horizon,
         last_unevaluated,
         adapt_lr,
+        adapt_shared,
+        adapt_steps,
         lr_box,
         iters,
         lr,
@@ -215,11 +224,13 @@ pub fn run(args: Args) -> Result<(), HostError> {
                     lr: lr_rope.unwrap_or(base.lr),
                     evaluate_last: !last_unevaluated,
                     adapt_lr: adapt_lr.unwrap_or(base.adapt_lr),
+                    adapt_shared,
                     ..base
                 },
                 graph: rope_graph,
                 protocol,
                 conditions,
+                adapt_steps,
                 ..Default::default()
             };
             out!(

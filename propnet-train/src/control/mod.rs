@@ -586,6 +586,8 @@ pub struct RopeTask {
     pub protocol: propnet_tasks::rope::Protocol,
     /// The conditions to run, by lower-case name (empty: all four).
     pub conditions: Vec<String>,
+    /// Steps at the start of an Adapt episode with online adaptation of the radii.
+    pub adapt_steps: usize,
 }
 
 impl Default for RopeTask {
@@ -598,6 +600,7 @@ impl Default for RopeTask {
             lengths: vec![10, 12, 14, 16, 18, 20],
             protocol: Default::default(),
             conditions: Vec::new(),
+            adapt_steps: 20,
         }
     }
 }
@@ -611,7 +614,7 @@ fn rope_conditions(task: &RopeTask) -> Vec<(&'static str, f32, usize, Vec<usize>
     let all = vec![
         ("Normal", 1.0, 0, fifteen.clone()),
         ("Bias", 1.15, 0, fifteen.clone()),
-        ("Adapt", 1.15, 20, fifteen),
+        ("Adapt", 1.15, task.adapt_steps, fifteen),
         ("Generalise", 1.0, 0, lengths),
     ];
     all.into_iter()
@@ -668,6 +671,7 @@ fn mpc_key(s: &propnet_tasks::rope::MpcSettings, adapts: bool) -> String {
         radius_scale,
         adapt_steps,
         adapt_lr,
+        adapt_shared,
         graph,
         horizon,
         first_iters,
@@ -684,6 +688,9 @@ fn mpc_key(s: &propnet_tasks::rope::MpcSettings, adapts: bool) -> String {
     );
     if !evaluate_last {
         key.push_str(" last step unevaluated");
+    }
+    if adapts && *adapt_shared {
+        key.push_str(" adapt shared");
     }
     key
 }
@@ -907,7 +914,7 @@ pub fn rope_report(
         "rope: impulses on the two free-end masses to reach a goal made by {}\n\
          episodes of {} steps; {} episodes per condition at 15 masses (seed {}); Generalise: lengths {:?} in turn, at least one episode each\n\
          MPC: {}, {} Adam iterations per tick (lr {}), warm start, impulses within +-{}, graph: {}; PD gains kp {} kd {} (tuned on seed {})\n\
-         Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of the radii over the first 20 steps\n\
+         Bias: every radius attribute given to the model x1.15; Adapt: Bias plus online adaptation of {} over the first {} steps (lr {})\n\
          DRL (a .json policy of `propnet ppo`): its mean action; under Bias it is told the cylinder radii x1.15, and it has no model to adapt (Adapt = Bias)\n\
          MPC memory (workspace + planner + gradient scratch): {} bytes\n\n",
         match task.protocol {
@@ -941,6 +948,13 @@ pub fn rope_report(
         pd.0,
         pd.1,
         task.seed + 1,
+        if task.mpc.adapt_shared {
+            "one factor shared by the radii"
+        } else {
+            "each radius"
+        },
+        task.adapt_steps,
+        task.mpc.adapt_lr,
         propnet_tasks::rope::mpc_memory_bytes(task.mpc.horizon).unwrap_or_else(
             propnet_tasks::rope::RopeMpc::<{ propnet_tasks::rope::HORIZON }>::memory_bytes
         ),
@@ -1371,6 +1385,18 @@ mod tests {
         );
         assert_ne!(
             mpc_key(&faster, true),
+            mpc_key(&MpcSettings::authors(), true)
+        );
+        let shared = MpcSettings {
+            adapt_shared: true,
+            ..MpcSettings::authors()
+        };
+        assert_eq!(
+            mpc_key(&shared, false),
+            mpc_key(&MpcSettings::authors(), false)
+        );
+        assert_ne!(
+            mpc_key(&shared, true),
             mpc_key(&MpcSettings::authors(), true)
         );
         assert_eq!(

@@ -223,12 +223,16 @@ control() {
     rec control-rope-adapt2020-lr50 "${LOAD[@]}" --note "as control-rope-adapt2020, the adaptation's learning rate 100 times larger" -- \
         propnet control --task rope --seed 2020 --episodes 10 --conditions bias --conditions adapt --adapt-lr 50 \
         --model PropNet=models/rope-propnet.pnb --model authors=target/authors/rope.pnb --gif target/control-rope-adapt.gif --json
+    rec control-rope-adapt2020-shared "${LOAD[@]}" --note "validation episodes (seed 2020) of our rope protocol, Adapt with one radius factor shared by all objects (lr 5, the first 20 steps; chosen among lr 1, 2, 5, 50 and 20 or 40 steps on 5 of these episodes by the radius error): how far it brings the radius attributes back" -- \
+        propnet control --task rope --seed 2020 --episodes 10 --conditions adapt --adapt-shared --adapt-lr 5 \
+        --model PropNet=models/rope-propnet.pnb --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb \
+        --gif target/control-rope-adapt.gif --json
     rec control-rope-drl --note "the model-free baseline (propnet ppo, runs/history/rope-ppo) beside PD, 20 episodes per condition" -- \
         propnet control --task rope --model DRL=runs/history/rope-ppo/best.json --episodes 20 --gif target/control-rope-drl.gif --json
     # 100 ticks of 8-13 s per episode and published-size model (three sharing 2 cores): the
     # episodes are kept in runs/control-rope-authors/ as they end (--cache), so it resumes.
-    rec control-rope-authors --note "the authors' released MPC's rope protocol (100-step episodes, goals from 100 steps of their random forces, the plan to the episode's end, Adam lr 3, 100 iterations at the first tick and 10 later), 10 episodes per condition; episodes kept in runs/control-rope-authors/episodes.jsonl as they ended" -- \
-        propnet control --task rope --protocol authors --episodes 10 --model PropNet=models/rope-propnet.pnb \
+    rec control-rope-authors --note "the authors' released MPC's rope protocol (100-step episodes, goals from 100 steps of their random forces, the plan to the episode's end, Adam lr 3, 100 iterations at the first tick and 10 later), Adapt with one radius factor shared by all objects (lr 5, chosen on control-rope-adapt2020-shared's validation episodes), 10 episodes per condition; episodes kept in runs/control-rope-authors/episodes.jsonl as they ended" -- \
+        propnet control --task rope --protocol authors --episodes 10 --adapt-shared --adapt-lr 5 --model PropNet=models/rope-propnet.pnb \
         --model IN=models/rope-in.pnb --model authors=target/authors/rope.pnb --model DRL=runs/history/rope-authors-ppo/best.json \
         --cache runs/control-rope-authors/episodes.jsonl --gif target/control-rope-authors.gif --json
     rec control-rope-authors-baselines --note "the authors' rope protocol, PD and the model-free policy only, 10 episodes per condition (the MPC rows: control-rope-authors)" -- \

@@ -83,7 +83,7 @@ pub struct MpcSettings {
     /// Adaptation learning rate.
     pub adapt_lr: f32,
     /// Adapt one factor shared by every radius
-    /// ([`adapt_attribute_scale`](propnet_core::control::adapt_attribute_scale)) instead of
+    /// ([`adapt_attribute_scale`]) instead of
     /// each object's radius on its own.
     pub adapt_shared: bool,
     /// The relations of the model's graph: the one it was trained on ([`RopeMpc::new`]

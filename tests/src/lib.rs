@@ -83,20 +83,22 @@ pub fn rust_target_installed(target: &str) -> bool {
         .unwrap_or(false)
 }
 
-/// Whether `program` runs (`program --version` starts; flip-link, a linker wrapper, exits
-/// with an error there).
-pub fn program_runs(program: &str) -> bool {
+/// What `program --version` did, if it started.
+fn version(program: &str) -> Option<std::process::Output> {
     std::process::Command::new(program)
         .arg("--version")
         .output()
-        .is_ok()
+        .ok()
+}
+
+/// Whether `program` runs (`program --version` starts; flip-link, a linker wrapper, exits
+/// with an error there).
+pub fn program_runs(program: &str) -> bool {
+    version(program).is_some()
 }
 
 /// Whether `program --version` runs and succeeds (a program that is there but broken
 /// does not).
 pub fn program_answers(program: &str) -> bool {
-    std::process::Command::new(program)
-        .arg("--version")
-        .output()
-        .is_ok_and(|o| o.status.success())
+    version(program).is_some_and(|o| o.status.success())
 }

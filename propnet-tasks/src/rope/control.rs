@@ -82,9 +82,8 @@ pub struct MpcSettings {
     pub adapt_steps: usize,
     /// Adaptation learning rate.
     pub adapt_lr: f32,
-    /// Adapt one factor shared by every radius
-    /// ([`adapt_attribute_scale`]) instead of
-    /// each object's radius on its own.
+    /// Adapt one factor shared by every radius ([`adapt_attribute_scale`]) instead of each
+    /// object's radius on its own.
     pub adapt_shared: bool,
     /// The relations of the model's graph: the one it was trained on ([`RopeMpc::new`]
     /// refuses another layout than the blob records; [`graph_for`](super::graph_for) picks

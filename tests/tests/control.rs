@@ -432,13 +432,7 @@ fn adapt_from_bias(adapt: &AdaptStep, steps: usize) -> (f32, f32, Vec<f32>) {
             est.set_action(i, &act[i]).unwrap();
         }
         e.step(&mut plant).unwrap();
-        let observed: Vec<[f32; MAX_STATE]> = (0..plant.n_objects())
-            .map(|i| {
-                let mut r = [0f32; MAX_STATE];
-                r[..4].copy_from_slice(&plant.state(i).unwrap()[..4]);
-                r
-            })
-            .collect();
+        let observed = state_rows(&plant);
         let rep = adapt(&mut e, &mut est, &observed, &mask, &mut grad).unwrap();
         first.get_or_insert(rep.error);
         last = rep.error;
@@ -486,45 +480,37 @@ fn shared_scale_adaptation_recovers_a_common_bias() {
 /// The rate of the shared factor in [`shared_scale_adaptation_recovers_a_common_bias`].
 const SCALE_LR: f32 = 20.0;
 
-#[test]
-fn shared_scale_adaptation_refuses_a_step_that_could_flip_the_sign() {
-    let err = adapt_from_bias_checked(1.0);
-    assert!(
-        matches!(err, Err(propnet_core::Error::CallParameter { .. })),
-        "{err:?}"
-    );
+/// The states of `g`'s objects as rows of the width the core's observations take.
+fn state_rows(g: &Graph<N, R>) -> Vec<[f32; MAX_STATE]> {
+    (0..g.n_objects())
+        .map(|i| {
+            let mut r = [0f32; MAX_STATE];
+            r[..4].copy_from_slice(&g.state(i).unwrap()[..4]);
+            r
+        })
+        .collect()
 }
 
-/// One shared-factor step with `max_step`, on the setup of [`adapt_from_bias`].
-fn adapt_from_bias_checked(
-    max_step: f32,
-) -> propnet_core::Result<propnet_core::control::AdaptReport> {
+/// A shared-factor step of 1 or more could make the attributes 0 or flip their sign: the
+/// call is refused and the attributes stay as they were.
+#[test]
+fn shared_scale_adaptation_refuses_a_step_that_could_flip_the_sign() {
     let (blob, truth) = rope_like(ModelKind::PropNet, 5);
     let model = blob.model().unwrap();
     let mut ws = Box::new(Workspace::<N, R, F>::new());
     let mut e = Engine::new(model, &mut ws).unwrap();
     let mut grad = Box::new(GraphGrad::<N, R>::new());
     let mut g = truth.clone();
-    let observed: Vec<[f32; MAX_STATE]> = (0..g.n_objects())
-        .map(|i| {
-            let mut r = [0f32; MAX_STATE];
-            r[..4].copy_from_slice(&truth.state(i).unwrap()[..4]);
-            r
-        })
-        .collect();
+    let observed = state_rows(&truth);
     let mask = [[true; MAX_ATTR]; N];
-    let before: Vec<Vec<f32>> = (0..g.n_objects())
-        .map(|i| g.attr(i).unwrap().to_vec())
-        .collect();
-    let r = adapt_attribute_scale(&mut e, &mut g, &observed, &mask, 1.0, max_step, &mut grad);
-    for (i, b) in before.iter().enumerate() {
-        assert_eq!(
-            g.attr(i).unwrap(),
-            &b[..],
-            "the attributes changed on error"
-        );
+    let err = adapt_attribute_scale(&mut e, &mut g, &observed, &mask, 1.0, 1.0, &mut grad);
+    assert!(
+        matches!(err, Err(propnet_core::Error::CallParameter { .. })),
+        "{err:?}"
+    );
+    for i in 0..g.n_objects() {
+        assert_eq!(g.attr(i), truth.attr(i), "the attributes changed on error");
     }
-    r
 }
 
 // ---------------------------------------------------------------------------------------

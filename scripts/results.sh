@@ -240,12 +240,20 @@ control() {
         --gif target/control-rope-authors-baselines.gif --json
     rec control-box "${LOAD[@]}" -- propnet control --task box --episodes 100 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-ppo/best.json --json
-    rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600" -- \
+    rec control-box-authors --note "the authors' released MPC's box protocol: 100 pushes after a still step, the goal pile from 100 pusher velocities U(-600, 100) redrawn every step, the plan starting at -600; the latent MPC's default, each tick the cheapest of the warm-started plan and 12 constant velocities, no Adam step" -- \
         propnet control --task box --protocol authors --episodes 100 --model PropNet=models/box-propnet.pnb \
         --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json --json
+    # The same episodes with the gradient planner (20 Adam steps a tick, no scan), the better
+    # one for the authors' checkpoint.
+    rec control-box-adam --note "our box protocol, the latent MPC with 20 Adam steps a tick (lr 30) and no scan" -- \
+        propnet control --task box --episodes 100 --scan 0 --iters 20 --model PropNet=models/box-propnet.pnb \
+        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
+    rec control-box-authors-adam --note "the authors' box protocol, the latent MPC with 20 Adam steps a tick (lr 30) and no scan" -- \
+        propnet control --task box --protocol authors --episodes 100 --scan 0 --iters 20 --model PropNet=models/box-propnet.pnb \
+        --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --json
     # The validation episodes the box models were chosen on.
     for v in 4242:30 2021:20; do
-        rec control-box-authors-val${v%:*} --note "validation episodes (seed ${v%:*}) of the authors' box protocol, on which the shipped box models were chosen" -- \
+        rec control-box-authors-val${v%:*} --note "validation episodes (seed ${v%:*}) of the authors' box protocol, on which the shipped box models and the MPC's default were chosen" -- \
             propnet control --task box --protocol authors --episodes ${v#*:} --seed ${v%:*} --model PropNet=models/box-propnet.pnb \
             --model IN=models/box-in.pnb --model authors=target/authors/box.pnb --model DRL=runs/history/box-authors-ppo/best.json \
             --gif target/control-box-val.gif --json

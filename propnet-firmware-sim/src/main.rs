@@ -60,7 +60,8 @@ struct Cli {
     /// pusher velocity, cradle 0.1 rad on the release angle). Must be finite and positive.
     #[arg(long)]
     lr: Option<f32>,
-    /// Adam iterations per tick (default: rope 5, box 20); cradle: planning ticks before
+    /// Adam iterations per tick (default: rope 5, box 0: `boxes::MpcSettings`' scan alone);
+    /// cradle: planning ticks before
     /// release (one Adam step each; default 50).
     #[arg(long)]
     iters: Option<usize>,
@@ -297,16 +298,17 @@ fn main() -> ExitCode {
         )
     } else if is_box {
         let settings = boxes::MpcSettings {
-            iters: cli.iters.unwrap_or(20),
+            iters: cli.iters.unwrap_or(boxes::MpcSettings::default().iters),
             lr: cli.lr.unwrap_or(boxes::MpcSettings::default().lr),
             ..Default::default()
         };
         outln!(
-            "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), {} Adam iterations per tick (lr {}), {clock_text}, seed {seed}; static memory {} bytes",
+            "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), a scan of {} constant velocities then {} Adam iterations per tick (lr {}), {clock_text}, seed {seed}; static memory {} bytes",
             model.display(),
             blob.len(),
             (1.0 / 0.02) as u32,
             boxes::EPISODE,
+            settings.scan,
             settings.iters,
             settings.lr,
             <boxes::BoxMpc>::memory_bytes()

@@ -1135,7 +1135,7 @@ pub fn headline(records: &[Named]) -> String {
     }
     // Control: (row, record, field, the paper's figure); the columns are the record's
     // controllers labelled PropNet, IN, authors and DRL.
-    let control: [(&str, &str, &str, &str); 5] = [
+    let control: [(&str, &str, &str, &str); 6] = [
         (
             "cradle control: angle MSE (deg²), 20 targets",
             "control-cradle",
@@ -1155,13 +1155,19 @@ pub fn headline(records: &[Named]) -> String {
             "PropNet best",
         ),
         (
-            "box control (authors' protocol): Chamfer distance, {n} episodes",
+            "box control (authors' protocol, scan MPC): Chamfer, {n} episodes",
             "control-box-authors",
             "chamfer_mean",
             "PropNet best",
         ),
         (
-            "box control (our protocol): Chamfer distance, {n} episodes",
+            "box control (authors' protocol, Adam MPC): Chamfer, {n} episodes",
+            "control-box-authors-adam",
+            "chamfer_mean",
+            "PropNet best",
+        ),
+        (
+            "box control (our protocol, scan MPC): Chamfer, {n} episodes",
             "control-box",
             "chamfer_mean",
             "PropNet best",

@@ -563,6 +563,7 @@ fn latent_cfg(terminal: usize) -> LatentPlanConfig {
         }),
         terminal,
         running: 0.3,
+        scan: 0,
     }
 }
 
@@ -677,6 +678,56 @@ fn latent_shooting_lowers_the_cost_within_bounds() {
     let mut fresh = Box::new(LatentPlanner::<LZ, LH, LT>::new());
     assert!(!fresh.ready());
     assert!(fresh.optimize(&mut e, &goal, &cfg).is_err());
+}
+
+/// The scan before Adam: from a plan that is no candidate, it moves to the constant plan
+/// that reaches the goal (its cost the goal's own rollout's, 0 to the bit); a plan no
+/// candidate beats is kept; a scan over an unbounded control is refused, the plan unchanged.
+#[test]
+fn latent_scan_starts_from_the_cheapest_constant_plan() {
+    let (blob, mut p) = latent_setup(8);
+    let model = blob.model().unwrap();
+    let mut ws = Box::new(Workspace::<N, R, F>::new());
+    let mut e = Engine::new(model, &mut ws).unwrap();
+    let terminal = 4;
+    let cfg = LatentPlanConfig {
+        iters: 0,
+        scan: 8,
+        running: 0.0,
+        ..latent_cfg(terminal)
+    };
+    // The goal: the prediction under a constant plan at `at`.
+    let goal_of = |p: &mut LatentPlanner<LZ, LH, LT>, e: &mut Engine<'_, '_, N, R, F>, at: f32| {
+        for a in p.plan_mut().iter_mut() {
+            a[1] = at;
+        }
+        p.cost(e, &[0.0; LZ], &cfg).unwrap();
+        p.predicted()[terminal - 1]
+    };
+    // Candidate 5 of 8 over [-2, 2]: -2 + 4 * 5.5 / 8.
+    let target = 0.75f32;
+    let goal = goal_of(&mut p, &mut e, target);
+    let _ = goal_of(&mut p, &mut e, 0.1);
+    let start = p.cost(&mut e, &goal, &cfg).unwrap();
+    assert!(start > 0.0, "the start already reaches the goal");
+    let rep = p.optimize(&mut e, &goal, &cfg).unwrap();
+    assert_eq!(rep.best_cost, 0.0, "the scan missed the goal's plan");
+    assert!(p.plan().iter().all(|a| a[1] == target), "{:?}", p.plan());
+    // A plan that no candidate beats (the goal's own, between two candidates) is kept.
+    let goal = goal_of(&mut p, &mut e, 0.5);
+    let rep = p.optimize(&mut e, &goal, &cfg).unwrap();
+    assert_eq!(rep.best_cost, 0.0);
+    assert!(p.plan().iter().all(|a| a[1] == 0.5), "{:?}", p.plan());
+    // Unbounded: refused before anything is evaluated.
+    let _ = goal_of(&mut p, &mut e, 0.1);
+    let before = *p.plan();
+    let mut open = cfg.clone();
+    open.hi[1] = f32::INFINITY;
+    assert!(matches!(
+        p.optimize(&mut e, &goal, &open),
+        Err(propnet_core::Error::CallParameter { .. })
+    ));
+    assert_eq!(*p.plan(), before);
 }
 
 /// The last line of a report (its JSON), without the controllers' times per tick.

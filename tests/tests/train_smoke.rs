@@ -62,6 +62,7 @@ fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
         init: None,
         forward_weight: 1.0,
         metric_weight: 0.0,
+        metric_log: false,
         pair_group: 1,
         rope_graph: RopeGraph::Full,
         average: 0.0,

@@ -48,6 +48,12 @@ pub struct LatentPlanConfig {
     pub terminal: usize,
     /// Weight of the predictions before the terminal one (the terminal's is 1).
     pub running: f32,
+    /// Constant plans tried before Adam (0: none). Candidate `j` of `scan` sets every
+    /// controlled component, at every step, to the fraction `(j + 1/2) / scan` of its range
+    /// `lo..hi` (the midpoints of `scan` equal bins; the bounds must then be finite). Adam
+    /// starts from the cheapest of the candidates and the current plan: a coarse global
+    /// search that gradient steps from one start cannot make.
+    pub scan: usize,
 }
 
 /// Memory of latent planning with latents of width `Z`, a roller history `H` and a horizon
@@ -233,6 +239,17 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
                 what: "lr and running weight must be finite",
             });
         }
+        if cfg.scan > 0
+            && cfg
+                .controlled
+                .iter()
+                .zip(cfg.lo.iter().zip(&cfg.hi))
+                .any(|(on, (lo, hi))| *on && !(lo.is_finite() && hi.is_finite() && lo <= hi))
+        {
+            return Err(Error::CallParameter {
+                what: "a scan needs finite bounds, lo <= hi, on every controlled component",
+            });
+        }
         if !self.ready() {
             return Err(Error::CallShape {
                 what: "observed window",
@@ -400,9 +417,11 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
     }
 
     /// Shooting: `cfg.iters` Adam steps on the controlled components from the current plan
-    /// (fresh moments), each kept within the bounds; keeps the best plan evaluated. The
-    /// number of roller evaluations is fixed: `iters` rollouts with their backward passes,
-    /// and one final rollout, each of `cfg.terminal` predictions.
+    /// (fresh moments), each kept within the bounds; keeps the best plan evaluated. With
+    /// `cfg.scan`, Adam starts from the cheapest of the current plan and the scan's constant
+    /// plans. The number of roller evaluations is fixed: `scan + 1` rollouts when scanning,
+    /// then `iters` rollouts with their backward passes and one final rollout, each of
+    /// `cfg.terminal` predictions.
     pub fn optimize<const N: usize, const R: usize, const F: usize>(
         &mut self,
         engine: &mut Engine<'_, '_, N, R, F>,
@@ -414,6 +433,9 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
             return Err(Error::InputNotFinite { index: i });
         }
         self.bound(cfg);
+        if cfg.scan > 0 {
+            self.scan(engine, goal, cfg)?;
+        }
         self.m = [[0.0; MAX_ACTION]; T];
         self.v = [[0.0; MAX_ACTION]; T];
         shoot(
@@ -451,6 +473,36 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
                 p.integrate(cfg);
             },
         )
+    }
+
+    /// The scan of [`LatentPlanConfig::scan`]: leaves the cheapest of the current plan and
+    /// the constant candidates as the plan (ties keep the earlier one).
+    fn scan<const N: usize, const R: usize, const F: usize>(
+        &mut self,
+        engine: &mut Engine<'_, '_, N, R, F>,
+        goal: &[f32; Z],
+        cfg: &LatentPlanConfig,
+    ) -> Result<()> {
+        let mut best = self.cost(engine, goal, cfg)?;
+        self.best = self.plan;
+        for j in 0..cfg.scan {
+            let f = (j as f32 + 0.5) / cfg.scan as f32;
+            for row in self.plan.iter_mut() {
+                for (k, a) in row.iter_mut().enumerate() {
+                    if cfg.controlled[k] {
+                        *a = cfg.lo[k] + f * (cfg.hi[k] - cfg.lo[k]);
+                    }
+                }
+            }
+            let c = self.cost(engine, goal, cfg)?;
+            if c < best {
+                best = c;
+                self.best = self.plan;
+            }
+        }
+        self.plan = self.best;
+        self.integrate(cfg);
+        Ok(())
     }
 
     /// Keeps the controlled components within the bounds (max then min: NaN bounds or

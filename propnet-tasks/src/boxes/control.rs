@@ -17,14 +17,21 @@ pub struct MpcSettings {
     pub lr: f32,
     /// The plan's first guess: pusher velocity.
     pub guess: f32,
+    /// Constant pusher velocities over the pusher's range tried each tick before Adam
+    /// ([`LatentPlanConfig::scan`]; 0: none).
+    pub scan: usize,
 }
 
 impl Default for MpcSettings {
+    /// The scan alone: each tick, the cheapest of the warm-started plan and 12 constant
+    /// velocities, no Adam step (chosen on validation episodes of both box protocols, where
+    /// Adam's steps on the shipped models' rollers ended farther from the goal).
     fn default() -> Self {
         Self {
-            iters: 20,
+            iters: 0,
             lr: 30.0,
             guess: -250.0,
+            scan: 12,
         }
     }
 }
@@ -93,6 +100,7 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
             }),
             terminal: T,
             running: 0.0,
+            scan: settings.scan,
         };
         Ok(Self {
             engine,

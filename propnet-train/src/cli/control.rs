@@ -15,10 +15,12 @@ pub struct Args {
     /// Number of targets (cradle).
     #[arg(long, default_value_t = 20)]
     pub targets: usize,
-    /// Cradle: angles of a coarse scan (forward rollouts, evenly from 10° to 80°) whose
-    /// best starts the Adam iterations; 0: start at 45°.
-    #[arg(long, default_value_t = 0)]
-    pub scan: usize,
+    /// A coarse scan whose best starts the Adam iterations (0: none). Cradle: angles
+    /// (forward rollouts, evenly from 10° to 80°; default 0: Adam starts at 45°); box:
+    /// constant pusher velocities over the pusher's range, tried at every tick beside the
+    /// warm-started plan (default 12).
+    #[arg(long)]
+    pub scan: Option<usize>,
     /// Cradle: instead of planning, sweep the release angle from 10° to 80° every this many
     /// degrees and print each model's peak height, its step and its slope in the angle beside
     /// the ground truth's.
@@ -76,7 +78,8 @@ pub struct Args {
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
-    /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 20 per tick).
+    /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 0 per tick: the
+    /// scan alone).
     #[arg(long)]
     pub iters: Option<usize>,
     /// Adam learning rate (cradle: on the angle in radians).
@@ -192,7 +195,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         TaskArg::Cradle => {
             let t = propnet_train::control::CradleTask {
                 targets,
-                scan,
+                scan: scan.unwrap_or(0),
                 iters: iters.unwrap_or(50),
                 lr,
                 seed,
@@ -255,6 +258,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
                         ProtocolArg::Ours => d.mpc.guess,
                         ProtocolArg::Authors => -600.0,
                     },
+                    scan: scan.unwrap_or(d.mpc.scan),
                 },
                 seed,
                 protocol: protocol.boxes(),

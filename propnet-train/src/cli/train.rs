@@ -75,6 +75,11 @@ pub struct Args {
     /// Chamfer distance of their visible boxes (0: none).
     #[arg(long, default_value_t = 0.0)]
     pub metric_weight: f32,
+    /// Box: the metric loss compares the logarithms of the relative distances
+    /// (`ln(d_z / mean d_z + ε)` against `ln(C / mean C + ε)`), so that near piles are
+    /// ranked as carefully as far ones, instead of the relative distances themselves.
+    #[arg(long)]
+    pub metric_log: bool,
     /// Box: the training rollouts come in groups of this many sharing a pile (`propnet
     /// generate --group`): the metric loss compares one pile pushed two ways at one step.
     #[arg(long, default_value_t = 1)]
@@ -125,6 +130,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         init,
         forward_weight,
         metric_weight,
+        metric_log,
         pair_group,
         graph: GraphArg { rope_graph },
         valid_frac,
@@ -167,6 +173,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         init,
         forward_weight,
         metric_weight,
+        metric_log,
         pair_group,
         rope_graph: rope_graph.unwrap_or_default(),
         average,

@@ -1284,7 +1284,7 @@ pub fn box_report(
     let mut s = String::new();
     s.push_str(&format!(
         "box pushing (partially observed): push the pile to a goal made by {} steps (the first still) {}\n\
-         {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {} Adam iterations per tick (lr {}), plan starting at {}, warm start, pusher velocity within [-600, 100], pusher x integrated\n\
+         {} episodes (seed {}); latent MPC: goal latent = encoding of the goal's visible boxes, horizon to the episode's end, {}{} Adam iterations per tick (lr {}), plan starting at {}, warm start, pusher velocity within [-600, 100], pusher x integrated\n\
          MPC memory: {} bytes (Workspace<{}, {}, {}> + LatentPlanner<{}, {}, {steps}>)\n\n",
         steps,
         match task.protocol {
@@ -1295,6 +1295,10 @@ pub fn box_report(
         },
         task.episodes,
         task.seed,
+        match task.mpc.scan {
+            0 => String::new(),
+            k => format!("the cheapest of the warm-started plan and {k} constant velocities over the range, then "),
+        },
         task.mpc.iters,
         task.mpc.lr,
         task.mpc.guess,

@@ -201,6 +201,10 @@ pub struct TrainConfig {
     /// over its batch mean), so that planning on the latent distance plans on the piles.
     #[serde(default)]
     pub metric_weight: f32,
+    /// Box only: the metric loss on the logarithms of the relative distances (see
+    /// `partial::metric_loss`), which weighs near pairs as much as far ones.
+    #[serde(default)]
+    pub metric_log: bool,
     /// Box only: the training rollouts come in groups of this many sharing a pile
     /// (`propnet generate --group`); the metric loss's windows are then drawn in pairs from
     /// two rollouts of one group at the same step, and it compares only the frames within
@@ -1038,6 +1042,7 @@ mod tests {
             init: None,
             forward_weight: 1.0,
             metric_weight: 0.0,
+            metric_log: false,
             pair_group: 1,
             rope_graph: RopeGraph::Full,
             average: 0.0,

@@ -267,10 +267,13 @@ struct Frames {
     actions: Tensor<2>,
     /// Samples.
     samples: usize,
-    /// The metric loss's frame pairs `(a, b)` (frame index `sample * WINDOW + f`) and the
-    /// Chamfer distance of their visible boxes, when it is on.
-    pairs: Option<(Tensor<1, Int>, Tensor<1, Int>, Tensor<1>)>,
+    /// The metric loss's frame pairs, when it is on.
+    pairs: Option<FramePairs>,
 }
+
+/// The metric loss's frame pairs `(a, b)` (frame index `sample * WINDOW + f`) and the
+/// Chamfer distance of their visible boxes.
+type FramePairs = (Tensor<1, Int>, Tensor<1, Int>, Tensor<1>);
 
 /// Which frame pairs of a batch the metric loss compares.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -405,13 +408,20 @@ fn make_frames(
     }
 }
 
+/// Floor of the relative distances under the logarithm of [`metric_loss`]: 1 % of the
+/// batch's mean distance.
+const METRIC_LOG_FLOOR: f32 = 0.01;
+
 /// The metric loss of a batch: over its frame pairs, the mean of
 /// `(d_z / mean d_z - C / mean C)²`, `d_z` the L2 distance of the two latents and `C` the
 /// Chamfer distance of their visible boxes: relative latent distances made those of the
-/// piles, whatever the latents' scale. Zero without pairs.
-fn metric_loss(latents: Tensor<2>, fr: &Frames) -> Tensor<1> {
+/// piles, whatever the latents' scale. With `log`, the mean of
+/// `(ln(d_z / mean d_z + ε) - ln(C / mean C + ε))²` ([`METRIC_LOG_FLOOR`] ε): each pair's
+/// ratio counts, so the near pairs (the candidates a planner chooses among) weigh as much as
+/// the far ones. Zero without pairs.
+fn metric_loss(latents: Tensor<2>, pairs: &Option<FramePairs>, log: bool) -> Tensor<1> {
     let device = latents.device();
-    match &fr.pairs {
+    match pairs {
         Some((ia, ib, c)) if c.dims()[0] > 0 => {
             let za = latents.clone().select(0, ia.clone());
             let zb = latents.select(0, ib.clone());
@@ -423,7 +433,13 @@ fn metric_loss(latents: Tensor<2>, fr: &Frames) -> Tensor<1> {
                 .flatten::<1>(0, 1);
             let dn = d.clone() / d.mean().add_scalar(1e-12);
             let cn = c.clone() / c.clone().mean().add_scalar(1e-12);
-            (dn - cn).powi_scalar(2).mean()
+            if log {
+                let ld = dn.add_scalar(METRIC_LOG_FLOOR).log();
+                let lc = cn.add_scalar(METRIC_LOG_FLOOR).log();
+                (ld - lc).powi_scalar(2).mean()
+            } else {
+                (dn - cn).powi_scalar(2).mean()
+            }
         }
         _ => Tensor::zeros([1], &device),
     }
@@ -452,6 +468,7 @@ fn losses(
     spec: &ModelSpec,
     fr: &Frames,
     loss: Loss,
+    metric_log: bool,
 ) -> (Tensor<1>, Tensor<1>, Tensor<1>, Tensor<1>) {
     let b = &fr.batch;
     let enc = propnet_module(net, spec, ENCODER, spec.steps as usize, b.x.clone(), b);
@@ -463,7 +480,7 @@ fn losses(
         enc.clone(),
         IndexingUpdateOp::Add,
     );
-    let metric = metric_loss(frames.clone(), fr);
+    let metric = metric_loss(frames.clone(), &fr.pairs, metric_log);
     let lat = frames.reshape([ns, WINDOW * z]);
     // Every target frame j of every window: [z_{j-H}..z_{j-1}, a_{j-H}..a_{j-1}] -> z_j.
     let mut inputs = Vec::new();
@@ -701,7 +718,7 @@ impl super::epochs::Trainee for Latent<'_> {
             (true, true) => Pairs::SamePile,
         };
         let fr = make_frames(self.data, &self.spec.norm, &samples, pairs, self.device);
-        let (le, lf, spread, lm) = losses(net, self.spec, &fr, self.cfg.loss);
+        let (le, lf, spread, lm) = losses(net, self.spec, &fr, self.cfg.loss, self.cfg.metric_log);
         let loss = le + (lf / spread.add_scalar(1e-12)).mul_scalar(self.lambda);
         Ok(if metric {
             loss + lm.mul_scalar(self.cfg.metric_weight)
@@ -723,7 +740,13 @@ impl super::epochs::Trainee for Latent<'_> {
         for vb in self.valid_batches {
             let pairs = if metric { Pairs::All } else { Pairs::Off };
             let fr = make_frames(self.valid_data, &self.spec.norm, vb, pairs, self.plain);
-            let (le, lf, sp, lm) = losses(&eval_net, self.spec, &fr, self.cfg.loss);
+            let (le, lf, sp, lm) = losses(
+                &eval_net,
+                self.spec,
+                &fr,
+                self.cfg.loss,
+                self.cfg.metric_log,
+            );
             ve += le.into_scalar::<f32>() as f64 / k;
             vf += lf.into_scalar::<f32>() as f64 / k;
             vs += sp.into_scalar::<f32>() as f64 / k;
@@ -975,5 +998,56 @@ impl super::epochs::Trainee for RollerTune<'_> {
                 format!("valid open-loop error {mean:.5} of the latents' spread (last prediction {last:.5})  best {best:.5}")
             }),
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The metric loss of three pairs of 1-d latents whose distances are `d` (three
+    /// disjoint pairs, so each distance is free) and whose Chamfer distances are `c`.
+    fn loss(d: [f32; 3], c: [f32; 3], log: bool) -> f32 {
+        let device = Device::default();
+        let z = vec![0.0, d[0], 0.0, d[1], 0.0, d[2]];
+        let latents = Tensor::<2>::from_data(TensorData::new(z, [6, 1]), &device);
+        let ints = |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v, [3]), &device);
+        let pairs = Some((
+            ints(vec![0, 2, 4]),
+            ints(vec![1, 3, 5]),
+            Tensor::<1>::from_data(TensorData::new(c.to_vec(), [3]), &device),
+        ));
+        metric_loss(latents, &pairs, log).into_scalar::<f32>()
+    }
+
+    /// Both forms are zero when the latent distances are proportional to the Chamfer ones,
+    /// blind to the latents' scale, and positive when a pair is ranked wrongly.
+    #[test]
+    fn the_metric_loss_ties_relative_latent_distances_to_the_piles() {
+        for log in [false, true] {
+            assert!(
+                loss([1.0, 3.0, 2.0], [2.0, 6.0, 4.0], log) < 1e-6,
+                "log {log}"
+            );
+            let wrong = loss([1.0, 3.0, 2.0], [6.0, 2.0, 4.0], log);
+            assert!(wrong > 0.05, "log {log}: {wrong}");
+            let scaled = loss([10.0, 30.0, 20.0], [6.0, 2.0, 4.0], log);
+            assert!(
+                (scaled - wrong).abs() < 1e-5 * wrong,
+                "log {log}: {scaled} vs {wrong}"
+            );
+        }
+    }
+
+    /// The log form weighs the near pair's error: the same factor-2 error on the nearest
+    /// pair costs it more, relative to the same error on the farthest pair, than it costs the
+    /// plain form.
+    #[test]
+    fn the_log_metric_weighs_near_pairs_as_much_as_far_ones() {
+        let c = [1.0, 10.0, 9.0];
+        // The nearest pair at twice its distance, or the farthest at twice its.
+        let near = |log| loss([2.0, 10.0, 9.0], c, log);
+        let far = |log| loss([1.0, 20.0, 9.0], c, log);
+        assert!(near(true) / far(true) > 2.0 * near(false) / far(false));
     }
 }

@@ -61,8 +61,7 @@ struct Cli {
     #[arg(long)]
     lr: Option<f32>,
     /// Adam iterations per tick (default: rope 5, box 0: `boxes::MpcSettings`' scan alone);
-    /// cradle: planning ticks before
-    /// release (one Adam step each; default 50).
+    /// cradle: planning ticks before release (one Adam step each; default 50).
     #[arg(long)]
     iters: Option<usize>,
     /// The microcontroller configuration. Rope: `MpcSettings::mcu` (chain graph, horizon 3,

@@ -189,6 +189,9 @@ firmware() {
     rec firmware-counts -- cargo run --release -q -p propnet-tests --example firmware_counts
     rec firmware-cycles --note "Cortex-M4 TRM cycles per executed instruction (propnet-firmware-sim/src/cycles.rs: P = 2, SDIV 7, loads/stores pipelined), no flash wait states (ART hits, data in SRAM or the ART data cache), 168 MHz" -- \
         cargo run --release -q -p propnet-tests --example firmware_cycles
+    rec firmware-cycles-vmla --note "as firmware-cycles, with LLVM's slow-VMLA flag off for the Cortex-M4 (-C target-feature=-slowfpvmlx): multiply-adds as VMLA (3 cycles) instead of VMUL + VADD (1 + 1); the published-size cradle bench's states after 3 steps came out the same bits" -- \
+        env CARGO_TARGET_THUMBV7EM_NONE_EABIHF_RUSTFLAGS="-C target-feature=-slowfpvmlx" \
+        cargo run --release -q -p propnet-tests --example firmware_cycles
     rec firmware-loop-rope --note "the rope-mcu controller inside the QEMU firmware beside the host's copy, typical faults; instructions under QEMU -icount" -- \
         propnet-firmware-sim --task rope --mcu --qemu --episodes 1 --json
     rec firmware-bench-cradle-mcu --note "the fault bench (host, the M4 clock), typical faults, 5 episodes: the L = 3 microcontroller model in the cradle's planning loop" -- \

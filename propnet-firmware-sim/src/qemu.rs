@@ -123,6 +123,11 @@ pub fn build(blob: &Path, task: LoopTask) -> Result<PathBuf, SimError> {
     });
     let blob = std::fs::canonicalize(blob)
         .map_err(|e| SimError::FirmwareStart(format!("{}: {e}", blob.display())))?;
+    // Made here, so that two builds into a new target directory (tests run in parallel) do
+    // not race: cargo creates a missing one through a temporary directory and a rename,
+    // which fails for the second of two concurrent builds.
+    std::fs::create_dir_all(&target)
+        .map_err(|e| SimError::FirmwareStart(format!("{}: {e}", target.display())))?;
     let out = Command::new("cargo")
         .args(["build", "--release", "-q"])
         .current_dir(&dir)

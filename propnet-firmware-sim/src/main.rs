@@ -296,10 +296,11 @@ fn main() -> ExitCode {
             }),
         )
     } else if is_box {
+        let d = boxes::MpcSettings::default();
         let settings = boxes::MpcSettings {
-            iters: cli.iters.unwrap_or(boxes::MpcSettings::default().iters),
-            lr: cli.lr.unwrap_or(boxes::MpcSettings::default().lr),
-            ..Default::default()
+            iters: cli.iters.unwrap_or(d.iters),
+            lr: cli.lr.unwrap_or(d.lr),
+            ..d
         };
         outln!(
             "box firmware loop: {} (flash {} bytes), {} Hz, latent MPC to the episode's end ({} steps), a scan of {} constant velocities then {} Adam iterations per tick (lr {}), {clock_text}, seed {seed}; static memory {} bytes",

@@ -476,7 +476,8 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
     }
 
     /// The scan of [`LatentPlanConfig::scan`]: leaves the cheapest of the current plan and
-    /// the constant candidates as the plan (ties keep the earlier one).
+    /// the constant candidates as the plan (ties keep the earlier one), integrated: each
+    /// candidate was kept right after [`LatentPlanner::cost`] integrated it.
     fn scan<const N: usize, const R: usize, const F: usize>(
         &mut self,
         engine: &mut Engine<'_, '_, N, R, F>,
@@ -501,7 +502,6 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
             }
         }
         self.plan = self.best;
-        self.integrate(cfg);
         Ok(())
     }
 

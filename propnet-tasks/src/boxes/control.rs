@@ -24,8 +24,8 @@ pub struct MpcSettings {
 
 impl Default for MpcSettings {
     /// The scan alone: each tick, the cheapest of the warm-started plan and 12 constant
-    /// velocities, no Adam step (chosen on validation episodes of both box protocols, where
-    /// Adam's steps on the shipped models' rollers ended farther from the goal).
+    /// velocities, no Adam step (chosen on validation episodes of the authors' protocol,
+    /// where Adam's steps on our models' rollers ended farther from the goal; docs/CONTROL.md).
     fn default() -> Self {
         Self {
             iters: 0,

@@ -10,6 +10,7 @@ pub mod blobio;
 pub mod control;
 pub mod dataset;
 pub mod demo;
+pub mod distil;
 pub mod error;
 pub mod eval;
 pub mod import;

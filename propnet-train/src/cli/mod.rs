@@ -6,6 +6,7 @@ pub mod check_reference;
 pub mod control;
 pub mod curve;
 pub mod demo;
+pub mod distil;
 pub mod eval;
 pub mod generate;
 pub mod import_authors;

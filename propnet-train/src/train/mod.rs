@@ -396,6 +396,41 @@ fn unrolled_input(
     Tensor::cat(parts, 1)
 }
 
+/// `model`'s own rollout of rollout `r` of `data` over its first `steps` steps (at most the
+/// rollout's): from its first state, with its recorded attributes and actions, `(steps, n,
+/// 4)` including the initial state; rope graphs hold the relations of `graph`. A rollout the
+/// core stops as non-finite is an error.
+pub fn model_rollout(
+    model: &Model<'_>,
+    data: &Rollouts,
+    r: usize,
+    steps: usize,
+    graph: RopeGraph,
+) -> Result<Vec<f32>> {
+    let steps = steps.min(data.t);
+    let per = data.t * data.n * 4;
+    let drive = Drive {
+        attrs: data.attrs_of(r),
+        attr_per_step: false,
+        actions: data.actions_of(r),
+    };
+    let init = &data.states[r * per..r * per + data.n * 4];
+    match data.scene {
+        Scene::Cradle => {
+            let mut g = scene::cradle_graph()?;
+            run::with_engine::<CRADLE_N, CRADLE_R, { run::CRADLE_F }, _>(model.clone(), |e| {
+                run::rollout(e, &mut g, init, &drive, steps)
+            })
+        }
+        _ => {
+            let mut g = scene::rope_graph(data.n - 2, graph)?;
+            run::with_engine::<ROPE_N, ROPE_R, { run::ROPE_F }, _>(model.clone(), |e| {
+                run::rollout(e, &mut g, init, &drive, steps)
+            })
+        }
+    }
+}
+
 /// Rollout position MSE of `model` on `rollouts` of `data`, `steps` steps each (all cores);
 /// rope graphs hold the relations of `graph`.
 pub fn rollout_mse(
@@ -411,26 +446,7 @@ pub fn rollout_mse(
         let r = rollouts[k];
         let per = data.t * data.n * 4;
         let truth = &data.states[r * per..r * per + steps * data.n * 4];
-        let drive = Drive {
-            attrs: data.attrs_of(r),
-            attr_per_step: false,
-            actions: data.actions_of(r),
-        };
-        let init = &truth[..data.n * 4];
-        let traj = match data.scene {
-            Scene::Cradle => {
-                let mut g = scene::cradle_graph()?;
-                run::with_engine::<CRADLE_N, CRADLE_R, { run::CRADLE_F }, _>(model.clone(), |e| {
-                    run::rollout(e, &mut g, init, &drive, steps)
-                })?
-            }
-            _ => {
-                let mut g = scene::rope_graph(data.n - 2, graph)?;
-                run::with_engine::<ROPE_N, ROPE_R, { run::ROPE_F }, _>(model.clone(), |e| {
-                    run::rollout(e, &mut g, init, &drive, steps)
-                })?
-            }
-        };
+        let traj = model_rollout(model, data, r, steps, graph)?;
         // A diverged rollout (non-finite state) stops the engine with an error; count it
         // as infinitely bad rather than failing the run.
         Ok(position_mse(&traj, truth, 4, 2))

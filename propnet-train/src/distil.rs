@@ -281,6 +281,39 @@ mod tests {
     }
 
     #[test]
+    fn rope_teacher_steps_keep_the_steps_actions_and_attributes() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.safetensors");
+        let t = crate::dataset::generate_rope(2, 9, 15, None, false).unwrap();
+        write_safetensors(&p, &t).unwrap();
+        let src = Rollouts::load(&p, Scene::Rope).unwrap();
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/rope-mcu.pnb");
+        let blob = AlignedBlob::read(std::path::Path::new(path)).unwrap();
+        let teacher = blob.model().unwrap();
+        let graph = crate::scene::rope_graph_for(&teacher, Scene::Rope, None).unwrap();
+        let bar = indicatif::ProgressBar::hidden();
+        let (d, dropped) = teacher_steps(&teacher, &src, graph, 10, &bar).unwrap();
+        assert_eq!((d.b, d.t, d.n, dropped), (20, 2, src.n, 0));
+        let (row, arow) = (src.n * 4, src.n * 2);
+        for k in 0..d.b {
+            let (r, t) = (k / 10, 10 * (k % 10));
+            let o = (r * src.t + t) * row;
+            assert_eq!(
+                d.states[2 * k * row..(2 * k + 1) * row],
+                src.states[o..o + row]
+            );
+            let a = &src.actions_of(r)[t * arow..(t + 2) * arow];
+            assert_eq!(d.actions_of(k), a);
+            assert_eq!(d.attrs_of(k), src.attrs_of(r));
+            // The teacher pushed by step t's impulses: its step differs from the scene's.
+            assert_ne!(
+                d.states[(2 * k + 1) * row..(2 * k + 2) * row],
+                src.states[o + row..o + 2 * row]
+            );
+        }
+    }
+
+    #[test]
     fn rollouts_above_the_limit_are_dropped_and_counted() {
         let dir = tempfile::tempdir().unwrap();
         let src = cradle_source(dir.path(), 3);

@@ -184,7 +184,13 @@ mod tests {
     use crate::dataset::{generate_cradle, write_safetensors};
     use crate::scene::Scene;
 
-    const TEACHER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/cradle-mcu.pnb");
+    /// A shipped blob of `models/` (in the repository, so no data is needed).
+    fn shipped(name: &str) -> AlignedBlob {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(name);
+        AlignedBlob::read(&p).unwrap()
+    }
 
     fn cradle_source(dir: &std::path::Path, rollouts: usize) -> Rollouts {
         let p = dir.join("c.safetensors");
@@ -209,7 +215,7 @@ mod tests {
     fn every_teacher_step_is_the_teachers_output_on_the_step_before() {
         let dir = tempfile::tempdir().unwrap();
         let src = cradle_source(dir.path(), 2);
-        let blob = AlignedBlob::read(std::path::Path::new(TEACHER)).unwrap();
+        let blob = shipped("cradle-mcu.pnb");
         let teacher = blob.model().unwrap();
         let bar = indicatif::ProgressBar::hidden();
         let d = teacher_rollouts(&teacher, &src, RopeGraph::Full, None, &bar).unwrap();
@@ -245,7 +251,7 @@ mod tests {
     fn teacher_steps_pair_the_scenes_states_with_the_teachers_outputs() {
         let dir = tempfile::tempdir().unwrap();
         let src = cradle_source(dir.path(), 2);
-        let blob = AlignedBlob::read(std::path::Path::new(TEACHER)).unwrap();
+        let blob = shipped("cradle-mcu.pnb");
         let teacher = blob.model().unwrap();
         let bar = indicatif::ProgressBar::hidden();
         let (d, dropped) = teacher_steps(&teacher, &src, RopeGraph::Full, 100, &bar).unwrap();
@@ -287,8 +293,7 @@ mod tests {
         let t = crate::dataset::generate_rope(2, 9, 15, None, false).unwrap();
         write_safetensors(&p, &t).unwrap();
         let src = Rollouts::load(&p, Scene::Rope).unwrap();
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/rope-mcu.pnb");
-        let blob = AlignedBlob::read(std::path::Path::new(path)).unwrap();
+        let blob = shipped("rope-mcu.pnb");
         let teacher = blob.model().unwrap();
         let graph = crate::scene::rope_graph_for(&teacher, Scene::Rope, None).unwrap();
         let bar = indicatif::ProgressBar::hidden();
@@ -317,7 +322,7 @@ mod tests {
     fn rollouts_above_the_limit_are_dropped_and_counted() {
         let dir = tempfile::tempdir().unwrap();
         let src = cradle_source(dir.path(), 3);
-        let blob = AlignedBlob::read(std::path::Path::new(TEACHER)).unwrap();
+        let blob = shipped("cradle-mcu.pnb");
         let teacher = blob.model().unwrap();
         let bar = indicatif::ProgressBar::hidden();
         let all = teacher_rollouts(&teacher, &src, RopeGraph::Full, None, &bar).unwrap();

@@ -237,14 +237,14 @@ fn read_learned(
 }
 
 /// Runs `work` on every `(label, _)` item, one thread each (64 MiB stacks: planners are
-/// large), with a progress bar of `units` per item on stderr (drawn when stderr is a
-/// terminal, so also under `--json`, whose line goes to stdout); results in item order.
+/// large), with a progress bar of `units` per item on stderr (also under `--json`, whose line
+/// goes to stdout; as log lines when stderr is not a terminal); results in item order.
 fn on_threads<I: Sync, T: Send>(
     items: &[(String, I)],
     units: u64,
     work: impl Fn(&(String, I), &indicatif::ProgressBar) -> Result<T> + Sync,
 ) -> Vec<Result<T>> {
-    let multi = indicatif::MultiProgress::new();
+    let multi = indicatif::MultiProgress::with_draw_target(crate::progress::draw_target());
     let work = &work;
     std::thread::scope(|s| {
         let handles: Vec<_> = items

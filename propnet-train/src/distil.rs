@@ -12,7 +12,7 @@ use crate::error::{HostError, Result};
 use crate::run::position_mse;
 use crate::scene::RopeGraph;
 use crate::train::data::Rollouts;
-use crate::train::model_rollout;
+use crate::train::{model_rollout, model_rollouts_from};
 use propnet_core::Model;
 
 /// A teacher's rollouts of a dataset and how they compare with it.
@@ -82,25 +82,6 @@ pub fn teacher_rollouts(
     })
 }
 
-/// Rollout `r` of `data` at steps `t` and `t + 1`, as a dataset of one two-step rollout.
-fn two_steps(data: &Rollouts, r: usize, t: usize) -> Rollouts {
-    let row = data.n * 4;
-    let o = (r * data.t + t) * row;
-    let actions = match data.actions_of(r) {
-        [] => Vec::new(),
-        a => a[t * data.n * 2..(t + 2) * data.n * 2].to_vec(),
-    };
-    Rollouts {
-        scene: data.scene,
-        b: 1,
-        t: 2,
-        n: data.n,
-        states: data.states[o..o + 2 * row].to_vec(),
-        attrs: data.attrs_of(r).to_vec(),
-        actions,
-    }
-}
-
 /// The teacher's one-step outputs on the states of `source`: for every rollout and every
 /// `every`-th step `t` (`every` ≥ 1, `t` < T − 1), a two-step rollout whose first state is the
 /// source's at `t` and whose second is the teacher's step from it (all cores). The states
@@ -119,28 +100,28 @@ pub fn teacher_steps(
             source.t
         )));
     }
+    let starts: Vec<usize> = (0..source.t - 1).step_by(every).collect();
     let runs = parallel_map(source.b, bar, |r| {
-        (0..source.t - 1)
-            .step_by(every)
-            .map(|t| {
-                let pair = two_steps(source, r, t);
-                let out = model_rollout(teacher, &pair, 0, 2, graph).ok();
-                out.filter(|o| o.iter().all(|v| v.is_finite()))
-                    .map(|o| (pair, o))
-            })
-            .collect::<Vec<_>>()
+        model_rollouts_from(teacher, source, r, &starts, 2, graph)
     });
+    let arow = source.n * 2;
     let (mut states, mut attrs, mut actions) = (Vec::new(), Vec::new(), Vec::new());
     let (mut kept, mut dropped) = (0, 0);
-    for step in runs.into_iter().flatten() {
-        let Some((pair, out)) = step else {
-            dropped += 1;
-            continue;
-        };
-        states.extend_from_slice(&out);
-        attrs.extend_from_slice(&pair.attrs);
-        actions.extend_from_slice(&pair.actions);
-        kept += 1;
+    for (r, outs) in runs.into_iter().enumerate() {
+        for (&t, out) in starts.iter().zip(outs?) {
+            let Some(out) = out.ok().filter(|o| o.iter().all(|v| v.is_finite())) else {
+                dropped += 1;
+                continue;
+            };
+            // The first state is the source's at t (the rollout's start), the second the
+            // teacher's step from it.
+            states.extend_from_slice(&out);
+            attrs.extend_from_slice(source.attrs_of(r));
+            if let Some(a) = source.actions_of(r).get(t * arow..(t + 2) * arow) {
+                actions.extend_from_slice(a);
+            }
+            kept += 1;
+        }
     }
     if kept == 0 {
         return Err(HostError::Input(
@@ -196,6 +177,25 @@ mod tests {
         let p = dir.join("c.safetensors");
         write_safetensors(&p, &generate_cradle(rollouts, 5, false).unwrap()).unwrap();
         Rollouts::load(&p, Scene::Cradle).unwrap()
+    }
+
+    /// Rollout `r` of `data` at steps `t` and `t + 1`, as a dataset of one two-step rollout.
+    fn two_steps(data: &Rollouts, r: usize, t: usize) -> Rollouts {
+        let row = data.n * 4;
+        let o = (r * data.t + t) * row;
+        let actions = match data.actions_of(r) {
+            [] => Vec::new(),
+            a => a[t * data.n * 2..(t + 2) * data.n * 2].to_vec(),
+        };
+        Rollouts {
+            scene: data.scene,
+            b: 1,
+            t: 2,
+            n: data.n,
+            states: data.states[o..o + 2 * row].to_vec(),
+            attrs: data.attrs_of(r).to_vec(),
+            actions,
+        }
     }
 
     /// Rollout `r` of `d` from its step `t` on, as a dataset of one rollout.
@@ -310,11 +310,14 @@ mod tests {
             let a = &src.actions_of(r)[t * arow..(t + 2) * arow];
             assert_eq!(d.actions_of(k), a);
             assert_eq!(d.attrs_of(k), src.attrs_of(r));
-            // The teacher pushed by step t's impulses: its step differs from the scene's.
+            // The teacher pushed by step t's impulses: its step differs from the scene's, and
+            // is the bits of a fresh engine's step on that pair alone.
             assert_ne!(
                 d.states[(2 * k + 1) * row..(2 * k + 2) * row],
                 src.states[o + row..o + 2 * row]
             );
+            let two = model_rollout(&teacher, &two_steps(&src, r, t), 0, 2, graph).unwrap();
+            assert_eq!(d.states[(2 * k + 1) * row..(2 * k + 2) * row], two[row..]);
         }
     }
 

@@ -25,7 +25,10 @@ pub fn draw_target() -> ProgressDrawTarget {
     if std::io::stderr().is_terminal() {
         ProgressDrawTarget::stderr()
     } else {
-        ProgressDrawTarget::term_like_with_hz(Box::new(LogLines(Arc::new(Mutex::new(Stderr)))), 1)
+        ProgressDrawTarget::term_like_with_hz(
+            Box::new(LogLines(Arc::new(Mutex::new(std::io::stderr())))),
+            1,
+        )
     }
 }
 
@@ -33,19 +36,6 @@ pub fn draw_target() -> ProgressDrawTarget {
 /// and clears (a log file has no cursor).
 #[derive(Debug, Clone)]
 pub struct LogLines<W>(pub Arc<Mutex<W>>);
-
-/// Standard error as a `Write` with `Debug` (what `TermLike` needs).
-#[derive(Debug)]
-pub struct Stderr;
-
-impl std::io::Write for Stderr {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        std::io::stderr().write(b)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        std::io::stderr().flush()
-    }
-}
 
 impl<W: std::io::Write + std::fmt::Debug + Send> TermLike for LogLines<W> {
     fn width(&self) -> u16 {

@@ -407,28 +407,70 @@ pub fn model_rollout(
     steps: usize,
     graph: RopeGraph,
 ) -> Result<Vec<f32>> {
-    let steps = steps.min(data.t);
-    let per = data.t * data.n * 4;
-    let drive = Drive {
-        attrs: data.attrs_of(r),
-        attr_per_step: false,
-        actions: data.actions_of(r),
-    };
-    let init = &data.states[r * per..r * per + data.n * 4];
+    model_rollouts_from(model, data, r, &[0], steps, graph)?
+        .pop()
+        .unwrap_or_else(|| Err(HostError::Input("no rollout".into())))
+}
+
+/// [`model_rollout`] from each step `t` of `starts` (each `< T`) instead of the first, over
+/// `steps` steps (at most to the rollout's end): from the recorded state at `t`, with the
+/// recorded attributes and the actions from `t` on. One engine and one graph serve them all;
+/// a rollout the core stops as non-finite is an error in its own entry.
+pub fn model_rollouts_from(
+    model: &Model<'_>,
+    data: &Rollouts,
+    r: usize,
+    starts: &[usize],
+    steps: usize,
+    graph: RopeGraph,
+) -> Result<Vec<Result<Vec<f32>>>> {
     match data.scene {
-        Scene::Cradle => {
-            let mut g = scene::cradle_graph()?;
-            run::with_engine::<CRADLE_N, CRADLE_R, { run::CRADLE_F }, _>(model.clone(), |e| {
-                run::rollout(e, &mut g, init, &drive, steps)
-            })
-        }
-        _ => {
-            let mut g = scene::rope_graph(data.n - 2, graph)?;
-            run::with_engine::<ROPE_N, ROPE_R, { run::ROPE_F }, _>(model.clone(), |e| {
-                run::rollout(e, &mut g, init, &drive, steps)
-            })
-        }
+        Scene::Cradle => rollouts_on::<CRADLE_N, CRADLE_R, { run::CRADLE_F }>(
+            model,
+            scene::cradle_graph()?,
+            data,
+            r,
+            starts,
+            steps,
+        ),
+        _ => rollouts_on::<ROPE_N, ROPE_R, { run::ROPE_F }>(
+            model,
+            scene::rope_graph(data.n - 2, graph)?,
+            data,
+            r,
+            starts,
+            steps,
+        ),
     }
+}
+
+/// [`model_rollouts_from`] on graph `g` of the scene's capacities.
+fn rollouts_on<const N: usize, const R: usize, const F: usize>(
+    model: &Model<'_>,
+    mut g: propnet_core::Graph<N, R>,
+    data: &Rollouts,
+    r: usize,
+    starts: &[usize],
+    steps: usize,
+) -> Result<Vec<Result<Vec<f32>>>> {
+    let (row, acts) = (data.n * 4, data.actions_of(r));
+    run::with_engine::<N, R, F, _>(model.clone(), |e| {
+        Ok(starts
+            .iter()
+            .map(|&t| {
+                let o = (r * data.t + t) * row;
+                let init = data.states.get(o..o + row).ok_or_else(|| {
+                    HostError::Input(format!("step {t} of a {}-step rollout", data.t))
+                })?;
+                let drive = Drive {
+                    attrs: data.attrs_of(r),
+                    attr_per_step: false,
+                    actions: acts.get(t * data.n * 2..).unwrap_or(&[]),
+                };
+                run::rollout(e, &mut g, init, &drive, steps.min(data.t - t))
+            })
+            .collect())
+    })
 }
 
 /// Rollout position MSE of `model` on `rollouts` of `data`, `steps` steps each (all cores);

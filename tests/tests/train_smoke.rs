@@ -64,6 +64,7 @@ fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
         metric_weight: 0.0,
         metric_log: false,
         pair_group: 1,
+        roller_hidden: Vec::new(),
         rope_graph: RopeGraph::Full,
         average: 0.0,
     }
@@ -201,6 +202,102 @@ fn box_roller_fine_tuning_trains_only_the_roller() {
     let ra = ea.roll(&hist, &acts).unwrap().to_vec();
     let rb = eb.roll(&hist, &acts).unwrap().to_vec();
     assert_ne!(ra, rb, "the roller did not change");
+}
+
+/// A roller of another shape (`--roller-hidden` with `--init` and `--unroll`): the init
+/// blob's encoder to the bit, the new roller's layers, an open-loop loss that falls; without
+/// `--unroll` such an init is refused.
+#[test]
+fn box_roller_of_another_shape_keeps_the_init_encoder() {
+    use propnet_core::Engine;
+    use propnet_train::dataset::generate_box;
+    use propnet_train::run::{boxed_workspace, BOX_F};
+    use propnet_train::scene::{BOX_N, BOX_R};
+    let (dir, data) = scratch(
+        "propnet-smoke-roller-shape",
+        "box.safetensors",
+        generate_box(6, 17, 1, false).unwrap(),
+    );
+    let base = dir.join("base.pnb");
+    let cfg = TrainConfig {
+        valid_frac: 0.2,
+        valid_rollouts: 1,
+        epochs: 1,
+        iters: 20,
+        batch: 4,
+        focus: 0.0,
+        unroll: 1,
+        ..tiny(Scene::Box, &data)
+    };
+    train(cfg.clone(), &base, false, false).unwrap();
+    let wide = TrainConfig {
+        epochs: 3,
+        iters: 40,
+        batch: 8,
+        unroll: 8,
+        init: Some(base.clone()),
+        roller_hidden: vec![12, 10],
+        ..cfg.clone()
+    };
+    let refused = train(
+        TrainConfig {
+            unroll: 1,
+            ..wide.clone()
+        },
+        &dir.join("refused.pnb"),
+        false,
+        false,
+    );
+    assert!(
+        refused.is_err(),
+        "a one-step run changed the roller's shape"
+    );
+    let tuned = dir.join("tuned.pnb");
+    let st = train(wide, &tuned, false, false).unwrap();
+    let (first, last) = (st.history[0].1, st.history[2].1);
+    assert!(
+        last < first * 0.9,
+        "open-loop loss did not fall: {first} -> {last}"
+    );
+    let (a, b) = (
+        propnet_train::blobio::AlignedBlob::read(&base).unwrap(),
+        propnet_train::blobio::AlignedBlob::read(&tuned).unwrap(),
+    );
+    let (ma, mb) = (a.model().unwrap(), b.model().unwrap());
+    let widths = |m: &propnet_core::Model<'_>| {
+        let (start, n) = m.spec().mlp_range(10);
+        m.spec().layers[start..start + n]
+            .iter()
+            .map(|l| (l.n_in, l.n_out))
+            .collect::<Vec<_>>()
+    };
+    let z = ma.spec().latent_width() as u16;
+    let n_in = widths(&ma)[0].0;
+    assert_eq!(widths(&mb), [(n_in, 12), (12, 10), (10, z)]);
+    let pile = [
+        [400.0, 25.0, 0.0, 0.0, 0.0, 0.0],
+        [430.0, 25.0, 0.1, 1.0, 0.0, 0.0],
+    ];
+    let g = propnet_tasks::boxes::graph(&pile).unwrap();
+    let (mut wa, mut wb) = (
+        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
+        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
+    );
+    let (mut ea, mut eb) = (
+        Engine::new(ma, &mut wa).unwrap(),
+        Engine::new(mb, &mut wb).unwrap(),
+    );
+    let za = ea.encode(&g).unwrap().latent.to_vec();
+    assert_eq!(
+        za,
+        eb.encode(&g).unwrap().latent.to_vec(),
+        "the encoder changed"
+    );
+    let hist: Vec<f32> = (0..5).flat_map(|_| za.iter().copied()).collect();
+    let acts: Vec<f32> = (0..5)
+        .flat_map(|k| [480.0 - 5.0 * k as f32, -250.0])
+        .collect();
+    assert_eq!(eb.roll(&hist, &acts).unwrap().len(), za.len());
 }
 
 /// Grouped box rollouts share their pile and push it each its own way.

@@ -84,6 +84,11 @@ pub struct Args {
     /// generate --group`): the metric loss compares one pile pushed two ways at one step.
     #[arg(long, default_value_t = 1)]
     pub pair_group: usize,
+    /// Box: the roller's hidden widths, comma-separated (default: one layer of the size's
+    /// width, the published 100). With --init and --unroll > 1 the roller may differ from
+    /// the init blob's: its encoder and decoder are kept and the roller starts afresh.
+    #[arg(long, value_delimiter = ',')]
+    pub roller_hidden: Vec<u16>,
     #[command(flatten)]
     pub graph: GraphArg,
     /// Held-out fraction when there is no --valid.
@@ -132,6 +137,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         metric_weight,
         metric_log,
         pair_group,
+        roller_hidden,
         graph: GraphArg { rope_graph },
         valid_frac,
         valid_rollouts,
@@ -175,6 +181,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         metric_weight,
         metric_log,
         pair_group,
+        roller_hidden,
         rope_graph: rope_graph.unwrap_or_default(),
         average,
     };

@@ -212,6 +212,12 @@ pub struct TrainConfig {
     /// one rollout at two steps, and every pair of frames of the batch.
     #[serde(default = "one")]
     pub pair_group: usize,
+    /// Box only: the roller's hidden widths (empty: one layer of the size's width, the
+    /// published shape). With `init` and `unroll` > 1 the roller may differ from the init
+    /// blob's: the encoder and decoder are then the init blob's and the roller starts from
+    /// seeded random weights.
+    #[serde(default)]
+    pub roller_hidden: Vec<u16>,
     /// Rope only: which relations the graph holds (configs written before this field: the
     /// authors' full graph).
     #[serde(default)]
@@ -1102,6 +1108,7 @@ mod tests {
             metric_weight: 0.0,
             metric_log: false,
             pair_group: 1,
+            roller_hidden: Vec::new(),
             rope_graph: RopeGraph::Full,
             average: 0.0,
         }

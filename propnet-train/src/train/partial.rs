@@ -223,6 +223,12 @@ pub fn partial_spec(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
             ))
         }
     };
+    let one = [hidden];
+    let roller: &[u16] = if cfg.roller_hidden.is_empty() {
+        &one
+    } else {
+        &cfg.roller_hidden
+    };
     Ok(ModelSpec::partial_obs(
         crate::synth::core_dims(crate::scene::Scene::Box),
         norm,
@@ -232,8 +238,19 @@ pub fn partial_spec(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
         latent,
         &shape,
         &shape,
-        &[hidden],
+        roller,
     )?)
+}
+
+/// Layers of `spec` before the roller's (the encoder's and the decoder's), and the floats
+/// of their weights (each layer `(n_in + 1) n_out`, in blob order).
+fn before_roller(spec: &ModelSpec) -> (usize, usize) {
+    let (layers, _) = spec.mlp_range(ROLLER);
+    let floats = spec.layers[..layers.min(spec.layers.len())]
+        .iter()
+        .map(|l| (l.n_in as usize + 1) * l.n_out as usize)
+        .sum();
+    (layers, floats)
 }
 
 /// The latent model's curves.
@@ -561,14 +578,29 @@ pub fn train_partial(
     let init = match (&cfg.init, &init_blob) {
         (Some(p), Some(blob)) => {
             let s = blob.model()?.spec().clone();
-            if s.kind != spec.kind || s.layers != spec.layers || s.dims != spec.dims {
+            let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
+            let (n, floats) = before_roller(&s);
+            let same_modules = s.kind == spec.kind
+                && s.dims == spec.dims
+                && s.mlps.get(..ROLLER) == spec.mlps.get(..ROLLER)
+                && s.layers[..n] == spec.layers[..n.min(spec.layers.len())];
+            if same_modules && s.layers == spec.layers {
+                Some((s, w))
+            } else if same_modules && cfg.unroll > 1 {
+                // A roller of another shape: the init blob's encoder and decoder (and its
+                // normalisation), a seeded random roller.
+                let mut fresh = spec.clone();
+                fresh.norm = s.norm.clone();
+                fresh.relations = s.relations;
+                let mut w2 = w[..floats].to_vec();
+                w2.extend_from_slice(&crate::synth::random_weights(&fresh, cfg.seed)[floats..]);
+                Some((fresh, w2))
+            } else {
                 return Err(HostError::Input(format!(
-                    "--init {}: its model is not the config's",
+                    "--init {}: its model is not the config's (only the roller may differ, with --unroll > 1)",
                     p.display()
                 )));
             }
-            let w = propnet_core::blob::parse(blob.bytes())?.weights.to_vec();
-            Some((s, w))
         }
         _ => None,
     };

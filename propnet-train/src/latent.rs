@@ -176,9 +176,130 @@ pub fn latent_ranking(
     Ok(out)
 }
 
+/// The latent MPC's scan (`LatentPlanConfig::scan`, the default box planner) with the
+/// ground truth as its model: each tick of episode `ep`, the cheapest of the shifted plan and
+/// `scan` constant velocities (the midpoints of `scan` equal bins of the scene's range), each
+/// candidate pushed to the episode's end by the simulator (from the episode's pile, after the
+/// pushes already made), and ranked by `cost` of its final visible boxes; the plan starts at
+/// `guess`. Returns the final Chamfer distance to the goal. With the Chamfer distance to the
+/// goal as `cost`, the scan planner's ceiling; with a latent model's distance to the goal's
+/// latent, what that latent distance costs it when the predictions are exact.
+pub fn truth_scan(
+    ep: &boxes::Episode,
+    scan: usize,
+    guess: f32,
+    cost: &mut dyn FnMut(&[[f32; 6]]) -> Result<f64>,
+) -> Result<f64> {
+    let range = BoxParams::default().xdot;
+    let goal = ep.goal_visible();
+    let pushes = ep.steps.saturating_sub(1);
+    // The final visible boxes after the first still step and `pushes` (clamped to the range).
+    let push = |pushes: &[f32]| -> Vec<[f32; 6]> {
+        let (mut s, _) = pile(ep.seed, ep.index);
+        let mut st = s.step(0.0);
+        for &v in pushes {
+            st = s.step(v.max(range[0]).min(range[1]));
+        }
+        visible_states(&st, &s.visible(&st))
+    };
+    let mut done: Vec<f32> = Vec::with_capacity(pushes);
+    let mut plan = vec![guess; pushes];
+    for t in 0..pushes {
+        let rest = pushes - t;
+        let mut run = done.clone();
+        run.extend_from_slice(&plan[..rest]);
+        let mut best = (cost(&push(&run))?, plan[..rest].to_vec());
+        for j in 0..scan {
+            let v = range[0] + (j as f32 + 0.5) / scan as f32 * (range[1] - range[0]);
+            run.truncate(t);
+            run.resize(pushes, v);
+            let c = cost(&push(&run))?;
+            if c < best.0 {
+                best = (c, vec![v; rest]);
+            }
+        }
+        done.push(best.1[0]);
+        // Shifted as the planner's: the last entry repeats.
+        plan = best.1;
+        plan.remove(0);
+        if let Some(&last) = plan.last() {
+            plan.push(last);
+        }
+    }
+    Ok(chamfer(&push(&done), &goal))
+}
+
+/// [`truth_scan`] ranked by `model`'s squared latent distance to the goal's latent (the
+/// latent MPC's cost) on the true piles.
+pub fn truth_scan_latent(
+    model: &Model<'_>,
+    ep: &boxes::Episode,
+    scan: usize,
+    guess: f32,
+) -> Result<f64> {
+    if model.kind() != ModelKind::PartialObs {
+        return Err(HostError::Input(
+            "the latent ranking needs a box latent model".into(),
+        ));
+    }
+    let mut ws = boxed_workspace::<BOX_N, BOX_R, BOX_F>();
+    let mut engine = Engine::new(model.clone(), &mut ws)?;
+    let zg = {
+        let g = boxes::graph(&ep.goal_visible())?;
+        engine.encode(&g)?.latent.to_vec()
+    };
+    truth_scan(ep, scan, guess, &mut |vis| {
+        let g = boxes::graph(vis)?;
+        let z = engine.encode(&g)?.latent;
+        Ok(z.iter()
+            .zip(&zg)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum())
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// With the exact model and the Chamfer distance as the cost, the scan never ends farther
+    /// from the goal than its first choice: every tick keeps the previous plan among its
+    /// candidates, so the final distance is at most that of each constant push and of the
+    /// first guess over the whole episode, and it beats holding still.
+    #[test]
+    fn the_true_scan_ends_no_farther_than_any_of_its_first_candidates() {
+        let ep = boxes::episode(7, 1);
+        let goal = ep.goal_visible();
+        let range = BoxParams::default().xdot;
+        let whole = |v: f32| {
+            let (mut s, _) = pile(ep.seed, ep.index);
+            let mut st = s.step(0.0);
+            for _ in 1..ep.steps {
+                st = s.step(v);
+            }
+            chamfer(&visible_states(&st, &s.visible(&st)), &goal)
+        };
+        let scan = 4;
+        let guess = -250.0;
+        let mut evaluated = 0usize;
+        let got = truth_scan(&ep, scan, guess, &mut |vis| {
+            evaluated += 1;
+            Ok(chamfer(vis, &goal))
+        })
+        .unwrap();
+        assert_eq!(evaluated, (ep.steps - 1) * (scan + 1));
+        let mut first = whole(guess);
+        for j in 0..scan {
+            let v = range[0] + (j as f32 + 0.5) / scan as f32 * (range[1] - range[0]);
+            first = first.min(whole(v));
+        }
+        assert!(got <= first + 1e-9, "{got} > {first}");
+        assert!(
+            got < whole(0.0),
+            "{got} against holding still {}",
+            whole(0.0)
+        );
+    }
 
     #[test]
     fn spearman_is_one_for_the_same_order_and_minus_one_for_the_reverse() {

@@ -37,6 +37,7 @@ enum Cmd {
     Demo(cli::demo::Args),
     Control(cli::control::Args),
     BoxLatent(cli::box_latent::Args),
+    BoxCeiling(cli::box_ceiling::Args),
     Curve(cli::curve::Args),
     Ppo(cli::ppo::Args),
 }
@@ -60,6 +61,7 @@ fn run(cli: Cli) -> Result<(), HostError> {
         Cmd::Demo(a) => cli::demo::run(a),
         Cmd::Control(a) => cli::control::run(a),
         Cmd::BoxLatent(a) => cli::box_latent::run(a),
+        Cmd::BoxCeiling(a) => cli::box_ceiling::run(a),
         Cmd::Curve(a) => cli::curve::run(a),
         Cmd::Ppo(a) => cli::ppo::run(a),
     }

@@ -1,6 +1,7 @@
 //! The subcommands of `propnet`, one file each: its arguments (`Args`) and its `run`.
 
 pub mod average;
+pub mod box_ceiling;
 pub mod box_latent;
 pub mod check_reference;
 pub mod control;

@@ -65,6 +65,7 @@ fn tiny(scene: Scene, data: &std::path::Path) -> TrainConfig {
         metric_log: false,
         pair_group: 1,
         roller_hidden: Vec::new(),
+        roller_identity: false,
         rope_graph: RopeGraph::Full,
         average: 0.0,
     }

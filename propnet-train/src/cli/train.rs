@@ -89,6 +89,11 @@ pub struct Args {
     /// the init blob's: its encoder and decoder are kept and the roller starts afresh.
     #[arg(long, value_delimiter = ',')]
     pub roller_hidden: Vec<u16>,
+    /// Box: a roller that starts afresh (--roller-hidden) starts as the identity on its
+    /// newest latent (ReLU pairs carry z and -z through the first 2 Z units of each hidden
+    /// layer), so that training learns the latent's change; hidden widths at least 2 Z.
+    #[arg(long)]
+    pub roller_identity: bool,
     #[command(flatten)]
     pub graph: GraphArg,
     /// Held-out fraction when there is no --valid.
@@ -138,6 +143,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         metric_log,
         pair_group,
         roller_hidden,
+        roller_identity,
         graph: GraphArg { rope_graph },
         valid_frac,
         valid_rollouts,
@@ -182,6 +188,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         metric_log,
         pair_group,
         roller_hidden,
+        roller_identity,
         rope_graph: rope_graph.unwrap_or_default(),
         average,
     };

@@ -218,6 +218,13 @@ pub struct TrainConfig {
     /// seeded random weights.
     #[serde(default)]
     pub roller_hidden: Vec<u16>,
+    /// Box only: a roller that starts afresh (see `roller_hidden`) starts as the identity on
+    /// the newest latent of its window: the first `2 Z` units of every hidden layer carry
+    /// `relu(z)` and `relu(-z)`, the output layer subtracts them, and the other units'
+    /// output weights are zero, so that training learns the change of the latent. Every
+    /// hidden width must be at least `2 Z`.
+    #[serde(default)]
+    pub roller_identity: bool,
     /// Rope only: which relations the graph holds (configs written before this field: the
     /// authors' full graph).
     #[serde(default)]
@@ -1109,6 +1116,7 @@ mod tests {
             metric_log: false,
             pair_group: 1,
             roller_hidden: Vec::new(),
+            roller_identity: false,
             rope_graph: RopeGraph::Full,
             average: 0.0,
         }

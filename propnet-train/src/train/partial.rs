@@ -242,6 +242,61 @@ pub fn partial_spec(cfg: &TrainConfig, norm: Norm) -> Result<ModelSpec> {
     )?)
 }
 
+/// Sets the roller's weights `w` (its layers of `spec`, in blob order: each layer's
+/// `(n_in, n_out)` weights row-major by input, then its bias) so that it starts as the
+/// identity on the newest latent of its window: the first `Z` units of the first hidden
+/// layer take `z_t`, the next `Z` take `-z_t` (ReLU keeps each one's positive part), every
+/// later hidden layer passes its first `2 Z` units on, and the output layer is their
+/// difference, `relu(z) - relu(-z) = z`; the other units keep their random input weights and
+/// have zero output weights.
+fn identity_roller(spec: &ModelSpec, w: &mut [f32]) -> Result<()> {
+    let (first, n) = spec.mlp_range(ROLLER);
+    let layers = &spec.layers[first..first + n];
+    let z = spec.latent_width();
+    let newest = (spec.history as usize).saturating_sub(1) * z;
+    if layers.len() < 2
+        || layers[..layers.len() - 1]
+            .iter()
+            .any(|l| (l.n_out as usize) < 2 * z)
+    {
+        return Err(HostError::Input(format!(
+            "--roller-identity: every hidden width must be at least 2 × the latent's {z}"
+        )));
+    }
+    let mut off = 0;
+    for (i, l) in layers.iter().enumerate() {
+        let (ni, no) = (l.n_in as usize, l.n_out as usize);
+        let (wl, rest) = w[off..].split_at_mut(ni * no);
+        let bias = &mut rest[..no];
+        off += ni * no + no;
+        let last = i + 1 == layers.len();
+        for k in 0..ni {
+            let row = &mut wl[k * no..(k + 1) * no];
+            if last {
+                // Output: the first Z units minus the next Z; the other units' weights 0.
+                row.iter_mut().for_each(|v| *v = 0.0);
+                if k < z {
+                    row[k] = 1.0;
+                } else if k < 2 * z {
+                    row[k - z] = -1.0;
+                }
+            } else {
+                // The first 2 Z units' input weights: ±z_t (first layer) or a pass-through.
+                for (u, v) in row.iter_mut().enumerate().take(2 * z) {
+                    *v = match (i, u < z) {
+                        (0, true) => f32::from(u8::from(k == newest + u)),
+                        (0, false) => -f32::from(u8::from(k == newest + u - z)),
+                        _ => f32::from(u8::from(k == u)),
+                    };
+                }
+            }
+        }
+        let units = if last { no } else { 2 * z };
+        bias[..units].iter_mut().for_each(|v| *v = 0.0);
+    }
+    Ok(())
+}
+
 /// Layers of `spec` before the roller's (the encoder's and the decoder's), and the floats
 /// of their weights (each layer `(n_in + 1) n_out`, in blob order).
 fn before_roller(spec: &ModelSpec) -> (usize, usize) {
@@ -594,6 +649,9 @@ pub fn train_partial(
                 fresh.relations = s.relations;
                 let mut w2 = w[..floats].to_vec();
                 w2.extend_from_slice(&crate::synth::random_weights(&fresh, cfg.seed)[floats..]);
+                if cfg.roller_identity {
+                    identity_roller(&fresh, &mut w2[floats..])?;
+                }
                 Some((fresh, w2))
             } else {
                 return Err(HostError::Input(format!(
@@ -1036,6 +1094,52 @@ impl super::epochs::Trainee for RollerTune<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `--roller-identity`: the fresh roller predicts the newest latent of its window, bit
+    /// for bit, whatever the other latents and the actions; too narrow a roller is refused.
+    #[test]
+    fn an_identity_roller_predicts_the_newest_latent() {
+        use crate::scene::Scene;
+        let dims = crate::synth::core_dims(Scene::Box);
+        let shape = propnet_core::blob::PropNetShape {
+            obj_enc: &[11, 10],
+            rel_enc: &[13, 12],
+            effect: 9,
+            predictor: &[8],
+        };
+        let z = 6;
+        let spec = |hidden: &[u16]| {
+            ModelSpec::partial_obs(
+                dims,
+                crate::synth::unit_norm(dims),
+                2,
+                1,
+                3,
+                z,
+                &shape,
+                &shape,
+                hidden,
+            )
+            .unwrap()
+        };
+        let s = spec(&[14, 12]);
+        let mut w = crate::synth::random_weights(&s, 9);
+        let (_, floats) = before_roller(&s);
+        identity_roller(&s, &mut w[floats..]).unwrap();
+        let blob = crate::blobio::encode(&s, &w).unwrap();
+        let model = blob.model().unwrap();
+        let mut ws = crate::run::boxed_workspace::<4, 16, 4096>();
+        let mut engine = propnet_core::Engine::new(model, &mut ws).unwrap();
+        let z = z as usize;
+        let latents: Vec<f32> = (0..3 * z).map(|i| (i as f32 * 0.37 - 2.9) * 1.3).collect();
+        let actions: Vec<f32> = (0..6).map(|i| 40.0 * i as f32 - 300.0).collect();
+        let out = engine.roll(&latents, &actions).unwrap();
+        assert_eq!(out, &latents[2 * z..]);
+        let narrow = spec(&[14, 11]);
+        let mut w = crate::synth::random_weights(&narrow, 9);
+        let (_, floats) = before_roller(&narrow);
+        assert!(identity_roller(&narrow, &mut w[floats..]).is_err());
+    }
 
     /// The metric loss of three pairs of 1-d latents whose distances are `d` (three
     /// disjoint pairs, so each distance is free) and whose Chamfer distances are `c`.

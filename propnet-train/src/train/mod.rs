@@ -472,9 +472,12 @@ fn rollouts_on<const N: usize, const R: usize, const F: usize>(
             .iter()
             .map(|&t| {
                 let o = (r * data.t + t) * row;
-                let init = data.states.get(o..o + row).ok_or_else(|| {
-                    HostError::Input(format!("step {t} of a {}-step rollout", data.t))
-                })?;
+                let init = (t < data.t)
+                    .then(|| data.states.get(o..o + row))
+                    .flatten()
+                    .ok_or_else(|| {
+                        HostError::Input(format!("step {t} of a {}-step rollout", data.t))
+                    })?;
                 let drive = Drive {
                     attrs: data.attrs_of(r),
                     attr_per_step: false,
@@ -1246,6 +1249,30 @@ mod tests {
             worst < 1e-4,
             "unrolled input differs from the recorded one by {worst}"
         );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// A start at or past the rollout's end is an error in its own entry (not the next
+    /// rollout's states, not a panic); the last step is a valid one-state start.
+    #[test]
+    fn rollouts_from_refuse_a_start_past_the_rollout() {
+        let (dir, path) = cradle_file("propnet-starts", 2);
+        let data = Rollouts::load(&path, Scene::Cradle).unwrap();
+        let spec = spec_for(&tiny_config(), data.norm(&[0, 1])).unwrap();
+        let blob = crate::blobio::encode(&spec, &crate::synth::random_weights(&spec, 5)).unwrap();
+        let model = blob.model().unwrap();
+        let t = data.t;
+        let out = model_rollouts_from(
+            &model,
+            &data,
+            0,
+            &[t - 1, t, t + 5],
+            3,
+            RopeGraph::default(),
+        )
+        .unwrap();
+        assert!(out[0].is_ok());
+        assert!(out[1].is_err() && out[2].is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -299,6 +299,30 @@ fn box_roller_of_another_shape_keeps_the_init_encoder() {
         .flat_map(|k| [480.0 - 5.0 * k as f32, -250.0])
         .collect();
     assert_eq!(eb.roll(&hist, &acts).unwrap().len(), za.len());
+    // Without --roller-hidden, fine-tuning keeps the init blob's roller (its shape too);
+    // --roller-identity asks for a fresh roller, so it is refused there.
+    let again = TrainConfig {
+        epochs: 1,
+        iters: 10,
+        batch: 8,
+        unroll: 8,
+        init: Some(tuned.clone()),
+        ..cfg
+    };
+    assert!(train(
+        TrainConfig {
+            roller_identity: true,
+            ..again.clone()
+        },
+        &dir.join("refused2.pnb"),
+        false,
+        false
+    )
+    .is_err());
+    let kept = dir.join("kept.pnb");
+    train(again, &kept, false, false).unwrap();
+    let c = propnet_train::blobio::AlignedBlob::read(&kept).unwrap();
+    assert_eq!(widths(&c.model().unwrap()), [(n_in, 12), (12, 10), (10, z)]);
 }
 
 /// Grouped box rollouts share their pile and push it each its own way.

@@ -85,8 +85,9 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub pair_group: usize,
     /// Box: the roller's hidden widths, comma-separated (default: one layer of the size's
-    /// width, the published 100). With --init and --unroll > 1 the roller may differ from
-    /// the init blob's: its encoder and decoder are kept and the roller starts afresh.
+    /// width, the published 100; with --init, the init blob's roller). With --init and
+    /// --unroll > 1 they may differ from the init blob's: its encoder and decoder are kept
+    /// and the roller starts afresh.
     #[arg(long, value_delimiter = ',')]
     pub roller_hidden: Vec<u16>,
     /// Box: a roller that starts afresh (--roller-hidden) starts as the identity on its

@@ -213,9 +213,9 @@ pub struct TrainConfig {
     #[serde(default = "one")]
     pub pair_group: usize,
     /// Box only: the roller's hidden widths (empty: one layer of the size's width, the
-    /// published shape). With `init` and `unroll` > 1 the roller may differ from the init
-    /// blob's: the encoder and decoder are then the init blob's and the roller starts from
-    /// seeded random weights.
+    /// published shape; with `init`, the init blob's roller). With `init` and `unroll` > 1
+    /// they may differ from the init blob's: the encoder and decoder are then the init
+    /// blob's and the roller starts from seeded random weights.
     #[serde(default)]
     pub roller_hidden: Vec<u16>,
     /// Box only: a roller that starts afresh (see `roller_hidden`) starts as the identity on

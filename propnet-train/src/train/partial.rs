@@ -639,7 +639,14 @@ pub fn train_partial(
                 && s.dims == spec.dims
                 && s.mlps.get(..ROLLER) == spec.mlps.get(..ROLLER)
                 && s.layers[..n] == spec.layers[..n.min(spec.layers.len())];
-            if same_modules && s.layers == spec.layers {
+            let keep = s.layers == spec.layers || cfg.roller_hidden.is_empty();
+            if same_modules && keep && cfg.roller_identity {
+                return Err(HostError::Input(
+                    "--roller-identity: only a roller of another shape (--roller-hidden) starts afresh".into(),
+                ));
+            }
+            if same_modules && keep {
+                // The init blob's model, its roller included (whatever its widths).
                 Some((s, w))
             } else if same_modules && cfg.unroll > 1 {
                 // A roller of another shape: the init blob's encoder and decoder (and its

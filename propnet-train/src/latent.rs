@@ -125,20 +125,22 @@ pub fn latent_ranking(
     episodes: usize,
     speeds: usize,
 ) -> Result<LatentRanking> {
-    if model.kind() != ModelKind::PartialObs {
-        return Err(HostError::Input(
-            "the latent ranking needs a box latent model".into(),
-        ));
-    }
     if speeds < 2 {
         return Err(HostError::Input("--speeds: at least 2 candidates".into()));
     }
-    let mut ws = boxed_workspace::<BOX_N, BOX_R, BOX_F>();
-    let mut engine = Engine::new(model.clone(), &mut ws)?;
-    let mut latent = |vis: &[[f32; 6]]| -> Result<Vec<f32>> {
-        let g = boxes::graph(vis)?;
-        Ok(engine.encode(&g)?.latent.to_vec())
-    };
+    with_latents(model, |latent| {
+        ranking(latent, protocol, seed, episodes, speeds)
+    })
+}
+
+/// [`latent_ranking`] with `latent` the model's encoder.
+fn ranking(
+    latent: &mut Encoder<'_>,
+    protocol: Protocol,
+    seed: u64,
+    episodes: usize,
+    speeds: usize,
+) -> Result<LatentRanking> {
     let range = BoxParams::default().xdot;
     let mut out = LatentRanking {
         spearman: Vec::new(),
@@ -154,13 +156,7 @@ pub fn latent_ranking(
         for k in 0..speeds {
             let xdot = range[0] + (range[1] - range[0]) * k as f32 / (speeds - 1) as f32;
             let vis = pushed(protocol, seed, e, k, xdot);
-            let z = latent(&vis)?;
-            let d = z
-                .iter()
-                .zip(&zg)
-                .map(|(a, b)| ((a - b) as f64).powi(2))
-                .sum::<f64>();
-            dl.push(d.sqrt());
+            dl.push(sq_distance(&latent(&vis)?, &zg).sqrt());
             dc.push(chamfer(&vis, &goal));
         }
         let argmin = |v: &[f64]| {
@@ -237,6 +233,23 @@ pub fn truth_scan_latent(
     scan: usize,
     guess: f32,
 ) -> Result<f64> {
+    with_latents(model, |latent| {
+        let zg = latent(&ep.goal_visible())?;
+        truth_scan(ep, scan, guess, &mut |vis| {
+            Ok(sq_distance(&latent(vis)?, &zg))
+        })
+    })
+}
+
+/// A box latent model's encoder: visible boxes to their latent.
+type Encoder<'a> = dyn FnMut(&[[f32; 6]]) -> Result<Vec<f32>> + 'a;
+
+/// Runs `run` with `model`'s encoder as a function from visible boxes to their latent (in
+/// memory of its own); a model that is not a box latent model is refused.
+fn with_latents<O>(
+    model: &Model<'_>,
+    run: impl FnOnce(&mut Encoder<'_>) -> Result<O>,
+) -> Result<O> {
     if model.kind() != ModelKind::PartialObs {
         return Err(HostError::Input(
             "the latent ranking needs a box latent model".into(),
@@ -244,18 +257,15 @@ pub fn truth_scan_latent(
     }
     let mut ws = boxed_workspace::<BOX_N, BOX_R, BOX_F>();
     let mut engine = Engine::new(model.clone(), &mut ws)?;
-    let zg = {
-        let g = boxes::graph(&ep.goal_visible())?;
-        engine.encode(&g)?.latent.to_vec()
-    };
-    truth_scan(ep, scan, guess, &mut |vis| {
+    run(&mut |vis| {
         let g = boxes::graph(vis)?;
-        let z = engine.encode(&g)?.latent;
-        Ok(z.iter()
-            .zip(&zg)
-            .map(|(a, b)| ((a - b) as f64).powi(2))
-            .sum())
+        Ok(engine.encode(&g)?.latent.to_vec())
     })
+}
+
+/// The squared L2 distance of two latents (the latent MPC's cost), summed in f64 in order.
+fn sq_distance(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum()
 }
 
 #[cfg(test)]

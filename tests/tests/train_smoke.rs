@@ -130,18 +130,14 @@ fn tiny_box_latent_training_learns_and_resumes() {
     assert_eq!(st2.epoch, 4, "resume continues from epoch 3");
 }
 
-/// The roller fine-tuning (`--unroll k` on a box model with `--init`): its open-loop loss
-/// falls, the encoder is the init's to the bit (the same latents), and the roller is not.
-#[test]
-fn box_roller_fine_tuning_trains_only_the_roller() {
-    use propnet_core::Engine;
+/// A scratch directory with 6 generated box rollouts of `seed`, a one-step box config on
+/// them, and `base.pnb` trained by it (the init of the roller fine-tunings below).
+fn box_base(name: &str, seed: u64) -> (Scratch, TrainConfig, std::path::PathBuf) {
     use propnet_train::dataset::generate_box;
-    use propnet_train::run::{boxed_workspace, BOX_F};
-    use propnet_train::scene::{BOX_N, BOX_R};
     let (dir, data) = scratch(
-        "propnet-smoke-roller",
+        name,
         "box.safetensors",
-        generate_box(6, 13, 1, false).unwrap(),
+        generate_box(6, seed, 1, false).unwrap(),
     );
     let base = dir.join("base.pnb");
     let cfg = TrainConfig {
@@ -155,6 +151,50 @@ fn box_roller_fine_tuning_trains_only_the_roller() {
         ..tiny(Scene::Box, &data)
     };
     train(cfg.clone(), &base, false, false).unwrap();
+    (dir, cfg, base)
+}
+
+/// Asserts that the blobs `a` and `b` encode a two-box pile to the same latent, bit for bit,
+/// and returns their rollers' predictions from a window of that latent.
+fn same_encoder_rolls(a: &std::path::Path, b: &std::path::Path) -> (Vec<f32>, Vec<f32>) {
+    use propnet_core::Engine;
+    use propnet_train::run::{boxed_workspace, BOX_F};
+    use propnet_train::scene::{BOX_N, BOX_R};
+    let (a, b) = (
+        propnet_train::blobio::AlignedBlob::read(a).unwrap(),
+        propnet_train::blobio::AlignedBlob::read(b).unwrap(),
+    );
+    let pile = [
+        [400.0, 25.0, 0.0, 0.0, 0.0, 0.0],
+        [430.0, 25.0, 0.1, 1.0, 0.0, 0.0],
+    ];
+    let g = propnet_tasks::boxes::graph(&pile).unwrap();
+    let (mut wa, mut wb) = (
+        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
+        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
+    );
+    let (mut ea, mut eb) = (
+        Engine::new(a.model().unwrap(), &mut wa).unwrap(),
+        Engine::new(b.model().unwrap(), &mut wb).unwrap(),
+    );
+    let za = ea.encode(&g).unwrap().latent.to_vec();
+    let zb = eb.encode(&g).unwrap().latent.to_vec();
+    assert_eq!(za, zb, "the encoder changed");
+    let hist: Vec<f32> = (0..5).flat_map(|_| za.iter().copied()).collect();
+    let acts: Vec<f32> = (0..5)
+        .flat_map(|k| [480.0 - 5.0 * k as f32, -250.0])
+        .collect();
+    (
+        ea.roll(&hist, &acts).unwrap().to_vec(),
+        eb.roll(&hist, &acts).unwrap().to_vec(),
+    )
+}
+
+/// The roller fine-tuning (`--unroll k` on a box model with `--init`): its open-loop loss
+/// falls, the encoder is the init's to the bit (the same latents), and the roller is not.
+#[test]
+fn box_roller_fine_tuning_trains_only_the_roller() {
+    let (dir, cfg, base) = box_base("propnet-smoke-roller", 13);
     let tuned = dir.join("tuned.pnb");
     let st = train(
         TrainConfig {
@@ -175,33 +215,7 @@ fn box_roller_fine_tuning_trains_only_the_roller() {
         last < first * 0.9,
         "open-loop loss did not fall: {first} -> {last}"
     );
-    let (a, b) = (
-        propnet_train::blobio::AlignedBlob::read(&base).unwrap(),
-        propnet_train::blobio::AlignedBlob::read(&tuned).unwrap(),
-    );
-    let (ma, mb) = (a.model().unwrap(), b.model().unwrap());
-    let pile = [
-        [400.0, 25.0, 0.0, 0.0, 0.0, 0.0],
-        [430.0, 25.0, 0.1, 1.0, 0.0, 0.0],
-    ];
-    let g = propnet_tasks::boxes::graph(&pile).unwrap();
-    let (mut wa, mut wb) = (
-        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
-        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
-    );
-    let (mut ea, mut eb) = (
-        Engine::new(ma, &mut wa).unwrap(),
-        Engine::new(mb, &mut wb).unwrap(),
-    );
-    let za = ea.encode(&g).unwrap().latent.to_vec();
-    let zb = eb.encode(&g).unwrap().latent.to_vec();
-    assert_eq!(za, zb, "the encoder changed");
-    let hist: Vec<f32> = (0..5).flat_map(|_| za.iter().copied()).collect();
-    let acts: Vec<f32> = (0..5)
-        .flat_map(|k| [480.0 - 5.0 * k as f32, -250.0])
-        .collect();
-    let ra = ea.roll(&hist, &acts).unwrap().to_vec();
-    let rb = eb.roll(&hist, &acts).unwrap().to_vec();
+    let (ra, rb) = same_encoder_rolls(&base, &tuned);
     assert_ne!(ra, rb, "the roller did not change");
 }
 
@@ -210,27 +224,7 @@ fn box_roller_fine_tuning_trains_only_the_roller() {
 /// `--unroll` such an init is refused.
 #[test]
 fn box_roller_of_another_shape_keeps_the_init_encoder() {
-    use propnet_core::Engine;
-    use propnet_train::dataset::generate_box;
-    use propnet_train::run::{boxed_workspace, BOX_F};
-    use propnet_train::scene::{BOX_N, BOX_R};
-    let (dir, data) = scratch(
-        "propnet-smoke-roller-shape",
-        "box.safetensors",
-        generate_box(6, 17, 1, false).unwrap(),
-    );
-    let base = dir.join("base.pnb");
-    let cfg = TrainConfig {
-        valid_frac: 0.2,
-        valid_rollouts: 1,
-        epochs: 1,
-        iters: 20,
-        batch: 4,
-        focus: 0.0,
-        unroll: 1,
-        ..tiny(Scene::Box, &data)
-    };
-    train(cfg.clone(), &base, false, false).unwrap();
+    let (dir, cfg, base) = box_base("propnet-smoke-roller-shape", 17);
     let wide = TrainConfig {
         epochs: 3,
         iters: 40,
@@ -260,45 +254,25 @@ fn box_roller_of_another_shape_keeps_the_init_encoder() {
         last < first * 0.9,
         "open-loop loss did not fall: {first} -> {last}"
     );
-    let (a, b) = (
-        propnet_train::blobio::AlignedBlob::read(&base).unwrap(),
-        propnet_train::blobio::AlignedBlob::read(&tuned).unwrap(),
-    );
-    let (ma, mb) = (a.model().unwrap(), b.model().unwrap());
-    let widths = |m: &propnet_core::Model<'_>| {
+    let widths = |p: &std::path::Path| {
+        let blob = propnet_train::blobio::AlignedBlob::read(p).unwrap();
+        let m = blob.model().unwrap();
         let (start, n) = m.spec().mlp_range(10);
-        m.spec().layers[start..start + n]
+        let w = m.spec().layers[start..start + n]
             .iter()
             .map(|l| (l.n_in, l.n_out))
-            .collect::<Vec<_>>()
+            .collect::<Vec<_>>();
+        (w, m.spec().latent_width() as u16)
     };
-    let z = ma.spec().latent_width() as u16;
-    let n_in = widths(&ma)[0].0;
-    assert_eq!(widths(&mb), [(n_in, 12), (12, 10), (10, z)]);
-    let pile = [
-        [400.0, 25.0, 0.0, 0.0, 0.0, 0.0],
-        [430.0, 25.0, 0.1, 1.0, 0.0, 0.0],
-    ];
-    let g = propnet_tasks::boxes::graph(&pile).unwrap();
-    let (mut wa, mut wb) = (
-        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
-        boxed_workspace::<BOX_N, BOX_R, BOX_F>(),
-    );
-    let (mut ea, mut eb) = (
-        Engine::new(ma, &mut wa).unwrap(),
-        Engine::new(mb, &mut wb).unwrap(),
-    );
-    let za = ea.encode(&g).unwrap().latent.to_vec();
+    let (wa, z) = widths(&base);
+    let n_in = wa[0].0;
+    assert_eq!(widths(&tuned).0, [(n_in, 12), (12, 10), (10, z)]);
+    let (_, rb) = same_encoder_rolls(&base, &tuned);
     assert_eq!(
-        za,
-        eb.encode(&g).unwrap().latent.to_vec(),
-        "the encoder changed"
+        rb.len(),
+        usize::from(z),
+        "the roller's output is not a latent"
     );
-    let hist: Vec<f32> = (0..5).flat_map(|_| za.iter().copied()).collect();
-    let acts: Vec<f32> = (0..5)
-        .flat_map(|k| [480.0 - 5.0 * k as f32, -250.0])
-        .collect();
-    assert_eq!(eb.roll(&hist, &acts).unwrap().len(), za.len());
     // Without --roller-hidden, fine-tuning keeps the init blob's roller (its shape too);
     // --roller-identity asks for a fresh roller, so it is refused there.
     let again = TrainConfig {
@@ -321,8 +295,7 @@ fn box_roller_of_another_shape_keeps_the_init_encoder() {
     .is_err());
     let kept = dir.join("kept.pnb");
     train(again, &kept, false, false).unwrap();
-    let c = propnet_train::blobio::AlignedBlob::read(&kept).unwrap();
-    assert_eq!(widths(&c.model().unwrap()), [(n_in, 12), (12, 10), (10, z)]);
+    assert_eq!(widths(&kept).0, [(n_in, 12), (12, 10), (10, z)]);
 }
 
 /// Grouped box rollouts share their pile and push it each its own way.

@@ -10,39 +10,29 @@ use super::prelude::*;
 /// aside); a constant push at the goal's own mean speed (under `--protocol authors`, the
 /// mean of its random pushes). Each candidate re-simulates the episode from its pile, so an
 /// episode of the authors' protocol takes seconds per row; the episodes run on every core.
+/// The plan starts at the protocol's first guess (-250 ours, -600 the authors').
 #[derive(clap::Args)]
 pub struct Args {
-    /// Models as LABEL=PATH (repeatable; box latent models).
-    #[arg(long = "model")]
-    pub models: Vec<String>,
-    /// Episodes.
-    #[arg(long, default_value_t = 20)]
-    pub episodes: usize,
+    #[command(flatten)]
+    pub on: super::box_latent::BoxEpisodes,
     /// Constant velocities per tick (as `propnet control --scan`).
     #[arg(long, default_value_t = 12)]
     pub scan: usize,
-    /// Seed of the episodes.
-    #[arg(long, default_value_t = 2019)]
-    pub seed: u64,
-    /// The episodes' protocol (as `propnet control --task box`); the plan starts at its
-    /// first guess (-250 ours, -600 the authors').
-    #[arg(long, value_enum, default_value_t = super::control::ProtocolArg::Ours)]
-    pub protocol: super::control::ProtocolArg,
-    /// End with one JSON line.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// Runs `propnet box-ceiling`.
 pub fn run(args: Args) -> Result<(), HostError> {
     use propnet_tasks::boxes::{self, Constant, Protocol};
     let Args {
-        models,
-        episodes,
+        on:
+            super::box_latent::BoxEpisodes {
+                models,
+                episodes,
+                seed,
+                protocol,
+                json,
+            },
         scan,
-        seed,
-        protocol,
-        json,
     } = args;
     let protocol = protocol.boxes();
     let guess = match protocol {

@@ -11,15 +11,23 @@ use super::prelude::*;
 /// the latent-nearest candidate beside the best one's.
 #[derive(clap::Args)]
 pub struct Args {
+    #[command(flatten)]
+    pub on: BoxEpisodes,
+    /// Candidate velocities per episode.
+    #[arg(long, default_value_t = 12)]
+    pub speeds: usize,
+}
+
+/// The latent models and the episodes the box diagnostics (`box-latent`, `box-ceiling`)
+/// run on, and their output.
+#[derive(clap::Args)]
+pub struct BoxEpisodes {
     /// Models as LABEL=PATH (repeatable); default: the shipped box PropNet and IN models.
     #[arg(long = "model")]
     pub models: Vec<String>,
     /// Episodes.
     #[arg(long, default_value_t = 20)]
     pub episodes: usize,
-    /// Candidate velocities per episode.
-    #[arg(long, default_value_t = 12)]
-    pub speeds: usize,
     /// Seed of the episodes.
     #[arg(long, default_value_t = 2019)]
     pub seed: u64,
@@ -34,12 +42,15 @@ pub struct Args {
 /// Runs `propnet box-latent`.
 pub fn run(args: Args) -> Result<(), HostError> {
     let Args {
-        models,
-        episodes,
+        on:
+            BoxEpisodes {
+                models,
+                episodes,
+                seed,
+                protocol,
+                json,
+            },
         speeds,
-        seed,
-        protocol,
-        json,
     } = args;
     let protocol = protocol.boxes();
     let models = parse_models(&models, TaskArg::Box)?;

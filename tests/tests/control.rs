@@ -852,3 +852,110 @@ fn box_mpc_episodes_become_a_dataset_of_the_pushes_the_planner_sent() {
     };
     assert!(box_mpc_dataset(&ours, &blob, false).is_err());
 }
+
+/// The velocities a box controller sends over an episode, and its outcome.
+fn box_pushes(
+    ep: &propnet_tasks::boxes::Episode,
+    ctl: &mut dyn propnet_tasks::boxes::BoxController,
+) -> (Vec<f32>, f64) {
+    struct Log<'c>(&'c mut dyn propnet_tasks::boxes::BoxController, Vec<f32>);
+    impl propnet_tasks::boxes::BoxController for Log<'_> {
+        fn act(
+            &mut self,
+            t: usize,
+            states: &[[f32; 6]],
+            vis: &[bool],
+            action: [f32; 2],
+        ) -> Result<f32, propnet_core::Error> {
+            let v = self.0.act(t, states, vis, action)?;
+            self.1.push(v);
+            Ok(v)
+        }
+    }
+    let mut log = Log(ctl, Vec::new());
+    let out = propnet_tasks::boxes::run_episode(ep, &mut log).unwrap();
+    (log.1, out.chamfer)
+}
+
+type Ws = Workspace<
+    { propnet_tasks::boxes::N },
+    { propnet_tasks::boxes::R },
+    { propnet_tasks::boxes::F },
+>;
+type Lp = propnet_core::control::LatentPlanner<
+    { propnet_tasks::boxes::Z },
+    { propnet_tasks::boxes::H },
+    { propnet_tasks::boxes::EPISODE },
+>;
+type Blob = propnet_train::blobio::AlignedBlob;
+
+/// One box MPC per blob, each in its own memory of `mem`.
+fn box_mpcs<'b, 'w>(
+    blobs: &[&'b Blob],
+    mem: &'w mut [(Box<Ws>, Box<Lp>)],
+    goal: &[[f32; 6]],
+    settings: &propnet_tasks::boxes::MpcSettings,
+) -> Vec<propnet_tasks::boxes::BoxMpc<'b, 'w>> {
+    blobs
+        .iter()
+        .zip(mem.iter_mut())
+        .map(|(b, (ws, lp))| {
+            propnet_tasks::boxes::BoxMpc::new(
+                b.model().unwrap(),
+                (&mut **ws, &mut **lp),
+                goal,
+                settings,
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
+/// The ensemble MPC scores each candidate by the sum of its members' log costs: one model
+/// taken twice plans exactly as that model's own MPC (doubling is exact, so the order of the
+/// candidates is the same), two models plan otherwise than either alone, and an empty
+/// ensemble or one with Adam steps is refused.
+#[test]
+fn box_ensemble_scores_candidates_by_every_member() {
+    use propnet_tasks::boxes::{self, BoxEnsemble, BoxMpc, MpcSettings, Protocol};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let read = |f: &str| propnet_train::blobio::AlignedBlob::read(&root.join(f)).unwrap();
+    let (pn, inn) = (read("models/box-propnet.pnb"), read("models/box-in.pnb"));
+    let ep = boxes::episode_of(Protocol::Ours, 5, 0);
+    let goal = ep.goal_visible();
+    let settings = MpcSettings::default();
+    let mems = |k: usize| -> Vec<(Box<Ws>, Box<Lp>)> {
+        (0..k)
+            .map(|_| (Box::new(Ws::new()), Box::new(Lp::new())))
+            .collect()
+    };
+    let (p, i) = (&pn, &inn);
+    let mut m1 = mems(1);
+    let alone = box_pushes(
+        &ep,
+        &mut box_mpcs(&[p], &mut m1, &goal, &settings).pop().unwrap(),
+    );
+    let mut m2 = mems(2);
+    let mut twice = box_mpcs(&[p, p], &mut m2, &goal, &settings);
+    let same = box_pushes(&ep, &mut BoxEnsemble::new(&mut twice).unwrap());
+    assert_eq!(same, alone);
+    let mut m3 = mems(1);
+    let in_alone = box_pushes(
+        &ep,
+        &mut box_mpcs(&[i], &mut m3, &goal, &settings).pop().unwrap(),
+    );
+    let mut m4 = mems(2);
+    let mut both = box_mpcs(&[p, i], &mut m4, &goal, &settings);
+    let mixed = box_pushes(&ep, &mut BoxEnsemble::new(&mut both).unwrap());
+    assert!(mixed.0 != alone.0 && mixed.0 != in_alone.0);
+    assert!(mixed.0.iter().all(|v| (-600.0..=100.0).contains(v)));
+    assert!(BoxEnsemble::<{ boxes::EPISODE }>::new(&mut []).is_err());
+    let adam = MpcSettings {
+        iters: 2,
+        ..MpcSettings::default()
+    };
+    let mut m5 = mems(1);
+    let (ws, lp) = &mut m5[0];
+    let mut one = [BoxMpc::new(pn.model().unwrap(), (&mut **ws, &mut **lp), &goal, &adam).unwrap()];
+    assert!(BoxEnsemble::new(&mut one).is_err());
+}

@@ -487,14 +487,7 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
         let mut best = self.cost(engine, goal, cfg)?;
         self.best = self.plan;
         for j in 0..cfg.scan {
-            let f = (j as f32 + 0.5) / cfg.scan as f32;
-            for row in self.plan.iter_mut() {
-                for (k, a) in row.iter_mut().enumerate() {
-                    if cfg.controlled[k] {
-                        *a = cfg.lo[k] + f * (cfg.hi[k] - cfg.lo[k]);
-                    }
-                }
-            }
+            self.set_scan_candidate(cfg, j);
             let c = self.cost(engine, goal, cfg)?;
             if c < best {
                 best = c;
@@ -503,6 +496,24 @@ impl<const Z: usize, const H: usize, const T: usize> LatentPlanner<Z, H, T> {
         }
         self.plan = self.best;
         Ok(())
+    }
+
+    /// Sets the plan to constant candidate `j` of [`LatentPlanConfig::scan`]: every
+    /// controlled component, at every step, at the fraction `(j + 1/2) / scan` of its range
+    /// (the others keep their values; an integrated one follows at the next
+    /// [`LatentPlanner::cost`]). A `j` outside `0..scan` leaves the plan as it is.
+    pub fn set_scan_candidate(&mut self, cfg: &LatentPlanConfig, j: usize) {
+        if j >= cfg.scan {
+            return;
+        }
+        let f = (j as f32 + 0.5) / cfg.scan as f32;
+        for row in self.plan.iter_mut() {
+            for (k, a) in row.iter_mut().enumerate() {
+                if cfg.controlled[k] {
+                    *a = cfg.lo[k] + f * (cfg.hi[k] - cfg.lo[k]);
+                }
+            }
+        }
     }
 
     /// Keeps the controlled components within the bounds (max then min: NaN bounds or

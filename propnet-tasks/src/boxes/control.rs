@@ -158,6 +158,113 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
     }
 }
 
+/// The latent MPC over an ensemble of latent models, each a [`BoxMpc`] in memory the caller
+/// owns. Every member encodes the observations into its own latent space and window; each
+/// tick the scan's candidates (the shared warm-started plan and the constant velocities of
+/// [`MpcSettings::scan`]) are scored by the sum over the members of the logarithm of each
+/// member's cost, that is by the product of their costs, in which each member's latent scale
+/// cancels out; the cheapest becomes every member's plan (ties keep the earlier candidate, as
+/// [`LatentPlanner::optimize`]'s scan does). The members' errors are partly independent, and
+/// a candidate must be near the goal in every member's latent to win. There are no Adam
+/// steps: members made with `iters > 0` are refused.
+pub struct BoxEnsemble<'m, 'b, 'w, const T: usize = EPISODE> {
+    members: &'m mut [BoxMpc<'b, 'w, T>],
+    cand: [[f32; MAX_ACTION]; T],
+    best: [[f32; MAX_ACTION]; T],
+}
+
+impl<'m, 'b, 'w, const T: usize> BoxEnsemble<'m, 'b, 'w, T> {
+    /// The ensemble of `members` (at least one; each made towards the same goal pile, with
+    /// the same settings, no Adam iterations and a scan).
+    pub fn new(members: &'m mut [BoxMpc<'b, 'w, T>]) -> Result<Self, Error> {
+        let Some(first) = members.first() else {
+            return Err(Error::CallParameter {
+                what: "an ensemble needs at least one member",
+            });
+        };
+        let (scan, guess) = (first.cfg.scan, first.planner.plan()[0][1]);
+        if members
+            .iter()
+            .any(|m| m.cfg.iters != 0 || m.cfg.scan != scan || m.planner.plan()[0][1] != guess)
+            || scan == 0
+        {
+            return Err(Error::CallParameter {
+                what: "ensemble members: one scan and first guess, no Adam iterations",
+            });
+        }
+        Ok(Self {
+            members,
+            cand: [[0.0; MAX_ACTION]; T],
+            best: [[0.0; MAX_ACTION]; T],
+        })
+    }
+
+    /// Observes step `t` in every member ([`BoxMpc::observe`]).
+    pub fn observe(&mut self, visible: &[[f32; 6]], action: [f32; 2]) -> Result<(), Error> {
+        self.members
+            .iter_mut()
+            .try_for_each(|m| m.observe(visible, action))
+    }
+
+    /// Plans at step `t` (after observing it) and returns the pusher velocity for step
+    /// `t + 1`, as [`BoxMpc::plan`] does with the ensemble's score.
+    pub fn plan(&mut self, t: usize) -> Result<f32, Error> {
+        for m in self.members.iter_mut() {
+            if t > 0 {
+                m.planner.shift();
+            }
+        }
+        let remaining = T.saturating_sub(t + 1);
+        let first = &self.members[0];
+        if !first.planner.ready() || remaining == 0 {
+            return Ok(first.planner.first_action()[1]);
+        }
+        let cfg = LatentPlanConfig {
+            terminal: remaining,
+            ..first.cfg.clone()
+        };
+        // Candidate 0 is the warm-started plan (every member holds the same one).
+        self.cand = *first.planner.plan();
+        let mut best = f32::INFINITY;
+        for j in 0..=cfg.scan {
+            let mut score = 0.0;
+            for m in self.members.iter_mut() {
+                *m.planner.plan_mut() = self.cand;
+                if j > 0 {
+                    m.planner.set_scan_candidate(&cfg, j - 1);
+                }
+                let c = m.planner.cost(&mut m.engine, &m.goal, &cfg)?;
+                score += libm::logf(c.max(f32::MIN_POSITIVE));
+            }
+            if score < best {
+                best = score;
+                // The plan as the last member's cost integrated it.
+                if let Some(m) = self.members.last() {
+                    self.best = *m.planner.plan();
+                }
+            }
+        }
+        for m in self.members.iter_mut() {
+            *m.planner.plan_mut() = self.best;
+        }
+        Ok(self.best[0][1])
+    }
+}
+
+impl<const T: usize> BoxController for BoxEnsemble<'_, '_, '_, T> {
+    fn act(
+        &mut self,
+        t: usize,
+        states: &[[f32; 6]],
+        vis: &[bool],
+        action: [f32; 2],
+    ) -> Result<f32, Error> {
+        let (rows, n) = super::visible_rows(states, vis);
+        self.observe(&rows[..n], action)?;
+        self.plan(t)
+    }
+}
+
 /// Encodes visible boxes into a latent of width [`Z`].
 fn encode(engine: &mut Engine<'_, '_, N, R, F>, visible: &[[f32; 6]]) -> Result<[f32; Z], Error> {
     let g = graph(visible)?;

@@ -15,7 +15,9 @@ pub mod episode;
 #[cfg(feature = "std")]
 pub mod sim;
 
-pub use control::{BoxController, BoxMpc, BoxPolicy, Constant, MpcMemory, MpcSettings};
+pub use control::{
+    BoxController, BoxEnsemble, BoxMpc, BoxPolicy, Constant, MpcMemory, MpcSettings,
+};
 #[cfg(feature = "std")]
 pub use episode::{
     episode, episode_of, pile, run_episode, visible_states, Episode, Outcome, Protocol,

@@ -9,7 +9,10 @@ pub struct Args {
     /// Task.
     #[arg(long, value_enum)]
     pub task: TaskArg,
-    /// Models as LABEL=PATH (repeatable); default: the shipped PropNet and IN models.
+    /// Models as LABEL=PATH (repeatable); default: the shipped PropNet and IN models. Rope
+    /// and box: a `.json` PATH is a policy of `propnet ppo`; box: PATH+PATH+... is the MPC
+    /// over the ensemble of those models (each candidate scored by the product of their
+    /// costs, `boxes::BoxEnsemble`; the scan alone, no Adam iterations).
     #[arg(long = "model")]
     pub models: Vec<String>,
     /// Number of targets (cradle).

@@ -202,10 +202,15 @@ enum Learned {
     Mpc(crate::blobio::AlignedBlob),
     /// The policy's mean action.
     Drl(crate::ppo::Policy),
+    /// The box MPC over an ensemble of these models (`PATH+PATH+...`, [`boxes::BoxEnsemble`]).
+    Ensemble(Vec<crate::blobio::AlignedBlob>),
 }
 
+/// Why a rope or cradle command refuses `PATH+PATH`.
+const ENSEMBLE_BOX_ONLY: &str = "an ensemble of models (PATH+PATH) is for the box task only";
+
 /// Reads each `(label, path)`: a `.json` file as a policy (which must be of one of
-/// `tasks`), anything else as a blob.
+/// `tasks`), blobs joined by `+` as an ensemble (box tasks only), anything else as a blob.
 fn read_learned(
     models: &[(String, std::path::PathBuf)],
     tasks: &[crate::ppo::Task],
@@ -226,6 +231,16 @@ fn read_learned(
                     )));
                 }
                 Ok((l.clone(), Learned::Drl(policy)))
+            } else if let Some(parts) = p.to_str().filter(|s| s.contains('+')) {
+                use crate::ppo::Task::{BoxAuthors, BoxOurs};
+                if !tasks.iter().any(|t| matches!(t, BoxAuthors | BoxOurs)) {
+                    return Err(HostError::Input(format!("{parts}: {ENSEMBLE_BOX_ONLY}")));
+                }
+                let blobs = parts
+                    .split('+')
+                    .map(|q| crate::blobio::AlignedBlob::read(std::path::Path::new(q)))
+                    .collect::<Result<Vec<_>>>()?;
+                Ok((l.clone(), Learned::Ensemble(blobs)))
             } else {
                 Ok((
                     l.clone(),
@@ -705,6 +720,7 @@ fn rope_controller_id(ctl: Option<&Learned>, pd: (f32, f32)) -> Result<String> {
             format!("DRL {}", crate::report::sha256_hex(&json))
         }
         Some(Learned::Mpc(blob)) => format!("MPC {}", crate::report::sha256_hex(blob.bytes())),
+        Some(Learned::Ensemble(_)) => return Err(HostError::Input(ENSEMBLE_BOX_ONLY.into())),
     })
 }
 
@@ -770,6 +786,7 @@ fn rope_condition(
                 };
                 (run_episode(&ep, &mut c, fr)?, None)
             }
+            Some(Learned::Ensemble(_)) => return Err(HostError::Input(ENSEMBLE_BOX_ONLY.into())),
             Some(Learned::Mpc(blob)) => {
                 let settings = MpcSettings {
                     radius_scale: cond.1,
@@ -1204,6 +1221,45 @@ fn mpc_episode<const T: usize>(
     })
 }
 
+/// One episode of `T` steps under the latent MPC over the ensemble of `blobs`
+/// ([`boxes::BoxEnsemble`]), each member in memory of its own: the outcome, the planning
+/// time (s) and the ticks.
+fn ensemble_episode<const T: usize>(
+    blobs: &[crate::blobio::AlignedBlob],
+    ep: &boxes::Episode,
+    settings: &BoxSettings,
+) -> Result<(boxes::Outcome, f64, usize)> {
+    let mut mems: Vec<_> = blobs
+        .iter()
+        .map(|_| {
+            (
+                boxed_workspace::<{ boxes::N }, { boxes::R }, { boxes::F }>(),
+                Box::new(LatentPlanner::<{ boxes::Z }, { boxes::H }, T>::new()),
+            )
+        })
+        .collect();
+    let goal = ep.goal_visible();
+    let mut members = blobs
+        .iter()
+        .zip(mems.iter_mut())
+        .map(|(b, (ws, planner))| {
+            Ok(BoxMpc::<T>::new(
+                b.model()?,
+                (&mut **ws, &mut **planner),
+                &goal,
+                settings,
+            )?)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut timed = Timed {
+        inner: boxes::BoxEnsemble::new(&mut members)?,
+        seconds: 0.0,
+        ticks: 0,
+    };
+    let out = boxes::run_episode(ep, &mut timed)?;
+    Ok((out, timed.seconds, timed.ticks))
+}
+
 /// One controller's outcomes over the episodes, and its mean planning time per tick (s).
 fn box_runs(
     ctl: Option<&Learned>,
@@ -1231,6 +1287,19 @@ fn box_runs(
                 let out = boxes::run_episode(ep, &mut timed)?;
                 time += timed.seconds;
                 ticks += timed.ticks;
+                out
+            }
+            Some(Learned::Ensemble(blobs)) => {
+                let (out, seconds, n) = match task.protocol {
+                    boxes::Protocol::Ours => {
+                        ensemble_episode::<{ boxes::EPISODE }>(blobs, ep, &task.mpc)?
+                    }
+                    boxes::Protocol::Authors => {
+                        ensemble_episode::<{ boxes::AUTHORS_EPISODE }>(blobs, ep, &task.mpc)?
+                    }
+                };
+                time += seconds;
+                ticks += n;
                 out
             }
             Some(Learned::Mpc(b)) => {
@@ -1337,7 +1406,7 @@ pub fn box_report(
                 "chamfer": runs.iter().map(|r| r.chamfer).collect::<Vec<_>>(),
             }),
         );
-        if matches!(ctl, Some(Learned::Mpc(_))) && gif_run.is_none() {
+        if matches!(ctl, Some(Learned::Mpc(_) | Learned::Ensemble(_))) && gif_run.is_none() {
             gif_run = runs.into_iter().next();
         }
     }

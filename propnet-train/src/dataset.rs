@@ -355,6 +355,9 @@ const GROUP_PUSH_SALT: u64 = 0x9B0C_5EED;
 /// Half range of the per-step pusher velocity around a grouped rollout's own mean.
 const GROUP_SPREAD: f32 = 350.0;
 
+/// Salt of the push streams of box rollouts with held velocities.
+const HOLD_PUSH_SALT: u64 = 0x40_1D5E_ED;
+
 /// One box rollout: states `(T, boxes, 6)`, actions `(T, 1, 2)` = pusher `[x, xdot]`,
 /// visibility `(T, boxes)`, in the `box_train` layout. With `group` ≤ 1, the pile and the
 /// velocities (U over the scene's range, per step) of rollout `i` come from one stream, as
@@ -362,33 +365,47 @@ const GROUP_SPREAD: f32 = 350.0;
 /// and each pushes it its own way: velocities U(c - 350, c + 350) per step, clamped to the
 /// scene's range, about a mean c drawn per rollout from the range's first 93 % (from
 /// pushing little to pushing at full speed), so that the piles a planner compares, one
-/// start pushed differently, are in the data.
+/// start pushed differently, are in the data. With `hold` > 0 the velocities are instead
+/// held over segments of U{1, ..., 2 hold} steps, each segment's U over the scene's range
+/// (from a stream of the rollout's own; the pile as without it): the piecewise-constant
+/// pushes the scan MPC sends, and the constant ones it predicts.
 pub fn box_rollout(
     params: BoxParams,
     seed: u64,
     i: usize,
     steps: usize,
     group: usize,
+    hold: usize,
 ) -> (Vec<f32>, Vec<f32>, Vec<u8>) {
     let grouped = group > 1;
     let mut rng = Rng::for_rollout(seed, (if grouped { i / group } else { i }) as u64);
     let mut scene = BoxScene::random(params, &mut rng);
     let (lo, hi) = (params.xdot[0], params.xdot[1]);
-    let mut push = if grouped {
+    let mut push = if hold > 0 {
+        Rng::for_rollout(seed ^ HOLD_PUSH_SALT, i as u64)
+    } else if grouped {
         Rng::for_rollout(seed ^ GROUP_PUSH_SALT, i as u64)
     } else {
         rng
     };
     // Drawn only for a grouped rollout: an ungrouped one's stream is `box_train`'s.
-    let mean = if grouped {
+    let mean = if grouped && hold == 0 {
         lo + 0.93 * (hi - lo) * push.uniform_f32(0.0, 1.0)
     } else {
         0.0
     };
     let (mut st, mut ac, mut vis) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut held, mut left) = (0.0, 0usize);
     for t in 0..steps {
         let xdot = if t == 0 {
             0.0
+        } else if hold > 0 {
+            if left == 0 {
+                held = push.uniform_f32(lo, hi);
+                left = 1 + push.below(2 * hold);
+            }
+            left -= 1;
+            held
         } else if grouped {
             push.uniform_f32(mean - GROUP_SPREAD, mean + GROUP_SPREAD)
                 .clamp(lo, hi)
@@ -406,17 +423,19 @@ pub fn box_rollout(
 }
 
 /// Generates `rollouts` box-pushing rollouts in the `box_train` layout, in groups of
-/// `group` sharing a pile ([`box_rollout`]).
+/// `group` sharing a pile, with velocities held over segments of about `hold` steps if
+/// `hold` > 0 ([`box_rollout`]).
 pub fn generate_box(
     rollouts: usize,
     seed: u64,
     group: usize,
+    hold: usize,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
     let params = BoxParams::default();
     let bar = crate::progress::bar(rollouts as u64, "box rollouts", progress);
     let res = parallel_map(rollouts, &bar, |i| {
-        box_rollout(params, seed, i, BOX_STEPS, group)
+        box_rollout(params, seed, i, BOX_STEPS, group, hold)
     });
     bar.finish_and_clear();
     Ok(box_tensors(res, params.boxes))
@@ -445,7 +464,8 @@ pub fn box_tensors(
 /// Generates a dataset of `scene`; `rope_starts` (rope only) is a dataset whose first
 /// states (of its rollouts `start_skip..start_skip + start_limit`, to the end without a
 /// limit) the rollouts start from ([`generate_rope`]); `box_group` (box only) the rollouts
-/// per shared pile ([`box_rollout`]; 1: `box_train`'s way).
+/// per shared pile and `box_hold` the pushes' segments ([`box_rollout`]; 1 and 0:
+/// `box_train`'s way).
 #[allow(clippy::too_many_arguments)]
 pub fn generate(
     scene: Scene,
@@ -456,6 +476,7 @@ pub fn generate(
     start_skip: usize,
     start_limit: Option<usize>,
     box_group: usize,
+    box_hold: usize,
     progress: bool,
 ) -> Result<Vec<OutTensor>> {
     if rope_starts.is_some() && scene != Scene::Rope {
@@ -466,6 +487,9 @@ pub fn generate(
     if box_group > 1 && scene != Scene::Box {
         return Err(HostError::Input("--group is for the box scene only".into()));
     }
+    if box_hold > 0 && scene != Scene::Box {
+        return Err(HostError::Input("--hold is for the box scene only".into()));
+    }
     match scene {
         Scene::Cradle => generate_cradle(rollouts, seed, progress),
         Scene::Rope => {
@@ -475,7 +499,7 @@ pub fn generate(
             };
             generate_rope(rollouts, seed, rope_length, starts.as_ref(), progress)
         }
-        Scene::Box => generate_box(rollouts, seed, box_group, progress),
+        Scene::Box => generate_box(rollouts, seed, box_group, box_hold, progress),
     }
 }
 

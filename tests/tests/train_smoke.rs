@@ -103,7 +103,7 @@ fn tiny_box_latent_training_learns_and_resumes() {
     let (dir, data) = scratch(
         "propnet-smoke-box",
         "box.safetensors",
-        generate_box(4, 11, 1, false).unwrap(),
+        generate_box(4, 11, 1, 0, false).unwrap(),
     );
     let out = dir.join("tiny-box.pnb");
     let cfg = TrainConfig {
@@ -137,7 +137,7 @@ fn box_base(name: &str, seed: u64) -> (Scratch, TrainConfig, std::path::PathBuf)
     let (dir, data) = scratch(
         name,
         "box.safetensors",
-        generate_box(6, seed, 1, false).unwrap(),
+        generate_box(6, seed, 1, 0, false).unwrap(),
     );
     let base = dir.join("base.pnb");
     let cfg = TrainConfig {
@@ -304,16 +304,48 @@ fn grouped_box_rollouts_share_the_pile_and_not_the_pushes() {
     use propnet_tasks::BoxParams;
     use propnet_train::dataset::box_rollout;
     let p = BoxParams::default();
-    let (s0, a0, _) = box_rollout(p, 21, 4, 30, 4);
-    let (s1, a1, _) = box_rollout(p, 21, 5, 30, 4);
-    let (s2, _, _) = box_rollout(p, 21, 8, 30, 4);
+    let (s0, a0, _) = box_rollout(p, 21, 4, 30, 4, 0);
+    let (s1, a1, _) = box_rollout(p, 21, 5, 30, 4, 0);
+    let (s2, _, _) = box_rollout(p, 21, 8, 30, 4, 0);
     let first = 6 * p.boxes;
     assert_eq!(s0[..first], s1[..first], "one group, one pile");
     assert_ne!(s0[..first], s2[..first], "another group, another pile");
     assert_ne!(a0, a1, "the pushes differ");
     // Ungrouped rollouts are the stream of `box_train`'s generator: pile and pushes.
-    assert_eq!(box_rollout(p, 21, 4, 30, 1), box_rollout(p, 21, 4, 30, 0));
-    assert_ne!(box_rollout(p, 21, 4, 30, 1).0, s0);
+    assert_eq!(
+        box_rollout(p, 21, 4, 30, 1, 0),
+        box_rollout(p, 21, 4, 30, 0, 0)
+    );
+    assert_ne!(box_rollout(p, 21, 4, 30, 1, 0).0, s0);
+}
+
+/// Box rollouts with held velocities keep each velocity over segments of 1 to 2N steps,
+/// within the scene's range, on the pile the rollout has without them.
+#[test]
+fn held_box_pushes_are_piecewise_constant() {
+    use propnet_tasks::BoxParams;
+    use propnet_train::dataset::box_rollout;
+    let p = BoxParams::default();
+    let (steps, hold) = (100, 5);
+    let (s, a, _) = box_rollout(p, 21, 4, steps, 1, hold);
+    let (s_free, a_free, _) = box_rollout(p, 21, 4, steps, 1, 0);
+    let first = 6 * p.boxes;
+    assert_eq!(s[..first], s_free[..first], "the same pile");
+    assert_ne!(a, a_free, "other pushes");
+    let v: Vec<f32> = a.chunks(2).map(|r| r[1]).collect();
+    assert_eq!(v[0], 0.0);
+    assert!(v[1..].iter().all(|x| (p.xdot[0]..=p.xdot[1]).contains(x)));
+    // Runs of one velocity (the last one may be cut by the rollout's end).
+    let mut runs = vec![1usize];
+    for k in 2..steps {
+        if v[k] == v[k - 1] {
+            *runs.last_mut().unwrap() += 1;
+        } else {
+            runs.push(1);
+        }
+    }
+    assert!(runs.len() > 1 && runs.len() < steps / 2, "{runs:?}");
+    assert!(runs.iter().all(|&r| r <= 2 * hold), "{runs:?}");
 }
 
 /// `--resume` continues a run exactly: two epochs, then two more resumed from the

@@ -36,6 +36,11 @@ pub struct Args {
     /// rollout); 1: every rollout its own pile and velocities U(-600, 100), as `box_train`.
     #[arg(long, default_value_t = 1)]
     pub group: usize,
+    /// Box: hold each pusher velocity, drawn U(-600, 100), over segments of U{1, ..., 2N}
+    /// steps (the scan MPC's piecewise-constant pushes) instead of drawing one per step
+    /// (0).
+    #[arg(long, default_value_t = 0)]
+    pub hold: usize,
     /// Output file.
     #[arg(long)]
     pub out: PathBuf,
@@ -52,6 +57,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         start_skip,
         start_limit,
         group,
+        hold,
         out,
     } = args;
     let t = dataset::generate(
@@ -63,6 +69,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         start_skip,
         start_limit,
         group,
+        hold,
         true,
     )?;
     dataset::write_safetensors(&out, &t)?;

@@ -356,7 +356,7 @@ const GROUP_PUSH_SALT: u64 = 0x9B0C_5EED;
 const GROUP_SPREAD: f32 = 350.0;
 
 /// Salt of the push streams of box rollouts with held velocities.
-const HOLD_PUSH_SALT: u64 = 0x40_1D5E_ED;
+const HOLD_PUSH_SALT: u64 = 0x401D_5EED;
 
 /// One box rollout: states `(T, boxes, 6)`, actions `(T, 1, 2)` = pusher `[x, xdot]`,
 /// visibility `(T, boxes)`, in the `box_train` layout. With `group` ≤ 1, the pile and the
@@ -1109,7 +1109,9 @@ mod tests {
         let short = dir.join("short.safetensors");
         write_safetensors(&short, &generate_rope(1, 1, 10, None, false).unwrap()).unwrap();
         assert!(RopeStarts::load(&short, 15, 0, None).is_err());
-        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), 0, None, 1, false).is_err());
+        assert!(generate(Scene::Cradle, 1, 1, 15, Some(&src), 0, None, 1, 0, false).is_err());
+        // The box's options are the box's only.
+        assert!(generate(Scene::Cradle, 1, 1, 15, None, 0, None, 1, 5, false).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 

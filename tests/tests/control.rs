@@ -917,7 +917,7 @@ fn box_mpcs<'b, 'w>(
 /// ensemble or one with Adam steps is refused.
 #[test]
 fn box_ensemble_scores_candidates_by_every_member() {
-    use propnet_tasks::boxes::{self, BoxEnsemble, BoxMpc, MpcSettings, Protocol};
+    use propnet_tasks::boxes::{self, BoxEnsemble, MpcSettings, Protocol};
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let read = |f: &str| propnet_train::blobio::AlignedBlob::read(&root.join(f)).unwrap();
     let (pn, inn) = (read("models/box-propnet.pnb"), read("models/box-in.pnb"));
@@ -948,14 +948,14 @@ fn box_ensemble_scores_candidates_by_every_member() {
     let mut both = box_mpcs(&[p, i], &mut m4, &goal, &settings);
     let mixed = box_pushes(&ep, &mut BoxEnsemble::new(&mut both).unwrap());
     assert!(mixed.0 != alone.0 && mixed.0 != in_alone.0);
-    assert!(mixed.0.iter().all(|v| (-600.0..=100.0).contains(v)));
+    let range = boxes::BoxParams::default().xdot;
+    assert!(mixed.0.iter().all(|v| (range[0]..=range[1]).contains(v)));
     assert!(BoxEnsemble::<{ boxes::EPISODE }>::new(&mut []).is_err());
     let adam = MpcSettings {
         iters: 2,
         ..MpcSettings::default()
     };
     let mut m5 = mems(1);
-    let (ws, lp) = &mut m5[0];
-    let mut one = [BoxMpc::new(pn.model().unwrap(), (&mut **ws, &mut **lp), &goal, &adam).unwrap()];
+    let mut one = box_mpcs(&[p], &mut m5, &goal, &adam);
     assert!(BoxEnsemble::new(&mut one).is_err());
 }

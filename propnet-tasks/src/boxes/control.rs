@@ -142,19 +142,25 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
     /// `t + 1`. The plan is shifted first (warm start; called once per tick); before the
     /// window is full, or at the last step, the current plan's first action is returned.
     pub fn plan(&mut self, t: usize) -> Result<f32, Error> {
+        let Some(cfg) = self.tick_config(t) else {
+            return Ok(self.planner.first_action()[1]);
+        };
+        self.last = Some(self.planner.optimize(&mut self.engine, &self.goal, &cfg)?);
+        Ok(self.planner.first_action()[1])
+    }
+
+    /// The start of planning at step `t`: shifts the plan (warm start; after the first
+    /// step) and gives this tick's planning settings, the predictions to the episode's end,
+    /// or `None` where no plan is made (the window not full yet, or the last step).
+    fn tick_config(&mut self, t: usize) -> Option<LatentPlanConfig> {
         if t > 0 {
             self.planner.shift();
         }
         let remaining = T.saturating_sub(t + 1);
-        if !self.planner.ready() || remaining == 0 {
-            return Ok(self.planner.first_action()[1]);
-        }
-        let cfg = LatentPlanConfig {
+        (self.planner.ready() && remaining > 0).then(|| LatentPlanConfig {
             terminal: remaining,
             ..self.cfg.clone()
-        };
-        self.last = Some(self.planner.optimize(&mut self.engine, &self.goal, &cfg)?);
-        Ok(self.planner.first_action()[1])
+        })
     }
 }
 
@@ -209,19 +215,18 @@ impl<'m, 'b, 'w, const T: usize> BoxEnsemble<'m, 'b, 'w, T> {
     /// Plans at step `t` (after observing it) and returns the pusher velocity for step
     /// `t + 1`, as [`BoxMpc::plan`] does with the ensemble's score.
     pub fn plan(&mut self, t: usize) -> Result<f32, Error> {
-        for m in self.members.iter_mut() {
-            if t > 0 {
-                m.planner.shift();
-            }
+        let [first, rest @ ..] = &mut *self.members else {
+            return Err(Error::CallParameter {
+                what: "an ensemble needs at least one member",
+            });
+        };
+        // Every member observed the same steps: its window is as full as the first's.
+        let cfg = first.tick_config(t);
+        for m in rest.iter_mut() {
+            m.tick_config(t);
         }
-        let remaining = T.saturating_sub(t + 1);
-        let first = &self.members[0];
-        if !first.planner.ready() || remaining == 0 {
+        let Some(cfg) = cfg else {
             return Ok(first.planner.first_action()[1]);
-        }
-        let cfg = LatentPlanConfig {
-            terminal: remaining,
-            ..first.cfg.clone()
         };
         // Candidate 0 is the warm-started plan (every member holds the same one).
         self.cand = *first.planner.plan();

@@ -1210,15 +1210,21 @@ fn mpc_episode<const T: usize>(
     ep: &boxes::Episode,
     settings: &BoxSettings,
 ) -> Result<(boxes::Outcome, f64, usize)> {
-    with_box_mpc::<T, _>(model, ep, settings, |mpc| {
-        let mut timed = Timed {
-            inner: mpc,
-            seconds: 0.0,
-            ticks: 0,
-        };
-        let out = boxes::run_episode(ep, &mut timed)?;
-        Ok((out, timed.seconds, timed.ticks))
-    })
+    with_box_mpc::<T, _>(model, ep, settings, |mpc| timed_episode(ep, mpc))
+}
+
+/// Episode `ep` under `ctl`: the outcome, `ctl`'s compute time (s) and its ticks.
+fn timed_episode(
+    ep: &boxes::Episode,
+    ctl: impl boxes::BoxController,
+) -> Result<(boxes::Outcome, f64, usize)> {
+    let mut timed = Timed {
+        inner: ctl,
+        seconds: 0.0,
+        ticks: 0,
+    };
+    let out = boxes::run_episode(ep, &mut timed)?;
+    Ok((out, timed.seconds, timed.ticks))
 }
 
 /// One episode of `T` steps under the latent MPC over the ensemble of `blobs`
@@ -1251,13 +1257,7 @@ fn ensemble_episode<const T: usize>(
             )?)
         })
         .collect::<Result<Vec<_>>>()?;
-    let mut timed = Timed {
-        inner: boxes::BoxEnsemble::new(&mut members)?,
-        seconds: 0.0,
-        ticks: 0,
-    };
-    let out = boxes::run_episode(ep, &mut timed)?;
-    Ok((out, timed.seconds, timed.ticks))
+    timed_episode(ep, boxes::BoxEnsemble::new(&mut members)?)
 }
 
 /// One controller's outcomes over the episodes, and its mean planning time per tick (s).
@@ -1272,50 +1272,36 @@ fn box_runs(
     let mut time = 0.0;
     let mut ticks = 0usize;
     for ep in eps {
-        let out = match ctl {
-            None => boxes::run_episode(ep, &mut Constant(velocity))?,
-            Some(Learned::Drl(policy)) => {
-                let mut timed = Timed {
-                    inner: crate::ppo::DrlBox {
-                        policy,
-                        goal: ep.goal_visible(),
-                        steps: ep.steps,
-                    },
-                    seconds: 0.0,
-                    ticks: 0,
-                };
-                let out = boxes::run_episode(ep, &mut timed)?;
-                time += timed.seconds;
-                ticks += timed.ticks;
-                out
-            }
-            Some(Learned::Ensemble(blobs)) => {
-                let (out, seconds, n) = match task.protocol {
-                    boxes::Protocol::Ours => {
-                        ensemble_episode::<{ boxes::EPISODE }>(blobs, ep, &task.mpc)?
-                    }
-                    boxes::Protocol::Authors => {
-                        ensemble_episode::<{ boxes::AUTHORS_EPISODE }>(blobs, ep, &task.mpc)?
-                    }
-                };
-                time += seconds;
-                ticks += n;
-                out
-            }
-            Some(Learned::Mpc(b)) => {
-                let (out, seconds, n) = match task.protocol {
-                    boxes::Protocol::Ours => {
-                        mpc_episode::<{ boxes::EPISODE }>(b.model()?, ep, &task.mpc)?
-                    }
-                    boxes::Protocol::Authors => {
-                        mpc_episode::<{ boxes::AUTHORS_EPISODE }>(b.model()?, ep, &task.mpc)?
-                    }
-                };
-                time += seconds;
-                ticks += n;
-                out
-            }
+        // A constant push is not timed (no ticks counted).
+        let (out, seconds, n) = match ctl {
+            None => (boxes::run_episode(ep, &mut Constant(velocity))?, 0.0, 0),
+            Some(Learned::Drl(policy)) => timed_episode(
+                ep,
+                crate::ppo::DrlBox {
+                    policy,
+                    goal: ep.goal_visible(),
+                    steps: ep.steps,
+                },
+            )?,
+            Some(Learned::Ensemble(blobs)) => match task.protocol {
+                boxes::Protocol::Ours => {
+                    ensemble_episode::<{ boxes::EPISODE }>(blobs, ep, &task.mpc)?
+                }
+                boxes::Protocol::Authors => {
+                    ensemble_episode::<{ boxes::AUTHORS_EPISODE }>(blobs, ep, &task.mpc)?
+                }
+            },
+            Some(Learned::Mpc(b)) => match task.protocol {
+                boxes::Protocol::Ours => {
+                    mpc_episode::<{ boxes::EPISODE }>(b.model()?, ep, &task.mpc)?
+                }
+                boxes::Protocol::Authors => {
+                    mpc_episode::<{ boxes::AUTHORS_EPISODE }>(b.model()?, ep, &task.mpc)?
+                }
+            },
         };
+        time += seconds;
+        ticks += n;
         runs.push(out);
         bar.inc(1);
     }

@@ -20,6 +20,8 @@ pub struct Episode {
     /// The goal's pusher velocity (the constant one of [`Protocol::Ours`]; the mean of the
     /// random ones of [`Protocol::Authors`]).
     pub goal_xdot: f32,
+    /// The pusher's x at the goal (after the goal's pushes).
+    pub goal_pusher_x: f32,
     /// Steps of the episode (states, the first one still).
     pub steps: usize,
 }
@@ -95,6 +97,7 @@ pub fn episode_of(protocol: Protocol, seed: u64, index: u64) -> Episode {
         goal_states: st,
         goal_vis: vis,
         goal_xdot,
+        goal_pusher_x: s.pusher_x,
         steps,
     }
 }
@@ -119,6 +122,15 @@ pub struct Outcome {
     pub frames: Vec<Vec<[f32; 2]>>,
     /// Pusher x per step.
     pub pusher: Vec<f32>,
+}
+
+impl Outcome {
+    /// How far from the goal's pusher the pusher ended: its final x minus
+    /// [`Episode::goal_pusher_x`]. The pushes go towards -x, so a positive offset is a pusher
+    /// that stopped short of where the goal's pushes left it, a negative one a pusher past it.
+    pub fn pusher_offset(&self, ep: &Episode) -> f32 {
+        self.pusher.last().map_or(0.0, |x| x - ep.goal_pusher_x)
+    }
 }
 
 /// Runs episode `ep` with `ctl` against the simulated pile: the first step still, then
@@ -161,11 +173,32 @@ mod tests {
         assert_eq!(ep.goal_states, episode(5, 0).goal_states);
         let out = run_episode(&ep, &mut Constant(ep.goal_xdot)).unwrap();
         assert!(out.chamfer < 1e-3, "chamfer {}", out.chamfer);
+        assert_eq!(out.pusher_offset(&ep), 0.0);
         let hold = run_episode(&ep, &mut Constant(0.0)).unwrap();
         assert!(
             hold.chamfer > 10.0,
             "holding still reaches the goal: {}",
             hold.chamfer
         );
+        let p = BoxParams::default();
+        assert_eq!(hold.pusher_offset(&ep), p.pusher_x0 - ep.goal_pusher_x);
+    }
+
+    /// Under the authors' protocol the goal's pusher is where its random pushes left it: a
+    /// constant push at their mean speed ends there too, holding still ends short by their
+    /// whole travel.
+    #[test]
+    fn the_goal_pusher_is_where_the_goal_pushes_left_it() {
+        let p = BoxParams::default();
+        for i in 0..3 {
+            let ep = episode_of(Protocol::Authors, 4300, i);
+            let travel = ep.goal_xdot * (ep.steps - 1) as f32 * p.dt;
+            assert!((ep.goal_pusher_x - (p.pusher_x0 + travel)).abs() < 1e-2);
+            let mean = run_episode(&ep, &mut Constant(ep.goal_xdot)).unwrap();
+            assert!(mean.pusher_offset(&ep).abs() < 1e-2);
+            let hold = run_episode(&ep, &mut Constant(0.0)).unwrap();
+            assert!((hold.pusher_offset(&ep) + travel).abs() < 1e-2);
+            assert!(hold.pusher_offset(&ep) > 0.0, "the goal pushes towards -x");
+        }
     }
 }

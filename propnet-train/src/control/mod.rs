@@ -1383,15 +1383,39 @@ pub fn box_report(
         let med = crate::run::median(&cds);
         let ms = per_tick * 1e3;
         s.push_str(&format!("| {label} | {mean:.2} | {med:.2} | {ms:.1} |\n"));
-        js.insert(
-            label.clone(),
-            serde_json::json!({
-                "chamfer_mean": mean,
-                "chamfer_median": med,
-                "ms_per_tick": ms,
-                "chamfer": runs.iter().map(|r| r.chamfer).collect::<Vec<_>>(),
-            }),
-        );
+        let offsets: Vec<f64> = runs
+            .iter()
+            .zip(&eps)
+            .map(|(r, ep)| f64::from(r.pusher_offset(ep)))
+            .collect();
+        let mut row = serde_json::json!({
+            "chamfer_mean": mean,
+            "chamfer_median": med,
+            "ms_per_tick": ms,
+            "chamfer": cds,
+            "pusher_offset_mean": offsets.iter().sum::<f64>() / offsets.len().max(1) as f64,
+            "pusher_offset": offsets,
+        });
+        // The episodes whose pusher ended more than a box's side short of the goal's
+        // pusher, or past it: how many, and their mean Chamfer.
+        let side = f64::from(2.0 * boxes::BoxParams::default().half);
+        for (name, keep) in [
+            ("short", &(|o: f64| o > side) as &dyn Fn(f64) -> bool),
+            ("past", &|o: f64| o < -side),
+        ] {
+            let c: Vec<f64> = offsets
+                .iter()
+                .zip(&cds)
+                .filter(|(o, _)| keep(**o))
+                .map(|(_, c)| *c)
+                .collect();
+            row[format!("{name}_episodes")] = c.len().into();
+            row[format!("{name}_chamfer_mean")] = match c.len() {
+                0 => serde_json::Value::Null,
+                n => (c.iter().sum::<f64>() / n as f64).into(),
+            };
+        }
+        js.insert(label.clone(), row);
         if matches!(ctl, Some(Learned::Mpc(_) | Learned::Ensemble(_))) && gif_run.is_none() {
             gif_run = runs.into_iter().next();
         }

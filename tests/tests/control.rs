@@ -959,3 +959,76 @@ fn box_ensemble_scores_candidates_by_every_member() {
     let mut one = box_mpcs(&[p], &mut m5, &goal, &adam);
     assert!(BoxEnsemble::new(&mut one).is_err());
 }
+
+/// The push bias raises each scanned candidate's log cost by the bias times its velocity's
+/// fraction of the range: a huge one sends the hardest candidate at every planned tick; a
+/// model with bias b plans exactly as that model taken twice with bias 2b (the doubled score
+/// is exactly twice the single one); members of different biases, a bias with Adam steps
+/// and a non-finite bias are refused.
+#[test]
+fn box_push_bias_favours_harder_pushes() {
+    use propnet_tasks::boxes::{self, BoxEnsemble, BoxMpc, MpcSettings, Protocol};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let pn =
+        propnet_train::blobio::AlignedBlob::read(&root.join("models/box-propnet.pnb")).unwrap();
+    let ep = boxes::episode_of(Protocol::Ours, 5, 0);
+    let goal = ep.goal_visible();
+    let mems = |k: usize| -> Vec<(Box<Ws>, Box<Lp>)> {
+        (0..k)
+            .map(|_| (Box::new(Ws::new()), Box::new(Lp::new())))
+            .collect()
+    };
+    let biased = |b: f32| MpcSettings {
+        push_bias: b,
+        ..MpcSettings::default()
+    };
+    let single = |b: f32| {
+        let mut m = mems(1);
+        box_pushes(
+            &ep,
+            &mut box_mpcs(&[&pn], &mut m, &goal, &biased(b)).pop().unwrap(),
+        )
+    };
+    let p = boxes::BoxParams::default();
+    let d = MpcSettings::default();
+    let hardest = p.xdot[0] + 0.5 / d.scan as f32 * (p.xdot[1] - p.xdot[0]);
+    let (pushes, _) = single(1e6);
+    assert!(pushes.contains(&hardest), "{pushes:?}");
+    assert!(
+        pushes.iter().all(|v| *v == hardest || *v == d.guess),
+        "{pushes:?}"
+    );
+    let plain = single(0.0);
+    assert_ne!(plain.0, pushes);
+    let mut m2 = mems(2);
+    let mut twice = box_mpcs(&[&pn, &pn], &mut m2, &goal, &biased(1.0));
+    let doubled = box_pushes(&ep, &mut BoxEnsemble::new(&mut twice).unwrap());
+    assert_eq!(doubled, single(0.5));
+    let mut m3 = mems(2);
+    let mut mixed: Vec<_> = m3
+        .iter_mut()
+        .zip([0.0, 1.0])
+        .map(|((ws, lp), b)| {
+            BoxMpc::new(
+                pn.model().unwrap(),
+                (&mut **ws, &mut **lp),
+                &goal,
+                &biased(b),
+            )
+            .unwrap()
+        })
+        .collect();
+    assert!(BoxEnsemble::new(&mut mixed).is_err());
+    let mut m4 = mems(1);
+    let (ws, lp) = &mut m4[0];
+    for bad in [
+        MpcSettings {
+            iters: 2,
+            ..biased(0.5)
+        },
+        biased(f32::NAN),
+        biased(f32::INFINITY),
+    ] {
+        assert!(BoxMpc::new(pn.model().unwrap(), (&mut **ws, &mut **lp), &goal, &bad).is_err());
+    }
+}

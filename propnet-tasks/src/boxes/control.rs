@@ -20,6 +20,13 @@ pub struct MpcSettings {
     /// Constant pusher velocities over the pusher's range tried each tick before Adam
     /// ([`LatentPlanConfig::scan`]; 0: none).
     pub scan: usize,
+    /// How much the scan favours harder pushes: each candidate's score, the logarithm of
+    /// its cost (summed over an ensemble's members), is raised by `push_bias` times its
+    /// first velocity's fraction of the pusher's range (0 at the hardest push, 1 at the
+    /// slowest). Among candidates of about the same predicted cost the harder push then wins:
+    /// a pile left short of the goal costs more than one pushed past it (docs/CONTROL.md).
+    /// 0: the cheapest candidate; for the scan alone (`iters` 0).
+    pub push_bias: f32,
 }
 
 impl Default for MpcSettings {
@@ -32,6 +39,7 @@ impl Default for MpcSettings {
             lr: 30.0,
             guess: -250.0,
             scan: 12,
+            push_bias: 0.0,
         }
     }
 }
@@ -48,7 +56,8 @@ pub struct BoxMpc<'b, 'w, const T: usize = EPISODE> {
     planner: &'w mut LatentPlanner<Z, H, T>,
     goal: [f32; Z],
     cfg: LatentPlanConfig,
-    /// Report of the last tick's planning.
+    push_bias: f32,
+    /// Report of the last tick's planning (none where [`MpcSettings::push_bias`] planned).
     pub last: Option<PlanReport>,
 }
 
@@ -56,7 +65,8 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
     /// An MPC with `model` in `mem` towards the pile whose visible boxes are `goal_visible`
     /// (the goal latent is their encoding); the plan starts at `settings.guess`. A model of
     /// another kind, latent width or history, or one whose encoder or roller gradient does
-    /// not fit, is refused.
+    /// not fit, is refused, and so is a push bias that is not finite or comes with Adam
+    /// iterations or without a scan.
     pub fn new(
         model: Model<'b>,
         mem: MpcMemory<'w, T>,
@@ -65,6 +75,12 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
     ) -> Result<Self, Error> {
         if model.kind() != ModelKind::PartialObs {
             return Err(Error::CallWrongKind);
+        }
+        let b = settings.push_bias;
+        if !b.is_finite() || (b != 0.0 && (settings.iters != 0 || settings.scan == 0)) {
+            return Err(Error::CallParameter {
+                what: "a push bias is finite, for the scan alone (no Adam iterations)",
+            });
         }
         let need = model.roll_grad_floats().max(model.arena_floats(N, R));
         if need > F {
@@ -107,6 +123,7 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
             planner,
             goal,
             cfg,
+            push_bias: b,
             last: None,
         })
     }
@@ -145,6 +162,12 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
         let Some(cfg) = self.tick_config(t) else {
             return Ok(self.planner.first_action()[1]);
         };
+        if self.push_bias != 0.0 {
+            self.last = None;
+            let mut cand = [[0.0; MAX_ACTION]; T];
+            let mut best = [[0.0; MAX_ACTION]; T];
+            return scan_members(core::slice::from_mut(self), &cfg, &mut cand, &mut best);
+        }
         self.last = Some(self.planner.optimize(&mut self.engine, &self.goal, &cfg)?);
         Ok(self.planner.first_action()[1])
     }
@@ -169,8 +192,8 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
 /// tick the scan's candidates (the shared warm-started plan and the constant velocities of
 /// [`MpcSettings::scan`]) are scored by the sum over the members of the logarithm of each
 /// member's cost, that is by the product of their costs, in which each member's latent scale
-/// cancels out; the cheapest becomes every member's plan (ties keep the earlier candidate, as
-/// [`LatentPlanner::optimize`]'s scan does). The members' errors are partly independent, and
+/// cancels out (plus the members' [`MpcSettings::push_bias`]); the best becomes every
+/// member's plan (ties keep the earlier candidate, as [`LatentPlanner::optimize`]'s scan does). The members' errors are partly independent, and
 /// a candidate must be near the goal in every member's latent to win. There are no Adam
 /// steps: members made with `iters > 0` are refused.
 pub struct BoxEnsemble<'m, 'b, 'w, const T: usize = EPISODE> {
@@ -188,14 +211,16 @@ impl<'m, 'b, 'w, const T: usize> BoxEnsemble<'m, 'b, 'w, T> {
                 what: "an ensemble needs at least one member",
             });
         };
-        let (scan, guess) = (first.cfg.scan, first.planner.plan()[0][1]);
-        if members
-            .iter()
-            .any(|m| m.cfg.iters != 0 || m.cfg.scan != scan || m.planner.plan()[0][1] != guess)
-            || scan == 0
+        let (scan, guess, bias) = (first.cfg.scan, first.planner.plan()[0][1], first.push_bias);
+        if members.iter().any(|m| {
+            m.cfg.iters != 0
+                || m.cfg.scan != scan
+                || m.planner.plan()[0][1] != guess
+                || m.push_bias.to_bits() != bias.to_bits()
+        }) || scan == 0
         {
             return Err(Error::CallParameter {
-                what: "ensemble members: one scan and first guess, no Adam iterations",
+                what: "ensemble members: one scan, first guess and push bias, no Adam iterations",
             });
         }
         Ok(Self {
@@ -228,32 +253,56 @@ impl<'m, 'b, 'w, const T: usize> BoxEnsemble<'m, 'b, 'w, T> {
         let Some(cfg) = cfg else {
             return Ok(first.planner.first_action()[1]);
         };
-        // Candidate 0 is the warm-started plan (every member holds the same one).
-        self.cand = *first.planner.plan();
-        let mut best = f32::INFINITY;
-        for j in 0..=cfg.scan {
-            let mut score = 0.0;
-            for m in self.members.iter_mut() {
-                *m.planner.plan_mut() = self.cand;
-                if j > 0 {
-                    m.planner.set_scan_candidate(&cfg, j - 1);
-                }
-                let c = m.planner.cost(&mut m.engine, &m.goal, &cfg)?;
-                score += libm::logf(c.max(f32::MIN_POSITIVE));
-            }
-            if score < best {
-                best = score;
-                // The plan as the last member's cost integrated it.
-                if let Some(m) = self.members.last() {
-                    self.best = *m.planner.plan();
-                }
-            }
-        }
-        for m in self.members.iter_mut() {
-            *m.planner.plan_mut() = self.best;
-        }
-        Ok(self.best[0][1])
+        scan_members(self.members, &cfg, &mut self.cand, &mut self.best)
     }
+}
+
+/// The scan of [`BoxEnsemble::plan`] over `members` (one member: a [`BoxMpc`] with a push
+/// bias), with this tick's `cfg`, in the buffers `cand` (the warm-started plan every member
+/// holds) and `best`: scores each candidate by the sum of the members' log costs, plus the
+/// push bias, makes the best every member's plan and returns its first velocity.
+fn scan_members<const T: usize>(
+    members: &mut [BoxMpc<'_, '_, T>],
+    cfg: &LatentPlanConfig,
+    cand: &mut [[f32; MAX_ACTION]; T],
+    best: &mut [[f32; MAX_ACTION]; T],
+) -> Result<f32, Error> {
+    let Some(first) = members.first() else {
+        return Err(Error::CallParameter {
+            what: "an ensemble needs at least one member",
+        });
+    };
+    let bias = first.push_bias;
+    // Candidate 0 is the warm-started plan (every member holds the same one).
+    *cand = *first.planner.plan();
+    let mut best_score = f32::INFINITY;
+    for j in 0..=cfg.scan {
+        let mut score = 0.0;
+        for m in members.iter_mut() {
+            *m.planner.plan_mut() = *cand;
+            if j > 0 {
+                m.planner.set_scan_candidate(cfg, j - 1);
+            }
+            let c = m.planner.cost(&mut m.engine, &m.goal, cfg)?;
+            score += libm::logf(c.max(f32::MIN_POSITIVE));
+        }
+        // The plan as the last member's cost integrated it.
+        let Some(last) = members.last() else {
+            break;
+        };
+        let plan = *last.planner.plan();
+        if bias != 0.0 {
+            score += bias * (plan[0][1] - cfg.lo[1]) / (cfg.hi[1] - cfg.lo[1]);
+        }
+        if score < best_score {
+            best_score = score;
+            *best = plan;
+        }
+    }
+    for m in members.iter_mut() {
+        *m.planner.plan_mut() = *best;
+    }
+    Ok(best[0][1])
 }
 
 impl<const T: usize> BoxController for BoxEnsemble<'_, '_, '_, T> {

@@ -81,6 +81,11 @@ pub struct Args {
     /// Adam learning rate of the box latent MPC (pusher velocity units).
     #[arg(long, default_value_t = 30.0)]
     pub lr_box: f32,
+    /// Box: how much the scan favours harder pushes (`boxes::MpcSettings::push_bias`: each
+    /// candidate's log cost is raised by this times its velocity's fraction of the range,
+    /// 0 at -600; 0: the cheapest candidate). The scan alone, no Adam iterations.
+    #[arg(long, default_value_t = 0.0)]
+    pub push_bias: f32,
     /// Adam iterations per plan (default: cradle 50, rope 10 per tick, box 0 per tick: the
     /// scan alone).
     #[arg(long)]
@@ -163,6 +168,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
         adapt_shared,
         adapt_steps,
         lr_box,
+        push_bias,
         iters,
         lr,
         seed,
@@ -262,6 +268,7 @@ pub fn run(args: Args) -> Result<(), HostError> {
                         ProtocolArg::Authors => -600.0,
                     },
                     scan: scan.unwrap_or(d.mpc.scan),
+                    push_bias,
                 },
                 seed,
                 protocol: protocol.boxes(),

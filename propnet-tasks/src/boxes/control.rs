@@ -193,9 +193,10 @@ impl<'b, 'w, const T: usize> BoxMpc<'b, 'w, T> {
 /// [`MpcSettings::scan`]) are scored by the sum over the members of the logarithm of each
 /// member's cost, that is by the product of their costs, in which each member's latent scale
 /// cancels out (plus the members' [`MpcSettings::push_bias`]); the best becomes every
-/// member's plan (ties keep the earlier candidate, as [`LatentPlanner::optimize`]'s scan does). The members' errors are partly independent, and
-/// a candidate must be near the goal in every member's latent to win. There are no Adam
-/// steps: members made with `iters > 0` are refused.
+/// member's plan (ties keep the earlier candidate, as [`LatentPlanner::optimize`]'s scan
+/// does). The members' errors are partly independent, and a candidate must be near the goal
+/// in every member's latent to win. There are no Adam steps: members made with `iters > 0`
+/// are refused.
 pub struct BoxEnsemble<'m, 'b, 'w, const T: usize = EPISODE> {
     members: &'m mut [BoxMpc<'b, 'w, T>],
     cand: [[f32; MAX_ACTION]; T],

@@ -731,8 +731,7 @@ pub struct RopeSensitivity {
 impl RopeSensitivity {
     /// Mean and median of per-rollout MSEs (`resim` or one row of `perturbed`).
     pub fn mean_median(v: &[f64]) -> (f64, f64) {
-        let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
-        (mean, crate::run::median(v))
+        (crate::run::mean(v), crate::run::median(v))
     }
 
     /// JSON summary: `rollouts`, `resim_mse_mean`, `resim_mse_median`, and per size

@@ -145,6 +145,11 @@ pub fn with_engine<const N: usize, const R: usize, const F: usize, T>(
     f(&mut engine)
 }
 
+/// Mean of `v` in its order; 0 for an empty slice.
+pub fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
 /// Median of `v` (mean of the middle two for even lengths); NaN for an empty slice.
 pub fn median(v: &[f64]) -> f64 {
     if v.is_empty() {

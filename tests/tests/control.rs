@@ -889,6 +889,13 @@ type Lp = propnet_core::control::LatentPlanner<
 >;
 type Blob = propnet_train::blobio::AlignedBlob;
 
+/// Memory for `k` box MPCs: a workspace and a planner each.
+fn box_mems(k: usize) -> Vec<(Box<Ws>, Box<Lp>)> {
+    (0..k)
+        .map(|_| (Box::new(Ws::new()), Box::new(Lp::new())))
+        .collect()
+}
+
 /// One box MPC per blob, each in its own memory of `mem`.
 fn box_mpcs<'b, 'w>(
     blobs: &[&'b Blob],
@@ -924,27 +931,22 @@ fn box_ensemble_scores_candidates_by_every_member() {
     let ep = boxes::episode_of(Protocol::Ours, 5, 0);
     let goal = ep.goal_visible();
     let settings = MpcSettings::default();
-    let mems = |k: usize| -> Vec<(Box<Ws>, Box<Lp>)> {
-        (0..k)
-            .map(|_| (Box::new(Ws::new()), Box::new(Lp::new())))
-            .collect()
-    };
     let (p, i) = (&pn, &inn);
-    let mut m1 = mems(1);
+    let mut m1 = box_mems(1);
     let alone = box_pushes(
         &ep,
         &mut box_mpcs(&[p], &mut m1, &goal, &settings).pop().unwrap(),
     );
-    let mut m2 = mems(2);
+    let mut m2 = box_mems(2);
     let mut twice = box_mpcs(&[p, p], &mut m2, &goal, &settings);
     let same = box_pushes(&ep, &mut BoxEnsemble::new(&mut twice).unwrap());
     assert_eq!(same, alone);
-    let mut m3 = mems(1);
+    let mut m3 = box_mems(1);
     let in_alone = box_pushes(
         &ep,
         &mut box_mpcs(&[i], &mut m3, &goal, &settings).pop().unwrap(),
     );
-    let mut m4 = mems(2);
+    let mut m4 = box_mems(2);
     let mut both = box_mpcs(&[p, i], &mut m4, &goal, &settings);
     let mixed = box_pushes(&ep, &mut BoxEnsemble::new(&mut both).unwrap());
     assert!(mixed.0 != alone.0 && mixed.0 != in_alone.0);
@@ -955,7 +957,7 @@ fn box_ensemble_scores_candidates_by_every_member() {
         iters: 2,
         ..MpcSettings::default()
     };
-    let mut m5 = mems(1);
+    let mut m5 = box_mems(1);
     let mut one = box_mpcs(&[p], &mut m5, &goal, &adam);
     assert!(BoxEnsemble::new(&mut one).is_err());
 }
@@ -973,17 +975,12 @@ fn box_push_bias_favours_harder_pushes() {
         propnet_train::blobio::AlignedBlob::read(&root.join("models/box-propnet.pnb")).unwrap();
     let ep = boxes::episode_of(Protocol::Ours, 5, 0);
     let goal = ep.goal_visible();
-    let mems = |k: usize| -> Vec<(Box<Ws>, Box<Lp>)> {
-        (0..k)
-            .map(|_| (Box::new(Ws::new()), Box::new(Lp::new())))
-            .collect()
-    };
     let biased = |b: f32| MpcSettings {
         push_bias: b,
         ..MpcSettings::default()
     };
     let single = |b: f32| {
-        let mut m = mems(1);
+        let mut m = box_mems(1);
         box_pushes(
             &ep,
             &mut box_mpcs(&[&pn], &mut m, &goal, &biased(b)).pop().unwrap(),
@@ -1000,11 +997,11 @@ fn box_push_bias_favours_harder_pushes() {
     );
     let plain = single(0.0);
     assert_ne!(plain.0, pushes);
-    let mut m2 = mems(2);
+    let mut m2 = box_mems(2);
     let mut twice = box_mpcs(&[&pn, &pn], &mut m2, &goal, &biased(1.0));
     let doubled = box_pushes(&ep, &mut BoxEnsemble::new(&mut twice).unwrap());
     assert_eq!(doubled, single(0.5));
-    let mut m3 = mems(2);
+    let mut m3 = box_mems(2);
     let mut mixed: Vec<_> = m3
         .iter_mut()
         .zip([0.0, 1.0])
@@ -1019,7 +1016,7 @@ fn box_push_bias_favours_harder_pushes() {
         })
         .collect();
     assert!(BoxEnsemble::new(&mut mixed).is_err());
-    let mut m4 = mems(1);
+    let mut m4 = box_mems(1);
     let (ws, lp) = &mut m4[0];
     for bad in [
         MpcSettings {

@@ -1376,10 +1376,12 @@ pub fn box_report(
     js.insert("episodes".into(), task.episodes.into());
     js.insert("steps".into(), steps.into());
     let mut gif_run = None;
+    // A box's side: the band of pusher offsets counted as neither short nor past.
+    let side = f64::from(2.0 * boxes::BoxParams::default().half);
     for ((label, (ctl, _)), r) in items.iter().zip(results) {
         let (runs, per_tick) = r?;
         let cds: Vec<f64> = runs.iter().map(|r| r.chamfer).collect();
-        let mean = cds.iter().sum::<f64>() / cds.len().max(1) as f64;
+        let mean = crate::run::mean(&cds);
         let med = crate::run::median(&cds);
         let ms = per_tick * 1e3;
         s.push_str(&format!("| {label} | {mean:.2} | {med:.2} | {ms:.1} |\n"));
@@ -1393,12 +1395,11 @@ pub fn box_report(
             "chamfer_median": med,
             "ms_per_tick": ms,
             "chamfer": cds,
-            "pusher_offset_mean": offsets.iter().sum::<f64>() / offsets.len().max(1) as f64,
+            "pusher_offset_mean": crate::run::mean(&offsets),
             "pusher_offset": offsets,
         });
         // The episodes whose pusher ended more than a box's side short of the goal's
         // pusher, or past it: how many, and their mean Chamfer.
-        let side = f64::from(2.0 * boxes::BoxParams::default().half);
         for (name, keep) in [
             ("short", &(|o: f64| o > side) as &dyn Fn(f64) -> bool),
             ("past", &|o: f64| o < -side),
@@ -1412,7 +1413,7 @@ pub fn box_report(
             row[format!("{name}_episodes")] = c.len().into();
             row[format!("{name}_chamfer_mean")] = match c.len() {
                 0 => serde_json::Value::Null,
-                n => (c.iter().sum::<f64>() / n as f64).into(),
+                _ => crate::run::mean(&c).into(),
             };
         }
         js.insert(label.clone(), row);

@@ -52,8 +52,8 @@
 //! All arithmetic is in [`nn`]: dense products tiled in registers, each output summed in
 //! its one defined order, never fused (no FMA contraction: Rust emits none), so the tile
 //! shape and the instruction set never change a bit. The tile is sized to the target's
-//! registers: 4 × 4 scalars on a Cortex-M4F, 4 × 8 with SSE2, 6 × 16 with AVX2 and 6 × 32
-//! with AVX-512 (then 4-row tiles, then single rows). With the `std` feature (std hosts) [`nn::matmul_acc`] and [`nn::matmul_t_acc`]
+//! registers: 4 × 4 scalars on a Cortex-M4F, 4 × 8 with SSE2, 6 × 16 with AVX2 (then 4-row
+//! tiles) and 3 × 48 with AVX-512, then single rows. With the `std` feature (std hosts) [`nn::matmul_acc`] and [`nn::matmul_t_acc`]
 //! are compiled for each and the CPU's widest is chosen at its first call (run-time
 //! detection by the `multiversion` crate, which generates the one `unsafe` call into a
 //! `#[target_feature]` function; AVX-512 is chosen on CPUs with Ice Lake's extensions, as

@@ -61,16 +61,16 @@ impl<'a> Layers<'a> for [Linear<'a>] {
     }
 }
 
-/// Columns per register tile for the target a kernel is compiled for: 32 with AVX-512 and
-/// 16 with AVX2 (two vectors a row; [`matmul_acc`] tiles 6 rows, then 4), without
-/// AVX 4 x 8 fill 8 of the 16 SSE registers (4 x 16 would spill); on Arm
+/// Columns per register tile for the target a kernel is compiled for: 48 with AVX-512
+/// (three vectors a row; [`matmul_acc`] tiles 3 rows) and 16 with AVX2 (two vectors a row;
+/// 6 rows, then 4), without AVX 4 x 8 fill 8 of the 16 SSE registers (4 x 16 would spill); on Arm
 /// (Cortex-M4F, 32 single-precision registers, no SIMD) 4 x 4 scalar accumulators. The tile
 /// shape never changes the order of any sum, so results are the same bits on every target.
 const fn tile_cols(avx512: bool, avx2: bool) -> usize {
     if cfg!(target_arch = "arm") {
         4
     } else if avx512 {
-        32
+        48
     } else if avx2 {
         16
     } else {
@@ -181,16 +181,28 @@ pub(crate) fn matmul_acc_tiled<const TC: usize>(
     };
     let row = |r: usize| x.part(r * xs..r * xs + ni);
     let mut r = 0;
-    // With AVX2 or AVX-512 (`TC >= 16`), 6-row tiles first: 12 vector accumulators, 2
-    // weight vectors and a broadcast fill 15 of the 16 AVX registers, and each weight load
-    // and loop step serves 6 rows instead of 4. One fewer where that leaves 4-row tiles
-    // instead of 2 or 3 single rows (a 32-relation block: 4 x 6 + 2 x 4, not 5 x 6 + 2 x 1).
-    let six = if TC >= 16 && n >= 6 && matches!(n % 6, 2 | 3) {
+    // With AVX-512 (`TC == 48`), 3-row tiles: 9 vector accumulators of the 32 registers.
+    // Where AVX-512's masked and gathered accesses are available, LLVM vectorizes a tile of
+    // 4 or 6 rows across its rows instead of along its columns (one vector a column, the
+    // accumulators spilled, gathered and scattered: tens of times slower); a tile of 3
+    // rows it vectorizes along the columns. The 1 or 2 rows left go as single rows.
+    while TC == 48 && r + 3 <= n {
+        let [x0, x1, x2]: [&[f32]; 3] = core::array::from_fn(|rr| row(r + rr));
+        let cols = x0.iter().zip(x1).zip(x2).map(|((a, b), c)| [*a, *b, *c]);
+        let rows = r * no..(r + 3) * no;
+        tile_rows::<3, TC, _>(out.part_mut(rows.clone()), start.at(rows), cols, w, ni, no);
+        r += 3;
+    }
+    // With AVX2 (`TC == 16`), 6-row tiles first: 12 vector accumulators, 2 weight vectors
+    // and a broadcast fill 15 of the 16 AVX registers, and each weight load and loop step
+    // serves 6 rows instead of 4. One fewer where that leaves 4-row tiles instead of 2 or 3
+    // single rows (a 32-relation block: 4 x 6 + 2 x 4, not 5 x 6 + 2 x 1).
+    let six = if TC == 16 && n >= 6 && matches!(n % 6, 2 | 3) {
         6 * (n / 6 - 1)
     } else {
         n
     };
-    while TC >= 16 && r + 6 <= six {
+    while TC == 16 && r + 6 <= six {
         let [x0, x1, x2, x3, x4, x5]: [&[f32]; 6] = core::array::from_fn(|rr| row(r + rr));
         let cols = x0.iter().zip(x1).zip(x2).zip(x3).zip(x4).zip(x5);
         let cols = cols.map(|(((((a, b), c), d), e), f)| [*a, *b, *c, *d, *e, *f]);
@@ -909,6 +921,7 @@ mod tests {
             (10, 4, 16),
             (9, 8, 70),
             (5, 6, 100),
+            (4, 9, 100),
             (8, 5, 20),
             (14, 3, 17),
             (3, 0, 5),
@@ -934,39 +947,39 @@ mod tests {
             for o in &mut tiled {
                 fill_rows(o, l.b, n);
             }
-            let [t4, t8, t16, t32] = &mut tiled;
+            let [t4, t8, t16, t48] = &mut tiled;
             matmul_acc_tiled::<4>(t4, Start::Out, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<8>(t8, Start::Out, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<16>(t16, Start::Out, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<32>(t32, Start::Out, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<48>(t48, Start::Out, &x, ni, l.w, n, ni, no);
             // Accumulators started at the bias, or at zero, over an output of other values.
             let mut biased = [[7f32; 1024]; 4];
             let mut zeroed = [[7f32; 1024]; 4];
-            let [b4, b8, b16, b32] = &mut biased;
-            let [z4, z8, z16, z32] = &mut zeroed;
+            let [b4, b8, b16, b48] = &mut biased;
+            let [z4, z8, z16, z48] = &mut zeroed;
             let bias = Start::Bias(l.b);
             matmul_acc_tiled::<4>(b4, bias, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<8>(b8, bias, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<16>(b16, bias, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<32>(b32, bias, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<48>(b48, bias, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<4>(z4, Start::Zero, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<8>(z8, Start::Zero, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<16>(z16, Start::Zero, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<32>(z32, Start::Zero, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<48>(z48, Start::Zero, &x, ni, l.w, n, ni, no);
             let mut rowed = [[7f32; 1024]; 4];
             let src: [f32; 1024] = core::array::from_fn(|i| b[i % no]);
-            let [r4, r8, r16, r32] = &mut rowed;
+            let [r4, r8, r16, r48] = &mut rowed;
             let rows = Start::Rows(&src[..n * no]);
             matmul_acc_tiled::<4>(r4, rows, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<8>(r8, rows, &x, ni, l.w, n, ni, no);
             matmul_acc_tiled::<16>(r16, rows, &x, ni, l.w, n, ni, no);
-            matmul_acc_tiled::<32>(r32, rows, &x, ni, l.w, n, ni, no);
+            matmul_acc_tiled::<48>(r48, rows, &x, ni, l.w, n, ni, no);
             let want_zero = naive(&x, &w, &[0f32; 128], n, ni, no);
             let got = [("dispatched", &out, &want), ("4 columns", &tiled[0], &want)];
             let got = got.into_iter().chain([
                 ("8 columns", &tiled[1], &want),
                 ("16 columns", &tiled[2], &want),
-                ("32 columns", &tiled[3], &want),
+                ("48 columns", &tiled[3], &want),
             ]);
             let started = biased.iter().map(|o| ("bias start", o, &want));
             let started = started.chain(zeroed.iter().map(|o| ("zero start", o, &want_zero)));

@@ -150,12 +150,15 @@ sizes() {
 
 speed() {
     # One thread on both sides (ours, and burn-flex on the same weights and graph); the
-    # default build, then the same with every crate built for this CPU.
+    # default build, then the same with every crate built for this CPU. A CPU with AVX-512
+    # runs other kernels than one with AVX2 only: its records are named `-avx512`.
     local blobs=(models/cradle-propnet.pnb models/cradle-mcu.pnb models/rope-propnet.pnb
         target/authors/cradle.pnb target/authors/rope.pnb)
-    RAYON_NUM_THREADS=1 rec speed-forward-step "${LOAD[@]}" -- \
+    local isa=""
+    grep -qw avx512f /proc/cpuinfo && isa="-avx512"
+    RAYON_NUM_THREADS=1 rec speed-forward-step$isa "${LOAD[@]}" -- \
         cargo run --release -q -p propnet-tests --example steptime -- "${blobs[@]}"
-    RAYON_NUM_THREADS=1 rec speed-forward-step-native "${LOAD[@]}" -- \
+    RAYON_NUM_THREADS=1 rec speed-forward-step$isa-native "${LOAD[@]}" -- \
         env CARGO_TARGET_DIR=target/native RUSTFLAGS="-C target-cpu=native" \
         cargo run --release -q -p propnet-tests --example steptime -- "${blobs[@]}"
 }
